@@ -1,0 +1,93 @@
+"""The law interface: one tick's state in, one joint velocity out."""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from controller.params import ControlParams, Mode
+
+if TYPE_CHECKING:
+    from controller.reference import ReferenceSample
+    from robots import RobotModel
+    from tasks.geometry import RegionDistances
+    from tasks.obstacles import ObstacleSet
+
+
+@dataclass(frozen=True)
+class TickState:
+    """Everything a law may read in one control tick.
+
+    The robot model has already been updated at ``q`` (one kinematic update per
+    tick); ``distances`` were computed from that same state.
+
+    Attributes:
+        t_s: Time since the start of the run, s.
+        dt_s: Control period, s.
+        q: Joint positions, (n,) rad.
+        dq_prev: Joint velocity commanded in the previous tick, (n,) rad/s.
+        robot: Kinematic model, updated at ``q``.
+        reference: Desired tool pose and twist at ``t_s``.
+        obstacles: Obstacles in the base frame.
+        distances: Region × obstacle distances, or None without obstacles.
+        mode: ``"full"`` or ``"reduced"`` (tool orientation held).
+    """
+
+    t_s: float
+    dt_s: float
+    q: np.ndarray
+    dq_prev: np.ndarray
+    robot: RobotModel
+    reference: ReferenceSample
+    obstacles: ObstacleSet
+    distances: RegionDistances | None
+    mode: Mode
+
+
+@dataclass(frozen=True)
+class LawOutput:
+    """A law's proposal for this tick, before the supervisor.
+
+    Attributes:
+        dq: Joint velocity, (n,) rad/s. May be non-finite if the law failed; the
+            supervisor never lets that through.
+        slack: Largest constraint slack in use (0 when every hard constraint holds).
+        solve_time_s: Time spent in the solver (0 for closed-form laws).
+        status: ``"ok"`` or the reason the law could not produce a command.
+        info: Law-specific diagnostics (active constraints, closest region, ...).
+    """
+
+    dq: np.ndarray
+    slack: float = 0.0
+    solve_time_s: float = 0.0
+    status: str = "ok"
+    info: dict[str, Any] = field(default_factory=dict)
+
+
+class Law(ABC):
+    """A control law maps a :class:`TickState` to a joint velocity.
+
+    Subclasses keep whatever they need between ticks (e.g. a warm-started
+    solver) and must not touch the robot model beyond reading it.
+    """
+
+    name: str = ""
+
+    def __init__(self, robot: RobotModel, params: ControlParams) -> None:
+        self.robot = robot
+        self.params = params
+
+    @property
+    def solver_name(self) -> str | None:
+        """Name of the QP solver in use, or None for closed-form laws."""
+        return None
+
+    def reset(self) -> None:  # noqa: B027 - optional hook, most laws keep no state
+        """Forget any state kept between ticks."""
+
+    @abstractmethod
+    def compute(self, state: TickState) -> LawOutput:
+        """Return the joint velocity for this tick."""

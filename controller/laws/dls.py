@@ -1,0 +1,136 @@
+"""The paper's damped-least-squares laws (DESIGN §5), kept as the baseline.
+
+Notation: ``J`` the (6, n) tool Jacobian (rows linear; angular, world axes),
+``x_c = ẋ_e + K e`` the corrected tool twist, ``J_0p`` the (3, n) linear Jacobian
+of the control point closest to an obstacle and ``x_0`` its repulsive velocity.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from controller.laws.base import Law, LawOutput, TickState
+from tasks.ee_tracking import ee_tracking
+from tasks.repulsion import closest_repulsion
+
+
+@dataclass(frozen=True)
+class DampedInverse:
+    """A damped least-squares inverse and the damping that produced it.
+
+    Attributes:
+        matrix: ``J* = Jᵀ(JJᵀ + λ²I)⁻¹``, shape (n, m).
+        lambda_sq: The λ² used (0 away from singularities).
+        sigma_min: Smallest singular value of ``J``.
+    """
+
+    matrix: np.ndarray
+    lambda_sq: float
+    sigma_min: float
+
+
+def variable_damping(sigma_min: float, epsilon: float, lambda_max: float) -> float:
+    """λ² = (1 − (σ_min/ε)²)·λ_max² when σ_min < ε, else 0 (DESIGN §5)."""
+    if sigma_min >= epsilon:
+        return 0.0
+    ratio = sigma_min / epsilon
+    return (1.0 - ratio * ratio) * lambda_max * lambda_max
+
+
+def damped_inverse(J: np.ndarray, epsilon: float, lambda_max: float) -> DampedInverse:
+    """Damped inverse of a wide or square matrix ``J`` (m ≤ n) with variable damping.
+
+    Computed through the SVD ``J = U S Vᵀ`` as ``V diag(σ/(σ² + λ²)) Uᵀ``, which
+    equals ``Jᵀ(JJᵀ + λ²I)⁻¹`` and stays finite when ``J`` loses rank.
+
+    Args:
+        J: Shape (m, n) with m ≤ n.
+        epsilon: Singular value below which damping starts (> 0).
+        lambda_max: Damping factor at σ_min = 0 (> 0).
+    """
+    U, s, Vt = np.linalg.svd(J, full_matrices=False)
+    sigma_min = float(s[-1]) if J.shape[0] <= J.shape[1] else 0.0
+    lambda_sq = variable_damping(sigma_min, epsilon, lambda_max)
+    denom = s * s + lambda_sq
+    inv_s = np.divide(s, denom, out=np.zeros_like(s), where=denom > 0.0)
+    return DampedInverse((Vt.T * inv_s) @ U.T, lambda_sq, sigma_min)
+
+
+def additive_law(
+    J_star: np.ndarray, x_c: np.ndarray, J0p_star: np.ndarray, x_0: np.ndarray
+) -> np.ndarray:
+    """UR5 Full mode, paper eq. 21: ``q̇ = J* x_c + J_0p* ẋ_0``."""
+    return J_star @ x_c + J0p_star @ x_0
+
+
+def reduced_law(
+    J_star: np.ndarray, x_c: np.ndarray, JR_star: np.ndarray, x_0: np.ndarray
+) -> np.ndarray:
+    """Reduced mode, paper eqs. 22–23: ``q̇ = J* x_c + J_R* [ẋ_0; 0]``, ``J_R = [J_0p; J_o]``."""
+    return J_star @ x_c + JR_star[:, :3] @ x_0
+
+
+def task_priority_law(
+    J: np.ndarray,
+    J_star: np.ndarray,
+    x_c: np.ndarray,
+    J0p: np.ndarray,
+    x_0: np.ndarray,
+    epsilon: float,
+    lambda_max: float,
+) -> np.ndarray:
+    """Redundant arm, paper eq. 19 with its lost pseudo-inverse restored.
+
+    ``q̇ = J* x_c + (J_0p N*)* (ẋ_0 − J_0p J* x_c)``, ``N* = I − J* J``.
+    """
+    n = J.shape[1]
+    dq_task = J_star @ x_c
+    N_star = np.eye(n) - J_star @ J
+    secondary = damped_inverse(J0p @ N_star, epsilon, lambda_max).matrix
+    return dq_task + secondary @ (x_0 - J0p @ dq_task)
+
+
+class DlsLaw(Law):
+    """Law ``dls``: the paper's closed-form laws.
+
+    Full mode uses eq. 21 on a non-redundant arm and eq. 19 (task priority) on a
+    redundant one; Reduced mode uses eqs. 22–23 on both.
+    """
+
+    name = "dls"
+
+    def compute(self, state: TickState) -> LawOutput:
+        robot, p = state.robot, self.params
+        J = robot.tool_jacobian()
+        ee = ee_tracking(J, robot.T_world_tool(), state.reference, p.k_e)
+        J_inv = damped_inverse(J, p.dls.epsilon, p.dls.lambda_max)
+        info: dict[str, object] = {"lambda_sq": J_inv.lambda_sq}
+        rep = None
+        if state.distances is not None and len(state.obstacles) > 0:
+            rep = closest_repulsion(
+                state.distances, state.obstacles, robot.region_point_jacobian, p.repulsion
+            )
+        if rep is None or rep.activation <= 0.0:
+            return LawOutput(J_inv.matrix @ ee.target_velocity, info=info)
+        info.update(closest_region=rep.region, activation=rep.activation, dist_m=rep.dist_m)
+        x_0 = rep.velocity_m_s
+        if state.mode == "reduced":
+            J_R = np.vstack([rep.jacobian, J[3:]])
+            JR_star = damped_inverse(J_R, p.dls.epsilon, p.dls.lambda_max).matrix
+            dq = reduced_law(J_inv.matrix, ee.target_velocity, JR_star, x_0)
+        elif robot.nq > 6:
+            dq = task_priority_law(
+                J,
+                J_inv.matrix,
+                ee.target_velocity,
+                rep.jacobian,
+                x_0,
+                p.dls.epsilon,
+                p.dls.lambda_max,
+            )
+        else:
+            J0p_star = damped_inverse(rep.jacobian, p.dls.epsilon, p.dls.lambda_max).matrix
+            dq = additive_law(J_inv.matrix, ee.target_velocity, J0p_star, x_0)
+        return LawOutput(dq, info=info)

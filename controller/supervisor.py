@@ -1,0 +1,176 @@
+"""The safety supervisor between every law and the wire (DESIGN §7)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+STALE_OBSTACLES = "STALE_OBSTACLES"
+LAW_FAILURE = "LAW_FAILURE"
+NON_FINITE = "NON_FINITE"
+PROTECTIVE_STOP = "PROTECTIVE_STOP"
+LIMIT_SCALED = "LIMIT_SCALED"
+SLACK_ACTIVE = "SLACK_ACTIVE"
+EVENT_KINDS: tuple[str, ...] = (
+    STALE_OBSTACLES,
+    LAW_FAILURE,
+    NON_FINITE,
+    PROTECTIVE_STOP,
+    LIMIT_SCALED,
+    SLACK_ACTIVE,
+)
+
+
+@dataclass
+class EventLog:
+    """Supervisor events, merged into spans of consecutive ticks of the same kind.
+
+    Each span is ``{"kind", "t_start_s", "t_end_s", "ticks", "detail"}``.
+    """
+
+    spans: list[dict] = field(default_factory=list)
+    _open: dict[str, dict] = field(default_factory=dict)
+    counts: dict[str, int] = field(default_factory=dict)
+
+    def record(self, t_s: float, kinds: dict[str, str], dt_s: float) -> None:
+        """Record the events of one tick (``kind → detail``)."""
+        for kind, detail in kinds.items():
+            self.counts[kind] = self.counts.get(kind, 0) + 1
+            span = self._open.get(kind)
+            if span is not None and t_s - span["t_end_s"] <= 1.5 * dt_s:
+                span["t_end_s"] = t_s
+                span["ticks"] += 1
+            else:
+                span = {
+                    "kind": kind,
+                    "t_start_s": t_s,
+                    "t_end_s": t_s,
+                    "ticks": 1,
+                    "detail": detail,
+                }
+                self.spans.append(span)
+                self._open[kind] = span
+
+
+@dataclass(frozen=True)
+class SupervisedCommand:
+    """What the supervisor lets through.
+
+    Attributes:
+        dq: Joint velocity to send, (n,) rad/s, always finite and within limits.
+        events: Events of this tick, ``kind → detail``.
+        stopping: True when the command is a decelerating stop.
+    """
+
+    dq: np.ndarray
+    events: dict[str, str]
+    stopping: bool
+
+
+class Supervisor:
+    """Checks and limits a law's proposal before it reaches the robot.
+
+    - A failed law or a non-finite proposal → decelerating stop (``LAW_FAILURE``,
+      ``NON_FINITE``).
+    - Obstacle data older than ``obstacle_timeout_s`` → decelerating stop
+      (``STALE_OBSTACLES``).
+    - A region closer than ``d_safe_m`` → protective stop until clear (``PROTECTIVE_STOP``).
+    - Otherwise the proposal is scaled uniformly (direction kept) into the
+      velocity, acceleration and position limits (``LIMIT_SCALED`` when it had to).
+
+    Args:
+        q_min_rad, q_max_rad: Joint position limits, (n,).
+        dq_max_rad_s: Joint speed limits, (n,).
+        ddq_max_rad_s2: Joint acceleration limits, (n,).
+        d_safe_m: Safety distance.
+        obstacle_timeout_s: Age beyond which obstacle data is stale.
+        slack_tolerance: Constraint slack above which ``SLACK_ACTIVE`` is reported.
+    """
+
+    def __init__(
+        self,
+        q_min_rad: np.ndarray,
+        q_max_rad: np.ndarray,
+        dq_max_rad_s: np.ndarray,
+        ddq_max_rad_s2: np.ndarray,
+        d_safe_m: float,
+        *,
+        obstacle_timeout_s: float = 0.05,
+        slack_tolerance: float = 1e-6,
+    ) -> None:
+        self.q_min = np.asarray(q_min_rad, dtype=float)
+        self.q_max = np.asarray(q_max_rad, dtype=float)
+        self.dq_max = np.asarray(dq_max_rad_s, dtype=float)
+        self.ddq_max = np.asarray(ddq_max_rad_s2, dtype=float)
+        self.d_safe_m = d_safe_m
+        self.obstacle_timeout_s = obstacle_timeout_s
+        self.slack_tolerance = slack_tolerance
+
+    def decelerate(self, dq_prev: np.ndarray, dt_s: float) -> np.ndarray:
+        """One tick of a stop within the acceleration limit, direction kept."""
+        mag = np.abs(dq_prev)
+        moving = mag > 0.0
+        if not np.any(moving):
+            return np.zeros_like(dq_prev)
+        step = float(np.min(self.ddq_max[moving] * dt_s / mag[moving]))
+        return dq_prev * max(0.0, 1.0 - step)
+
+    def limit(self, dq: np.ndarray, dq_prev: np.ndarray, q: np.ndarray, dt_s: float) -> np.ndarray:
+        """Scale ``dq`` uniformly into the speed, acceleration and position limits."""
+        scale = 1.0
+        mag = np.abs(dq)
+        over = mag > self.dq_max
+        if np.any(over):
+            scale = min(scale, float(np.min(self.dq_max[over] / mag[over])))
+        dq = dq * scale
+        delta = dq - dq_prev
+        dmag = np.abs(delta)
+        cap = self.ddq_max * dt_s
+        over = dmag > cap
+        if np.any(over):
+            dq = dq_prev + delta * float(np.min(cap[over] / dmag[over]))
+        # Never step past a position limit within this tick.
+        q_next = q + dq * dt_s
+        room = np.where(dq > 0.0, self.q_max - q, self.q_min - q)
+        past = (q_next > self.q_max) | (q_next < self.q_min)
+        if np.any(past):
+            ratios = np.clip(room[past] / (dq[past] * dt_s), 0.0, 1.0)
+            dq = dq * float(np.min(ratios))
+        return dq
+
+    def check(
+        self,
+        dq_law: np.ndarray,
+        *,
+        status: str,
+        slack: float,
+        dq_prev: np.ndarray,
+        q: np.ndarray,
+        dt_s: float,
+        min_dist_m: float,
+        obstacle_age_s: float = 0.0,
+    ) -> SupervisedCommand:
+        """Turn a law's proposal into a command that is safe to send."""
+        events: dict[str, str] = {}
+        reason = None
+        if status != "ok":
+            events[LAW_FAILURE] = status
+            reason = LAW_FAILURE
+        elif not np.all(np.isfinite(dq_law)):
+            events[NON_FINITE] = "law returned a non-finite joint velocity"
+            reason = NON_FINITE
+        if obstacle_age_s > self.obstacle_timeout_s:
+            events[STALE_OBSTACLES] = f"obstacle data {obstacle_age_s * 1e3:.0f} ms old"
+            reason = reason or STALE_OBSTACLES
+        if min_dist_m < self.d_safe_m:
+            events[PROTECTIVE_STOP] = f"region at {min_dist_m * 1e3:.1f} mm < d_s"
+            reason = reason or PROTECTIVE_STOP
+        if slack > self.slack_tolerance:
+            events[SLACK_ACTIVE] = f"damper slack {slack:.3g} m/s"
+        if reason is not None:
+            return SupervisedCommand(self.decelerate(dq_prev, dt_s), events, True)
+        dq = self.limit(dq_law, dq_prev, q, dt_s)
+        if not np.allclose(dq, dq_law, rtol=0.0, atol=1e-12):
+            events[LIMIT_SCALED] = "command scaled into joint limits"
+        return SupervisedCommand(dq, events, False)
