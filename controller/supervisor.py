@@ -116,20 +116,25 @@ class Supervisor:
         step = float(np.min(self.ddq_max[moving] * dt_s / mag[moving]))
         return dq_prev * max(0.0, 1.0 - step)
 
-    def limit(self, dq: np.ndarray, dq_prev: np.ndarray, q: np.ndarray, dt_s: float) -> np.ndarray:
-        """Scale ``dq`` uniformly into the speed, acceleration and position limits."""
-        scale = 1.0
+    def _speed_scaled(self, dq: np.ndarray) -> np.ndarray:
         mag = np.abs(dq)
         over = mag > self.dq_max
-        if np.any(over):
-            scale = min(scale, float(np.min(self.dq_max[over] / mag[over])))
-        dq = dq * scale
+        if not np.any(over):
+            return dq
+        return dq * float(np.min(self.dq_max[over] / mag[over]))
+
+    def limit(self, dq: np.ndarray, dq_prev: np.ndarray, q: np.ndarray, dt_s: float) -> np.ndarray:
+        """Scale ``dq`` uniformly into the speed, acceleration and position limits."""
+        dq = self._speed_scaled(dq)
         delta = dq - dq_prev
         dmag = np.abs(delta)
         cap = self.ddq_max * dt_s
         over = dmag > cap
         if np.any(over):
             dq = dq_prev + delta * float(np.min(cap[over] / dmag[over]))
+            # Only a previous command beyond the speed limit can leave this one beyond
+            # it; the speed limit wins over the acceleration limit then.
+            dq = self._speed_scaled(dq)
         # Never step past a position limit within this tick.
         q_next = q + dq * dt_s
         room = np.where(dq > 0.0, self.q_max - q, self.q_min - q)
