@@ -1,0 +1,194 @@
+"""Distances between the robot's safety regions (capsules, spheres) and sphere obstacles.
+
+A region k is a capsule: the set of points within ``r_k`` of its axis segment ``a_k -> b_k``;
+a sphere region has ``a_k == b_k``. An obstacle j is a sphere of radius ``rho_j`` (a point has
+``rho_j = 0``). For every pair (k, j) the closest point on the axis segment to the obstacle
+centre ``P_o`` is ``P_r = a + t (b - a)``, ``t`` in [0, 1], and
+
+    dist = |P_r - P_o| - r_k - rho_j          (surface distance, negative = penetration)
+    n    = (P_r - P_o) / |P_r - P_o|          (unit, from the obstacle centre to the robot)
+
+Everything is vectorised over regions x obstacles (no Python loop over pairs).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from tasks.obstacles import ObstacleSet
+
+__all__ = ["RegionDistances", "region_distances", "segment_point_closest"]
+
+# Below these the segment is treated as a point and the pair as coincident (no division).
+_MIN_SEGMENT_SQ_M2 = 1e-20
+_MIN_CENTRE_DIST_M = 1e-12
+
+
+@dataclass(frozen=True)
+class RegionDistances:
+    """Distances of every (region k, obstacle j) pair, world frame.
+
+    Attributes:
+        dist_m: (K, M) surface distance ``|P_r - P_o| - r_k - rho_j``, metres (negative =
+            penetration).
+        t: (K, M) parameter in [0, 1] of ``P_r`` on the region's axis segment a -> b.
+        p_robot_m: (K, M, 3) closest point ``P_r`` on the region's axis segment, metres.
+        normal: (K, M, 3) unit vector from the obstacle centre to ``P_r``. When the two
+            coincide it is a unit vector perpendicular to the region's axis (+z for a sphere
+            region).
+    """
+
+    dist_m: np.ndarray
+    t: np.ndarray
+    p_robot_m: np.ndarray
+    normal: np.ndarray
+
+    def __post_init__(self) -> None:
+        shape = self.dist_m.shape
+        if len(shape) != 2:
+            raise ValueError(f"RegionDistances.dist_m: expected shape (K, M), got {shape}")
+        if self.t.shape != shape:
+            raise ValueError(f"RegionDistances.t: expected shape {shape}, got {self.t.shape}")
+        shape3 = (*shape, 3)
+        if self.p_robot_m.shape != shape3:
+            raise ValueError(
+                f"RegionDistances.p_robot_m: expected shape {shape3}, got {self.p_robot_m.shape}"
+            )
+        if self.normal.shape != shape3:
+            raise ValueError(
+                f"RegionDistances.normal: expected shape {shape3}, got {self.normal.shape}"
+            )
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """(K, M): number of regions and of obstacles."""
+        return self.dist_m.shape
+
+    def closest(self) -> tuple[int, int]:
+        """(k, j) of the pair with the smallest surface distance.
+
+        Raises:
+            ValueError: when there is no pair (M == 0 or K == 0).
+        """
+        if self.dist_m.size == 0:
+            raise ValueError(
+                f"RegionDistances.closest: no (region, obstacle) pair, shape {self.dist_m.shape}"
+            )
+        k, j = np.unravel_index(int(np.argmin(self.dist_m)), self.dist_m.shape)
+        return int(k), int(j)
+
+
+def segment_point_closest(
+    a: ArrayLike, b: ArrayLike, p: ArrayLike
+) -> tuple[np.ndarray, np.ndarray]:
+    """Closest point to ``p`` on the segment ``a -> b`` (broadcasting over leading axes).
+
+    Args:
+        a, b: (..., 3) segment endpoints; ``a == b`` is a point (t = 0).
+        p: (..., 3) query points.
+
+    Returns:
+        (t, closest): t (...) in [0, 1] and closest (..., 3) ``= a + t (b - a)``.
+    """
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    p = np.asarray(p, dtype=np.float64)
+    ab = b - a
+    ab_sq = np.sum(ab * ab, axis=-1)
+    num = np.sum((p - a) * ab, axis=-1)
+    degenerate = ab_sq <= _MIN_SEGMENT_SQ_M2
+    t = np.where(degenerate, 0.0, num / np.where(degenerate, 1.0, ab_sq))
+    t = np.clip(t, 0.0, 1.0)
+    return t, a + t[..., None] * ab
+
+
+def _perpendicular_unit(axis: np.ndarray) -> np.ndarray:
+    """(K, 3) unit vectors perpendicular to each row of ``axis``; +z for a zero row."""
+    out = np.zeros_like(axis)
+    out[:, 2] = 1.0
+    norm = np.linalg.norm(axis, axis=1)
+    ok = norm > 0.0
+    if ok.any():
+        u = axis[ok] / norm[ok, None]
+        helper = np.zeros_like(u)
+        helper[np.arange(u.shape[0]), np.argmin(np.abs(u), axis=1)] = 1.0
+        perp = np.cross(u, helper)
+        out[ok] = perp / np.linalg.norm(perp, axis=1)[:, None]
+    return out
+
+
+def region_distances(
+    seg_a_m: ArrayLike,
+    seg_b_m: ArrayLike,
+    region_radius_m: ArrayLike,
+    obstacles: ObstacleSet,
+) -> RegionDistances:
+    """Surface distance, closest point and normal of every (region, obstacle) pair.
+
+    Args:
+        seg_a_m: (K, 3) region axis start points, world, metres.
+        seg_b_m: (K, 3) region axis end points, world, metres (``== seg_a_m`` for spheres).
+        region_radius_m: (K,) or scalar region radii, metres.
+        obstacles: M sphere obstacles, world.
+
+    Returns:
+        RegionDistances with (K, M) arrays; M == 0 gives empty (K, 0) arrays.
+
+    Raises:
+        ValueError: naming the argument when a shape is wrong.
+    """
+    a = np.asarray(seg_a_m, dtype=np.float64)
+    b = np.asarray(seg_b_m, dtype=np.float64)
+    if a.ndim != 2 or a.shape[1] != 3:
+        raise ValueError(f"region_distances: seg_a_m must have shape (K, 3), got {a.shape}")
+    if b.shape != a.shape:
+        raise ValueError(f"region_distances: seg_b_m must have shape {a.shape}, got {b.shape}")
+    k_count = a.shape[0]
+    radius = np.asarray(region_radius_m, dtype=np.float64)
+    if radius.ndim == 0:
+        radius = np.full(k_count, float(radius))
+    elif radius.shape != (k_count,):
+        raise ValueError(
+            f"region_distances: region_radius_m must be a scalar or shape ({k_count},), "
+            f"got {radius.shape}"
+        )
+    po = obstacles.position_m  # (M, 3)
+
+    ab = b - a  # (K, 3)
+    # t = clip((P_o - a).ab / |ab|^2, 0, 1) as one (K, 3) x (3, M) product. A (near-)point
+    # region has |ab| ~ 0 and then |(P_o - a).ab| <= |P_o - a| |ab|, so with the floor on
+    # |ab|^2 the quotient stays finite and the clip maps it into [0, 1]; P_r ~ a either way.
+    inv_ab_sq = 1.0 / np.maximum(np.vecdot(ab, ab), _MIN_SEGMENT_SQ_M2)
+    t = ab @ po.T
+    t -= np.vecdot(a, ab)[:, None]
+    t *= inv_ab_sq[:, None]
+    np.maximum(t, 0.0, out=t)
+    np.minimum(t, 1.0, out=t)
+
+    # Component-major (3, K, M) work arrays: every pass is contiguous. The (K, M, 3) results
+    # are transposed views of them (no copy).
+    p_robot = np.multiply(ab.T[:, :, None], t)  # P_r = a + t ab
+    p_robot += a.T[:, :, None]
+    diff = np.subtract(p_robot, po.T[:, None, :])  # P_r - P_o
+    square = diff * diff
+    centre_dist = square[0] + square[1]
+    centre_dist += square[2]
+    np.sqrt(centre_dist, out=centre_dist)
+
+    coincident = centre_dist <= _MIN_CENTRE_DIST_M
+    if coincident.any():
+        np.divide(diff, np.where(coincident, 1.0, centre_dist), out=diff)
+        kk, jj = np.nonzero(coincident)
+        diff[:, kk, jj] = _perpendicular_unit(ab)[kk].T
+    else:
+        np.divide(diff, centre_dist, out=diff)
+
+    dist = centre_dist  # reused in place: surface distance
+    dist -= radius[:, None]
+    dist -= obstacles.radius_m
+    return RegionDistances(
+        dist_m=dist, t=t, p_robot_m=p_robot.transpose(1, 2, 0), normal=diff.transpose(1, 2, 0)
+    )

@@ -1,0 +1,250 @@
+"""Repulsion of the closest control point (paper §3.3, DESIGN §5).
+
+Conventions (all distances are surface distances from ``tasks.geometry``: the gap between the
+region's surface and the obstacle sphere's surface, metres):
+
+- ``n`` is the unit normal from the obstacle centre to the robot point P_r.
+- Approach speed of obstacle j towards region k: ``v_approach = n^T v_obs`` (m/s), positive
+  when the obstacle moves towards the robot point (along +n shrinks the distance). Only the
+  obstacle's own velocity counts: the robot's velocity is what the controller chooses, and
+  feeding it back into the influence radius would couple the radius to the command.
+- Influence radius: ``r_eff = clip(r_0 + T_react max(0, v_approach), r_0, r_max)``.
+- Activation, C^1 in d: ``a_v = 1`` for ``d <= d_crit``, ``0`` for ``d >= r_eff``, and
+  ``(1 + cos(pi (d - d_crit) / (r_eff - d_crit))) / 2`` between (zero slope at both ends).
+- Repulsive velocity of the control point: ``x0_dot = a_v v_rep n`` (m/s, world).
+
+The control point is the pair with the largest activation, ties broken by the smallest
+distance; with one influence radius for all pairs this is simply the closest pair (the
+paper's rule), and with speed-dependent radii a fast obstacle slightly further away can win
+over a slow one that is closer but barely inside its smaller radius.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from tasks.base import LeastSquares, Objective
+from tasks.geometry import RegionDistances
+from tasks.obstacles import ObstacleSet
+
+# Up to this many (region, obstacle) pairs closest_repulsion works on whole arrays.
+_DENSE_PAIRS = 1024
+
+__all__ = [
+    "Repulsion",
+    "RepulsionParams",
+    "activation",
+    "approach_speed",
+    "closest_repulsion",
+    "influence_radius",
+]
+
+
+@dataclass(frozen=True)
+class RepulsionParams:
+    """Gains of the repulsion of the closest control point.
+
+    Attributes:
+        v_rep_m_s: repulsive speed at full activation, m/s (>= 0). Default 0.6.
+        r_0_m: influence radius of a still obstacle, m (> d_crit_m). Default 0.15.
+        r_max_m: largest influence radius, m (>= r_0_m). Default 0.30.
+        T_react_s: reaction time: r_eff grows by ``T_react_s`` times the approach speed, s
+            (>= 0). Default 0.3.
+        d_crit_m: critical distance at and below which the activation is 1, m (>= 0).
+            Default 0.06.
+    """
+
+    v_rep_m_s: float = 0.6
+    r_0_m: float = 0.15
+    r_max_m: float = 0.30
+    T_react_s: float = 0.3
+    d_crit_m: float = 0.06
+
+    def __post_init__(self) -> None:
+        if not self.v_rep_m_s >= 0.0:
+            raise ValueError(f"RepulsionParams.v_rep_m_s: must be >= 0, got {self.v_rep_m_s}")
+        if not self.d_crit_m >= 0.0:
+            raise ValueError(f"RepulsionParams.d_crit_m: must be >= 0, got {self.d_crit_m}")
+        if not self.r_0_m > self.d_crit_m:
+            raise ValueError(
+                f"RepulsionParams.r_0_m: must be > d_crit_m = {self.d_crit_m}, got {self.r_0_m}"
+            )
+        if not self.r_max_m >= self.r_0_m:
+            raise ValueError(
+                f"RepulsionParams.r_max_m: must be >= r_0_m = {self.r_0_m}, got {self.r_max_m}"
+            )
+        if not self.T_react_s >= 0.0:
+            raise ValueError(f"RepulsionParams.T_react_s: must be >= 0, got {self.T_react_s}")
+
+
+def approach_speed(distances: RegionDistances, obstacles: ObstacleSet) -> np.ndarray:
+    """(K, M) approach speed ``n^T v_obs`` of each obstacle towards each region, m/s.
+
+    Positive when obstacle j moves towards region k's closest point.
+    """
+    # n (K, M, 3) . v (M, 3) -> (K, M); vecdot has less overhead, einsum streams big arrays faster
+    if distances.dist_m.size <= _DENSE_PAIRS:
+        return np.vecdot(distances.normal, obstacles.velocity_m_s)
+    return np.einsum("kmi,mi->km", distances.normal, obstacles.velocity_m_s)
+
+
+def influence_radius(
+    distances: RegionDistances, obstacles: ObstacleSet, params: RepulsionParams
+) -> np.ndarray:
+    """(K, M) influence radius ``clip(r_0 + T_react max(0, n^T v_obs), r_0, r_max)``, m."""
+    return _speed_to_radius(approach_speed(distances, obstacles), params)
+
+
+def _speed_to_radius(speed: np.ndarray, params: RepulsionParams) -> np.ndarray:
+    """In place: approach speed (m/s) -> ``clip(r_0 + T_react max(0, speed), r_0, r_max)``."""
+    np.maximum(speed, 0.0, out=speed)
+    speed *= params.T_react_s
+    speed += params.r_0_m
+    np.minimum(speed, params.r_max_m, out=speed)
+    return speed
+
+
+def activation(dist_m: ArrayLike, d_crit_m: float, r_eff_m: ArrayLike) -> np.ndarray:
+    """C^1 activation: 1 for d <= d_crit, 0 for d >= r_eff, a raised cosine between.
+
+    Args:
+        dist_m: distances, any shape, m.
+        d_crit_m: critical distance, m.
+        r_eff_m: influence radius, broadcastable to ``dist_m``, m (> d_crit_m).
+
+    Returns:
+        Array like ``dist_m`` with values in [0, 1].
+    """
+    d = np.asarray(dist_m, dtype=np.float64)
+    r_eff = np.asarray(r_eff_m, dtype=np.float64)
+    if not (r_eff > d_crit_m).all():
+        raise ValueError(f"activation: r_eff_m must be > d_crit_m = {d_crit_m}, got {r_eff}")
+    s = np.asarray((d - d_crit_m) / (r_eff - d_crit_m))  # 0-d array for scalar input
+    np.clip(s, 0.0, 1.0, out=s)
+    s *= np.pi
+    np.cos(s, out=s)
+    s += 1.0
+    s *= 0.5
+    return s
+
+
+@dataclass(frozen=True)
+class Repulsion:
+    """Repulsion of the control point of one tick.
+
+    Attributes:
+        region: index k of the region holding the control point.
+        obstacle: index j of the obstacle.
+        t: parameter in [0, 1] of the control point on region k's axis.
+        p_robot_m: (3,) control point P_r, world, m.
+        normal: (3,) unit vector from the obstacle centre to P_r.
+        dist_m: surface distance, m.
+        r_eff_m: influence radius of the pair, m.
+        activation: a_v in [0, 1].
+        jacobian: (3, n) linear Jacobian J_0p of P_r, world axes.
+        velocity_m_s: (3,) repulsive velocity ``x0_dot = a_v v_rep n``, world, m/s.
+    """
+
+    region: int
+    obstacle: int
+    t: float
+    p_robot_m: np.ndarray
+    normal: np.ndarray
+    dist_m: float
+    r_eff_m: float
+    activation: float
+    jacobian: np.ndarray
+    velocity_m_s: np.ndarray
+
+    def least_squares(self, weight: float = 1.0) -> LeastSquares:
+        """Residual ``w (J_0p dq - x0_dot)`` (DESIGN §6, paper-faithful soft repulsion)."""
+        return LeastSquares(self.jacobian * weight, self.velocity_m_s * weight)
+
+    def objective(self, weight: float = 1.0) -> Objective:
+        """``||w (J_0p dq - x0_dot)||^2`` as an Objective."""
+        return self.least_squares(weight).objective()
+
+
+def closest_repulsion(
+    distances: RegionDistances,
+    obstacles: ObstacleSet,
+    jacobian_fn: Callable[[int, float], np.ndarray],
+    params: RepulsionParams,
+    *,
+    r_eff_m: np.ndarray | None = None,
+) -> Repulsion | None:
+    """Repulsion of the most activated (normally the closest) control point.
+
+    Args:
+        distances: (K, M) region/obstacle distances of this tick.
+        obstacles: the obstacles the distances were computed from (velocities are used).
+        jacobian_fn: ``(k, t) -> (3, n)`` linear Jacobian of the point ``a_k + t (b_k - a_k)``,
+            e.g. ``RobotModel.region_point_jacobian``. Called once, for the chosen pair.
+        params: repulsion gains.
+        r_eff_m: optional (K, M) influence radii already computed with ``influence_radius``
+            for these distances and params (saves recomputing them); None = compute here,
+            only for the pairs closer than ``r_max_m``.
+
+    Returns:
+        The Repulsion, or None when there is no obstacle or no pair is inside its influence
+        radius (activation 0 everywhere).
+    """
+    dist = distances.dist_m
+    m_count = dist.shape[1]
+    if len(obstacles) != m_count:
+        raise ValueError(
+            f"closest_repulsion: {len(obstacles)} obstacles but distances has {m_count} columns"
+        )
+    if dist.size == 0 or dist.min() >= params.r_max_m:
+        return None  # r_eff <= r_max: nothing can be active
+    # a_v is a decreasing function of s = (d - d_crit) / (r_eff - d_crit): the most activated
+    # pair has the smallest s; every pair with s <= 0 has a_v = 1 and the closest of them is
+    # the overall closest pair.
+    if dist.size <= _DENSE_PAIRS:  # few pairs: whole arrays beat gathering
+        kk = jj = None
+        d_c = dist.ravel()
+        r_c = influence_radius(distances, obstacles, params) if r_eff_m is None else r_eff_m
+        r_c = r_c.ravel()
+    else:  # a cloud: only pairs closer than r_max can be active
+        kk, jj = np.nonzero(dist < params.r_max_m)
+        d_c = dist[kk, jj]
+        if r_eff_m is None:
+            r_c = np.vecdot(distances.normal[kk, jj], obstacles.velocity_m_s[jj])
+            _speed_to_radius(r_c, params)
+        else:
+            r_c = r_eff_m[kk, jj]
+    s_c = d_c - params.d_crit_m
+    s_c /= r_c - params.d_crit_m
+    best = int(np.argmin(s_c))
+    s_best = float(s_c[best])
+    if s_best >= 1.0:
+        return None
+    if s_best <= 0.0:
+        best = int(np.argmin(d_c))
+        a_v = 1.0
+    else:
+        a_v = 0.5 * (1.0 + math.cos(math.pi * s_best))
+    r_best = float(r_c[best])
+    if kk is None:
+        k, j = divmod(best, m_count)
+    else:
+        k, j = int(kk[best]), int(jj[best])
+    t = float(distances.t[k, j])
+    normal = np.array(distances.normal[k, j])
+    return Repulsion(
+        region=k,
+        obstacle=j,
+        t=t,
+        p_robot_m=np.array(distances.p_robot_m[k, j]),
+        normal=normal,
+        dist_m=float(dist[k, j]),
+        r_eff_m=r_best,
+        activation=a_v,
+        jacobian=jacobian_fn(k, t),
+        velocity_m_s=normal * (a_v * params.v_rep_m_s),
+    )

@@ -1,0 +1,172 @@
+"""Obstacle velocity damper (Faverjon-Tournassoud), one inequality row per close pair.
+
+For a (region k, obstacle j) pair with surface distance d, unit normal n from the obstacle
+centre to the robot point P_r and obstacle velocity v_obs, the distance changes at
+
+    d_dot = n^T (J_p(P_r) dq - v_obs)
+
+(the closest-point parameter t is held: at the minimum its variation does not change d to
+first order). d shrinks when the robot point moves along -n or the obstacle along +n. The
+damper lets d shrink no faster than
+
+    d_dot >= -xi (d - d_s) / (r_eff - d_s)
+
+so d approaches the safety distance d_s asymptotically and is pushed back above it when it is
+below (the right side turns positive). As ``G dq <= h``:
+
+    G = -n^T J_p(P_r)                        (1, n)
+    h =  xi (d - d_s) / (r_eff - d_s) - n^T v_obs
+
+Rows are made for pairs with ``d < r_eff``. With ``max_rows`` only the closest ``max_rows``
+pairs are kept; with ``pad`` the constraint always has exactly ``max_rows`` rows, the unused
+ones inactive (``0 dq <= 1``), so that a warm-started solver sees a fixed structure. Real rows
+come first, in ascending flat pair index ``k M + j`` (stable from tick to tick while the same
+pairs stay close).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from tasks.base import Constraint
+from tasks.geometry import RegionDistances
+from tasks.obstacles import ObstacleSet
+
+__all__ = ["DamperParams", "DamperRows", "velocity_damper"]
+
+JacobiansFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
+
+
+@dataclass(frozen=True)
+class DamperParams:
+    """Parameters of the velocity damper.
+
+    Attributes:
+        xi_m_s: damper gain: the allowed approach speed at ``d = r_eff``, m/s (> 0). Default 0.5.
+        d_s_m: safety distance the robot must never cross, m (>= 0). Default 0.03.
+        r_eff_m: influence distance, scalar or (K, M) per pair (e.g. from
+            ``tasks.repulsion.influence_radius``), m (> d_s_m). Default 0.15.
+        max_rows: keep at most this many rows (the closest pairs); None = no cap.
+        pad: pad the constraint to exactly ``max_rows`` rows with inactive ``0 dq <= 1`` rows
+            (requires ``max_rows``). Default False.
+    """
+
+    xi_m_s: float = 0.5
+    d_s_m: float = 0.03
+    r_eff_m: float | np.ndarray = 0.15
+    max_rows: int | None = None
+    pad: bool = False
+
+    def __post_init__(self) -> None:
+        if not self.xi_m_s > 0.0:
+            raise ValueError(f"DamperParams.xi_m_s: must be > 0, got {self.xi_m_s}")
+        if not self.d_s_m >= 0.0:
+            raise ValueError(f"DamperParams.d_s_m: must be >= 0, got {self.d_s_m}")
+        if not (np.asarray(self.r_eff_m) > self.d_s_m).all():
+            raise ValueError(f"DamperParams.r_eff_m: must be > d_s_m = {self.d_s_m} everywhere")
+        if self.max_rows is not None and self.max_rows < 0:
+            raise ValueError(f"DamperParams.max_rows: must be None or >= 0, got {self.max_rows}")
+        if self.pad and self.max_rows is None:
+            raise ValueError("DamperParams.pad: padding needs max_rows (got None)")
+
+
+@dataclass(frozen=True)
+class DamperRows:
+    """Velocity damper rows of one tick.
+
+    Attributes:
+        constraint: ``G dq <= h``; the first P rows are real, any further rows are padding.
+        pairs: (P, 2) int (region k, obstacle j) of the real rows.
+        dist_m: (P,) surface distances of the real rows, m.
+        r_eff_m: (P,) influence distances used for the real rows, m.
+    """
+
+    constraint: Constraint
+    pairs: np.ndarray
+    dist_m: np.ndarray
+    r_eff_m: np.ndarray
+
+    @property
+    def n_active(self) -> int:
+        """P, the number of real (non-padding) rows."""
+        return self.pairs.shape[0]
+
+
+def velocity_damper(
+    distances: RegionDistances,
+    obstacles: ObstacleSet,
+    jacobians_fn: JacobiansFn,
+    params: DamperParams,
+    *,
+    nq: int | None = None,
+) -> DamperRows:
+    """Velocity damper rows for every pair inside its influence distance.
+
+    Args:
+        distances: (K, M) region/obstacle distances of this tick.
+        obstacles: the obstacles the distances came from (velocities are used).
+        jacobians_fn: ``(k (P,) int, t (P,) float) -> (P, 3, n)`` linear Jacobians of the
+            region axis points, world axes, e.g. ``RobotModel.region_point_jacobians``.
+            Called once per tick, only when at least one row is real.
+        params: damper parameters.
+        nq: number of joints n; needed only to shape an empty constraint. When None and no
+            pair is close, ``jacobians_fn`` is called with empty arrays to learn n.
+
+    Returns:
+        DamperRows; the constraint has P rows (or ``max_rows`` with ``pad``).
+    """
+    dist = distances.dist_m
+    m_count = dist.shape[1]
+    if len(obstacles) != m_count:
+        raise ValueError(
+            f"velocity_damper: {len(obstacles)} obstacles but distances has {m_count} columns"
+        )
+    r_eff_all = params.r_eff_m
+    per_pair = isinstance(r_eff_all, np.ndarray) and r_eff_all.ndim > 0
+    if per_pair and r_eff_all.shape != dist.shape:
+        raise ValueError(
+            f"velocity_damper: r_eff_m must be a scalar or shape {dist.shape}, "
+            f"got {r_eff_all.shape}"
+        )
+
+    kk, jj = np.nonzero(dist < r_eff_all)  # row-major: ascending k M + j
+    p = kk.size
+    cap = params.max_rows
+    if cap is not None and p > cap:
+        if cap == 0:
+            kk, jj = kk[:0], jj[:0]
+        else:
+            keep = np.argpartition(dist[kk, jj], cap - 1)[:cap]
+            keep.sort()
+            kk, jj = kk[keep], jj[keep]
+        p = cap
+    d_rows = dist[kk, jj]
+    r_rows = r_eff_all[kk, jj] if per_pair else np.full(p, float(r_eff_all))
+    pairs = np.array((kk, jj)).T
+
+    n_rows = cap if params.pad else p
+    if p:
+        jac = jacobians_fn(kk, distances.t[kk, jj])  # (P, 3, n)
+        normal = distances.normal[kk, jj]  # (P, 3)
+        # -n^T J_p, batched: (P, 1, 3) @ (P, 3, n) -> (P, 1, n)
+        g_rows = np.matmul(normal[:, None, :], jac)[:, 0, :]
+        np.negative(g_rows, out=g_rows)
+        h_rows = d_rows - params.d_s_m
+        h_rows *= params.xi_m_s / (r_rows - params.d_s_m)
+        h_rows -= np.vecdot(normal, obstacles.velocity_m_s[jj])
+        if n_rows == p:
+            G, h = g_rows, h_rows
+        else:
+            G = np.zeros((n_rows, g_rows.shape[1]))
+            G[:p] = g_rows
+            h = np.ones(n_rows)
+            h[:p] = h_rows
+    else:
+        if nq is None:
+            nq = jacobians_fn(np.zeros(0, dtype=np.intp), np.zeros(0)).shape[2]
+        G = np.zeros((n_rows, nq))
+        h = np.ones(n_rows)
+    return DamperRows(constraint=Constraint(G, h), pairs=pairs, dist_m=d_rows, r_eff_m=r_rows)
