@@ -131,6 +131,9 @@ def region_distances(
     Args:
         seg_a_m: (K, 3) region axis start points, world, metres.
         seg_b_m: (K, 3) region axis end points, world, metres (``== seg_a_m`` for spheres).
+            Passing the very same array object as ``seg_a_m`` declares every region a
+            sphere and skips the segment projection (what ``RobotModel.region_segments``
+            returns for an all-sphere robot).
         region_radius_m: (K,) or scalar region radii, metres.
         obstacles: M sphere obstacles, world.
 
@@ -157,21 +160,29 @@ def region_distances(
         )
     po = obstacles.position_m  # (M, 3)
 
-    ab = b - a  # (K, 3)
-    # t = clip((P_o - a).ab / |ab|^2, 0, 1) as one (K, 3) x (3, M) product. A (near-)point
-    # region has |ab| ~ 0 and then |(P_o - a).ab| <= |P_o - a| |ab|, so with the floor on
-    # |ab|^2 the quotient stays finite and the clip maps it into [0, 1]; P_r ~ a either way.
-    inv_ab_sq = 1.0 / np.maximum(np.vecdot(ab, ab), _MIN_SEGMENT_SQ_M2)
-    t = ab @ po.T
-    t -= np.vecdot(a, ab)[:, None]
-    t *= inv_ab_sq[:, None]
-    np.maximum(t, 0.0, out=t)
-    np.minimum(t, 1.0, out=t)
-
-    # Component-major (3, K, M) work arrays: every pass is contiguous. The (K, M, 3) results
-    # are transposed views of them (no copy).
-    p_robot = np.multiply(ab.T[:, :, None], t)  # P_r = a + t ab
-    p_robot += a.T[:, :, None]
+    m_count = po.shape[0]
+    if seg_b_m is seg_a_m:
+        # The same array for both ends (RobotModel does this when every region is a sphere):
+        # P_r = a, t = 0, no segment projection.
+        t = np.zeros((k_count, m_count))
+        p_robot = np.empty((3, k_count, m_count))
+        p_robot[...] = a.T[:, :, None]
+    else:
+        ab = b - a  # (K, 3)
+        # t = clip((P_o - a).ab / |ab|^2, 0, 1) as one (K, 3) x (3, M) product. A (near-)
+        # point region has |ab| ~ 0 and then |(P_o - a).ab| <= |P_o - a| |ab|, so with the
+        # floor on |ab|^2 the quotient stays finite and the clip maps it into [0, 1]; P_r ~ a
+        # either way.
+        inv_ab_sq = 1.0 / np.maximum(np.vecdot(ab, ab), _MIN_SEGMENT_SQ_M2)
+        t = ab @ po.T
+        t -= np.vecdot(a, ab)[:, None]
+        t *= inv_ab_sq[:, None]
+        np.maximum(t, 0.0, out=t)
+        np.minimum(t, 1.0, out=t)
+        # Component-major (3, K, M) work arrays: every pass is contiguous. The (K, M, 3)
+        # results are transposed views of them (no copy).
+        p_robot = np.multiply(ab.T[:, :, None], t)  # P_r = a + t ab
+        p_robot += a.T[:, :, None]
     diff = np.subtract(p_robot, po.T[:, None, :])  # P_r - P_o
     square = diff * diff
     centre_dist = square[0] + square[1]
@@ -182,7 +193,7 @@ def region_distances(
     if coincident.any():
         np.divide(diff, np.where(coincident, 1.0, centre_dist), out=diff)
         kk, jj = np.nonzero(coincident)
-        diff[:, kk, jj] = _perpendicular_unit(ab)[kk].T
+        diff[:, kk, jj] = _perpendicular_unit(b - a)[kk].T
     else:
         np.divide(diff, centre_dist, out=diff)
 

@@ -13,10 +13,11 @@ region's surface and the obstacle sphere's surface, metres):
   ``(1 + cos(pi (d - d_crit) / (r_eff - d_crit))) / 2`` between (zero slope at both ends).
 - Repulsive velocity of the control point: ``x0_dot = a_v v_rep n`` (m/s, world).
 
-The control point is the pair with the largest activation, ties broken by the smallest
-distance; with one influence radius for all pairs this is simply the closest pair (the
-paper's rule), and with speed-dependent radii a fast obstacle slightly further away can win
-over a slow one that is closer but barely inside its smaller radius.
+The control point is the pair with the largest activation (ties at full activation, i.e.
+several pairs within d_crit, go to the smallest distance). With one influence radius for all
+pairs this is simply the closest pair (the paper's rule); with speed-dependent radii a fast
+obstacle slightly further away can win over a slow one that is closer but barely inside its
+smaller radius.
 """
 
 from __future__ import annotations

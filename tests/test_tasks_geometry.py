@@ -80,6 +80,18 @@ def test_closed_form_capsule_cases():
     np.testing.assert_allclose(got.normal[0, 1], [0.8, 0.0, -0.6])
 
 
+def test_all_sphere_shortcut_matches_the_general_path():
+    rng = np.random.default_rng(6)
+    a = rng.uniform(-1, 1, (14, 3))
+    obstacles = ObstacleSet.from_points(rng.uniform(-1, 1, (5, 3)), radius_m=0.03)
+    obstacles_and_centre = ObstacleSet.from_points(np.vstack([obstacles.position_m, a[3]]))
+    for obs in (obstacles, obstacles_and_centre):
+        fast = region_distances(a, a, 0.08, obs)  # same object: spheres
+        general = region_distances(a, a.copy(), 0.08, obs)
+        for name in ("dist_m", "t", "p_robot_m", "normal"):
+            np.testing.assert_allclose(getattr(fast, name), getattr(general, name), atol=1e-15)
+
+
 def test_penetration_is_negative():
     got = region_distances([[0, 0, 0]], [[0, 0, 1]], 0.1, ObstacleSet.from_points([0.05, 0, 0.5]))
     np.testing.assert_allclose(got.dist_m, [[-0.05]])
