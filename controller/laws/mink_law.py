@@ -1,0 +1,290 @@
+"""Law ``mink``: the peer. ``mink.solve_ik`` on a MuJoCo model of the same URDF.
+
+Every tick:
+
+1. the obstacle spheres are written to the MuJoCo model's mocap bodies (unused slots are
+   parked :data:`robots.mujoco_model.OBSTACLE_PARK_M` away) and ``Configuration.update(q)``
+   runs MuJoCo's kinematics;
+2. the ``FrameTask`` on the tool site gets its target and gain (below);
+3. ``mink.solve_ik(configuration, tasks, dt, solver, damping, limits=..., constraints=...)``
+   with ``ConfigurationLimit``, ``VelocityLimit`` (the robot's ``dq_max_rad_s``) and
+   ``CollisionAvoidanceLimit`` between every safety-region geom and every obstacle geom;
+4. mink returns ``v = Δq/dt``, which for hinge joints is the joint velocity in rad/s.
+
+Gain mapping (CLIK equivalence). mink's task row is ``J Δq = -α e`` with ``α`` the task
+``gain`` in [0, 1] (the fraction of the error removed per step) and ``Δq = q̇ dt``, so
+``J q̇ = (α/dt)·(target ⊖ current)``. veer's laws command ``J q̇ = ẋ_d + k_e e``. Setting
+
+    α = min(1, k_e·dt),   target = reference advanced along its twist by τ = dt/α
+
+gives ``(α/dt)(e + ẋ_d τ) = k_e e + ẋ_d`` to first order: the same error dynamics
+(rate k_e) and the full feed-forward. Advancing by only ``dt`` with ``α = k_e dt`` would
+scale the feed-forward down by ``k_e dt`` (a lag of ``v/k_e``); ``α = 1`` with a ``dt``
+advance would be a dead-beat law (gain ``1/dt``), not comparable. The advance is
+``p + v τ`` and ``exp([w τ]×) R`` (world axes, as the reference twist is given).
+
+Reduced mode (tool orientation held). The tool orientation is a hard equality, passed
+through ``solve_ik(constraints=...)``: a :class:`ToolOrientationTask` (the three angular
+rows of a ``FrameTask`` on the same site) with gain ``min(1, k_o dt)`` and its own target
+``exp([w τ_o]×) R_d``; the ``FrameTask`` then has ``orientation_cost = 0`` (position only).
+A ``FrameTask`` itself cannot be the constraint: ``constraints=`` ignores task costs, so it
+would pin all six rows and leave the arm no freedom to dodge. This is the same hard lock as
+veer's QP laws (DESIGN §6).
+
+Parameters taken from :class:`ControlParams` (the same numbers as veer's QP laws):
+``FrameTask`` position/orientation cost = ``qp.position`` / ``qp.orientation``; the
+``solve_ik`` damping = ``qp.damping`` (mink's objective is veer's times dt², so the same
+λ² means the same regularisation); ``ConfigurationLimit.gain`` = ``gamma`` (both are the
+fraction of the distance to a joint limit allowed per step);
+``CollisionAvoidanceLimit.minimum_distance_from_collisions`` = ``d_safe_m`` and
+``collision_detection_distance`` = ``r0_m``. mink's own documented defaults elsewhere:
+``CollisionAvoidanceLimit.gain`` 0.85, broadphase on, ``FrameTask.lm_damping`` 1.0 (as
+in every mink arm example).
+
+What mink does not model (reported, not patched): obstacles are static within a tick (no
+velocity term), and its collision bound ``gain·(d − d_min)/dt`` is applied to a
+displacement ``Δq``, so at control rates the row only binds once ``d ≤ d_min``: the arm
+approaches at full speed and can dip below ``d_min`` by up to one tick of motion.
+"""
+
+from __future__ import annotations
+
+import time
+
+import mink
+import mujoco
+import numpy as np
+import qpsolvers
+
+from controller.errors import ConfigError
+from controller.laws.base import Law, LawOutput, TickState
+from controller.params import ControlParams
+from robots import RobotModel
+from robots.mujoco_model import build_mujoco_model
+
+__all__ = ["DEFAULT_MINK_SOLVER", "MINK_SOLVERS", "MinkLaw", "ToolOrientationTask"]
+
+MINK_SOLVERS: tuple[str, ...] = ("daqp", "osqp", "proxqp")
+"""qpsolvers backends the peer accepts (those that are installed)."""
+
+DEFAULT_MINK_SOLVER = "daqp"
+"""Fastest backend for mink's problems (FACTS: p50 ≈ 72 µs against 210 / 600 µs)."""
+
+LM_DAMPING = 1.0
+"""``FrameTask.lm_damping``: the value mink's arm examples use."""
+
+_MIN_RBOUND_M = 1e-6
+# mink's broadphase never prunes a geom with bounding radius 0 (a point obstacle): keep it > 0.
+
+
+class ToolOrientationTask(mink.Task):
+    """The angular rows of a ``FrameTask``: error and Jacobian of the frame's orientation.
+
+    mink's ``FrameTask`` error is the body twist ``log(T_bt)``; its angular part is
+    ``log3(R_bt)`` and depends on orientations only, and rows 3:6 of its Jacobian only on
+    the frame's angular Jacobian. Meant for ``solve_ik(constraints=[...])``.
+    """
+
+    k: int = 3
+
+    def __init__(self, frame_name: str, frame_type: str, gain: float = 1.0) -> None:
+        super().__init__(cost=np.ones(self.k), gain=gain)
+        self.frame = mink.FrameTask(frame_name, frame_type, position_cost=0.0, orientation_cost=1.0)
+
+    def set_target(self, transform_target_to_world: mink.SE3) -> None:
+        """Set the target pose (only its rotation matters)."""
+        self.frame.set_target(transform_target_to_world)
+
+    def compute_error(self, configuration: mink.Configuration) -> np.ndarray:
+        """(3,) orientation error, frame axes, rad."""
+        return self.frame.compute_error(configuration)[3:]
+
+    def compute_jacobian(self, configuration: mink.Configuration) -> np.ndarray:
+        """(3, nv) Jacobian of the orientation error."""
+        return self.frame.compute_jacobian(configuration)[3:]
+
+
+def _advance_wxyz_xyz(
+    R: np.ndarray, p_m: np.ndarray, v_m_s: np.ndarray, w_rad_s: np.ndarray, tau_s: float
+) -> np.ndarray:
+    """(7,) ``[quat wxyz, xyz]`` of the pose ``(exp([w τ]×) R, p + v τ)``."""
+    out = np.empty(7)
+    quat_R = np.empty(4)
+    mujoco.mju_mat2Quat(quat_R, np.ascontiguousarray(R, dtype=np.float64).ravel())
+    angle = float(np.linalg.norm(w_rad_s)) * tau_s
+    if angle > 0.0:
+        quat_w = np.empty(4)
+        mujoco.mju_axisAngle2Quat(quat_w, w_rad_s / np.linalg.norm(w_rad_s), angle)
+        mujoco.mju_mulQuat(out[:4], quat_w, quat_R)
+    else:
+        out[:4] = quat_R
+    out[4:] = p_m + v_m_s * tau_s
+    return out
+
+
+class MinkLaw(Law):
+    """Law ``mink``: mink's differential IK with collision avoidance, as the peer.
+
+    The MuJoCo model is compiled from the robot's URDF (:func:`build_mujoco_model`) with
+    ``n_obstacles`` obstacle slots; a tick with more obstacles rebuilds it with as many
+    slots as needed (a one-off cost of a few ms). Unused slots are parked far away and
+    add inactive rows to mink's collision limit, so size the model to the scene.
+
+    Args:
+        robot: The robot (its URDF, limits, regions and tool).
+        params: Gains and thresholds (see the module docstring for what maps where).
+        solver: qpsolvers backend, one of :data:`MINK_SOLVERS` (None = ``daqp``).
+        n_obstacles: Obstacle slots to compile up front (>= 0).
+
+    Raises:
+        ConfigError: Unknown or uninstalled solver (the message lists the valid ones), or
+            ``k_e`` / ``k_o`` not > 0 (mink's task gain is ``k·dt``; it has no pure
+            feed-forward form).
+    """
+
+    name = "mink"
+
+    def __init__(
+        self,
+        robot: RobotModel,
+        params: ControlParams,
+        *,
+        solver: str | None = None,
+        n_obstacles: int = 0,
+    ) -> None:
+        super().__init__(robot, params)
+        solver = DEFAULT_MINK_SOLVER if solver is None else solver
+        valid = tuple(s for s in MINK_SOLVERS if s in qpsolvers.available_solvers)
+        if solver not in valid:
+            raise ConfigError("solver", solver, ", ".join(valid))
+        self._solver = solver
+        for key in ("k_e", "k_o"):
+            if not getattr(params, key) > 0.0:
+                raise ConfigError(
+                    f"gains.{key}", getattr(params, key), "> 0 for law 'mink' (task gain = k·dt)"
+                )
+        self._position_cost = params.qp.position
+        self._orientation_cost = params.qp.orientation
+        self._task = mink.FrameTask(
+            "tool",
+            "site",
+            position_cost=self._position_cost,
+            orientation_cost=self._orientation_cost,
+            lm_damping=LM_DAMPING,
+        )
+        self._lock = ToolOrientationTask("tool", "site")
+        self._mode = "full"
+        self._build(n_obstacles)
+
+    # ------------------------------------------------------------------ model
+
+    def _build(self, n_obstacles: int) -> None:
+        p = self.params
+        mj = build_mujoco_model(self.robot, n_obstacles)
+        model = mj.model
+        self.mujoco = mj
+        self.configuration = mink.Configuration(model, self.robot.q_home_rad)
+        self._limits: list[mink.Limit] = [
+            mink.ConfigurationLimit(model, gain=p.gamma),
+            mink.VelocityLimit(
+                model, dict(zip(mj.joint_names, self.robot.dq_max_rad_s, strict=True))
+            ),
+        ]
+        self._radius_bound_m = np.zeros(n_obstacles)
+        self._collision: mink.CollisionAvoidanceLimit | None = None
+        self._make_collision_limit()
+
+    def _make_collision_limit(self) -> None:
+        """(Re)create the collision limit: it caches bounding radii when constructed."""
+        mj = self.mujoco
+        self._limits = self._limits[:2]
+        if mj.n_obstacles == 0:
+            self._collision = None
+            return
+        mj.model.geom_rbound[mj.obstacle_geom_ids] = np.maximum(self._radius_bound_m, _MIN_RBOUND_M)
+        self._collision = mink.CollisionAvoidanceLimit(
+            mj.model,
+            [(list(mj.region_geom_names), list(mj.obstacle_geom_names))],
+            minimum_distance_from_collisions=self.params.d_safe_m,
+            collision_detection_distance=self.params.r0_m,
+        )
+        self._limits.append(self._collision)
+
+    def _set_obstacles(self, state: TickState) -> None:
+        obstacles = state.obstacles
+        m = len(obstacles)
+        if m > self.mujoco.n_obstacles:
+            self._build(m)
+        self.mujoco.set_obstacles(self.configuration.data, obstacles.position_m, obstacles.radius_m)
+        # The broadphase prunes with the bounding radii cached at construction: keep
+        # them >= every radius in use (exactness), rebuilding only when one grows.
+        if m and np.any(obstacles.radius_m > self._radius_bound_m[:m]):
+            bound = self._radius_bound_m
+            bound[:m] = np.maximum(bound[:m], obstacles.radius_m)
+            self._make_collision_limit()
+
+    # ------------------------------------------------------------------ law
+
+    @property
+    def solver_name(self) -> str:
+        """The qpsolvers backend in use."""
+        return self._solver
+
+    @property
+    def limits(self) -> tuple[mink.Limit, ...]:
+        """The limits passed to ``solve_ik``: configuration, velocity, collision (if any)."""
+        return tuple(self._limits)
+
+    @property
+    def collision_pairs(self) -> int:
+        """Number of (region geom, obstacle geom) pairs mink checks each tick."""
+        return 0 if self._collision is None else len(self._collision.geom_id_pairs)
+
+    def compute(self, state: TickState) -> LawOutput:
+        """One tick of ``mink.solve_ik``; NaN velocity and a status when it finds no solution."""
+        p = self.params
+        dt = state.dt_s
+        self._set_obstacles(state)
+        self.configuration.update(state.q)
+
+        ref = state.reference
+        gain = min(1.0, p.k_e * dt)
+        task = self._task
+        task.gain = gain
+        task.set_target(
+            mink.SE3(_advance_wxyz_xyz(ref.R, ref.p_m, ref.v_m_s, ref.w_rad_s, dt / gain))
+        )
+        constraints: list[mink.Task] | None = None
+        if state.mode != self._mode:
+            task.set_orientation_cost(0.0 if state.mode == "reduced" else self._orientation_cost)
+            self._mode = state.mode
+        if state.mode == "reduced":
+            gain_o = min(1.0, p.k_o * dt)
+            self._lock.gain = gain_o
+            self._lock.set_target(
+                mink.SE3(_advance_wxyz_xyz(ref.R, ref.p_m, ref.v_m_s, ref.w_rad_s, dt / gain_o))
+            )
+            constraints = [self._lock]
+
+        start = time.perf_counter()
+        try:
+            v = mink.solve_ik(
+                self.configuration,
+                [task],
+                dt,
+                self._solver,
+                damping=p.qp.damping,
+                limits=self._limits,
+                constraints=constraints,
+            )
+        except (mink.NoSolutionFound, qpsolvers.SolverError, qpsolvers.ProblemError) as exc:
+            solve_time = time.perf_counter() - start
+            return LawOutput(
+                dq=np.full(self.robot.nq, np.nan),
+                solve_time_s=solve_time,
+                status=f"mink: no solution ({self._solver})",
+                info={"error": type(exc).__name__, "task_gain": gain},
+            )
+        solve_time = time.perf_counter() - start
+        status = "ok" if np.all(np.isfinite(v)) else f"mink: non-finite velocity ({self._solver})"
+        return LawOutput(dq=v, solve_time_s=solve_time, status=status, info={"task_gain": gain})

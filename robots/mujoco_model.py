@@ -1,0 +1,294 @@
+"""The robot as a MuJoCo model: the same URDF, veer's safety regions, obstacle spheres.
+
+:func:`build_mujoco_model` compiles the robot's URDF with MuJoCo's own URDF importer
+(``mujoco.MjSpec.from_string``; nothing is downloaded) and then edits the spec:
+
+- the URDF's collision geoms are dropped; in their place every safety region becomes one
+  geom on the body that carries it: a capsule with the region's axis endpoints and radius,
+  or a sphere when both endpoints coincide;
+- a site ``tool`` sits at the tool point with the tool frame's orientation;
+- ``n_obstacles`` mocap bodies each carry one sphere geom. Their centres are written to
+  ``data.mocap_pos`` and their radii to ``model.geom_size`` every tick
+  (:meth:`MujocoRobot.set_obstacles`);
+- joint ranges are the robot's position limits (``RobotModel.q_min_rad`` / ``q_max_rad``).
+
+Collision filtering: robot geoms have ``contype = 1, conaffinity = 2`` and obstacle geoms
+``contype = 2, conaffinity = 1``, so a robot geom collides with an obstacle geom and
+nothing else (no self-collision, no obstacle-obstacle pair; there is no floor).
+
+Conventions match pinocchio's: the MuJoCo world is the robot's base frame (the URDF
+root is re-expressed in it when they differ), joints are in ``RobotModel.joint_names``
+order, and a body's frame is its URDF link frame, which is the frame of the joint
+that moves it in pinocchio. Kinematics only: masses and gravity are irrelevant.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from robots.errors import RobotConfigError, join_names
+from robots.model import RobotModel
+
+__all__ = [
+    "OBSTACLE_PARK_M",
+    "TOOL_SITE",
+    "MujocoRobot",
+    "build_mujoco_model",
+]
+
+TOOL_SITE = "tool"
+"""Name of the MuJoCo site at the tool point."""
+
+OBSTACLE_PARK_M = 100.0
+"""Distance from the base at which unused obstacle spheres are parked, m."""
+
+_ROBOT_BIT = 1
+_OBSTACLE_BIT = 2
+_SPHERE_TOL_M = 1e-12
+_INITIAL_RADIUS_M = 0.01  # MuJoCo compiles only positive sizes; set_obstacles overwrites it
+
+
+@dataclass(frozen=True)
+class MujocoRobot:
+    """A compiled MuJoCo model of one robot with its regions and obstacle slots.
+
+    Attributes:
+        model: The compiled model. Obstacle radii live in ``model.geom_size`` and are
+            changed by :meth:`set_obstacles`; treat everything else as read-only.
+        joint_names: (n,) joint names, same order as ``RobotModel.joint_names``
+            (``qpos`` index i is joint i).
+        tool_site: Name of the site at the tool point.
+        region_geom_names: (K,) geom name of every safety region, in region order.
+        obstacle_geom_names: (M,) geom name of every obstacle slot.
+        region_geom_ids: (K,) geom ids of the regions.
+        obstacle_geom_ids: (M,) geom ids of the obstacle spheres.
+        obstacle_mocap_ids: (M,) mocap index of every obstacle body (row of ``data.mocap_pos``).
+    """
+
+    model: mujoco.MjModel
+    joint_names: tuple[str, ...]
+    tool_site: str
+    region_geom_names: tuple[str, ...]
+    obstacle_geom_names: tuple[str, ...]
+    region_geom_ids: np.ndarray
+    obstacle_geom_ids: np.ndarray
+    obstacle_mocap_ids: np.ndarray
+
+    @property
+    def n_obstacles(self) -> int:
+        """Number of obstacle slots M."""
+        return len(self.obstacle_geom_ids)
+
+    def set_obstacles(
+        self, data: mujoco.MjData, position_m: np.ndarray, radius_m: np.ndarray
+    ) -> None:
+        """Place the first ``len(position_m)`` obstacle spheres; park the others far away.
+
+        Writes ``data.mocap_pos`` and ``model.geom_size``: run the kinematics
+        (``mj_kinematics``) afterwards before reading geom poses. Parked spheres keep
+        their last radius and sit :data:`OBSTACLE_PARK_M` from the base.
+
+        Args:
+            data: Data of :attr:`model` (e.g. ``mink.Configuration.data``).
+            position_m: (P, 3) sphere centres, world (base) frame, m; P <= M.
+            radius_m: (P,) sphere radii, m, >= 0.
+
+        Raises:
+            ValueError: More obstacles than slots, or mismatched shapes.
+        """
+        n = len(position_m)
+        if n > self.n_obstacles:
+            raise ValueError(
+                f"position_m: {n} obstacles but the model has {self.n_obstacles} slots; "
+                "build the model with more (build_mujoco_model(robot, n_obstacles=...))"
+            )
+        if np.shape(position_m) != (n, 3) or np.shape(radius_m) != (n,):
+            raise ValueError(
+                f"position_m must be (P, 3) and radius_m (P,), got {np.shape(position_m)} "
+                f"and {np.shape(radius_m)}"
+            )
+        mocap = self.obstacle_mocap_ids
+        data.mocap_pos[mocap[:n]] = position_m
+        data.mocap_pos[mocap[n:]] = (OBSTACLE_PARK_M, 0.0, 0.0)
+        self.model.geom_size[self.obstacle_geom_ids[:n], 0] = radius_m
+
+
+def build_mujoco_model(robot: RobotModel, n_obstacles: int) -> MujocoRobot:
+    """Compile the MuJoCo model of ``robot`` with ``n_obstacles`` mocap obstacle spheres.
+
+    Region geometry and the tool site are read from ``robot``'s last kinematic update
+    (the robot itself is not modified): each endpoint is expressed in the frame of the
+    joint that moves it, which is exact whatever the configuration.
+
+    Args:
+        robot: The robot, loaded from a URDF (``robot.urdf_path`` must be set).
+        n_obstacles: Number of obstacle slots M (>= 0).
+
+    Returns:
+        The compiled model and the names and ids of its regions, tool site and obstacles.
+
+    Raises:
+        RobotConfigError: No URDF, or the URDF's joints differ from the robot's.
+        ValueError: ``n_obstacles`` is negative.
+    """
+    if n_obstacles < 0:
+        raise ValueError(f"n_obstacles must be >= 0, got {n_obstacles}")
+    if robot.urdf_path is None:
+        raise RobotConfigError(
+            f"robot {robot.name!r} has no URDF file; the MuJoCo model is compiled from it",
+            field="urdf",
+        )
+    spec = mujoco.MjSpec.from_string(robot.urdf_path.read_text(encoding="utf-8"))
+    for geom in list(spec.geoms):
+        spec.delete(geom)
+    _reroot(spec, robot)
+    bodies = _bodies_by_joint(spec, robot)
+
+    pin_model, pin_data = robot.model, robot.data
+    a_world, b_world = robot.region_segments()
+    region_names: list[str] = []
+    for k, name in enumerate(robot.region_names):
+        joint = pin_model.frames[pin_model.getFrameId(robot.region_frames[k])].parentJoint
+        oMi = pin_data.oMi[joint]
+        a = oMi.actInv(np.array(a_world[k]))
+        b = oMi.actInv(np.array(b_world[k]))
+        geom_name = f"region_{name}"
+        region_names.append(geom_name)
+        geom = bodies[joint].add_geom(
+            name=geom_name, contype=_ROBOT_BIT, conaffinity=_OBSTACLE_BIT, group=1
+        )
+        if np.linalg.norm(b - a) <= _SPHERE_TOL_M:
+            geom.type = mujoco.mjtGeom.mjGEOM_SPHERE
+            geom.pos = a
+            geom.size = [robot.region_radius_m[k], 0.0, 0.0]
+        else:
+            geom.type = mujoco.mjtGeom.mjGEOM_CAPSULE
+            geom.fromto = np.concatenate([a, b])
+            geom.size = [robot.region_radius_m[k], 0.0, 0.0]
+
+    tool = pin_model.frames[pin_model.getFrameId(robot.tool_frame)]
+    site = bodies[tool.parentJoint].add_site(name=TOOL_SITE)
+    site.pos = tool.placement.translation
+    site.quat = _quat(tool.placement.rotation)
+
+    obstacle_names: list[str] = []
+    for i in range(n_obstacles):
+        body = spec.worldbody.add_body(
+            name=f"obstacle_{i}", mocap=True, pos=[OBSTACLE_PARK_M, 0.0, 0.0]
+        )
+        geom_name = f"obstacle_{i}"
+        obstacle_names.append(geom_name)
+        body.add_geom(
+            name=geom_name,
+            type=mujoco.mjtGeom.mjGEOM_SPHERE,
+            size=[_INITIAL_RADIUS_M, 0.0, 0.0],
+            contype=_OBSTACLE_BIT,
+            conaffinity=_ROBOT_BIT,
+            group=2,
+        )
+
+    model = spec.compile()
+    model.opt.gravity[:] = 0.0
+    obstacle_ids = np.array(
+        [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, g) for g in obstacle_names],
+        dtype=np.intp,
+    )
+    mocap_ids = np.array(
+        [model.body_mocapid[model.geom_bodyid[g]] for g in obstacle_ids], dtype=np.intp
+    )
+    region_ids = np.array(
+        [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, g) for g in region_names],
+        dtype=np.intp,
+    )
+    for ids in (obstacle_ids, mocap_ids, region_ids):
+        ids.setflags(write=False)
+    return MujocoRobot(
+        model=model,
+        joint_names=tuple(model.joint(j).name for j in range(model.njnt)),
+        tool_site=TOOL_SITE,
+        region_geom_names=tuple(region_names),
+        obstacle_geom_names=tuple(obstacle_names),
+        region_geom_ids=region_ids,
+        obstacle_geom_ids=obstacle_ids,
+        obstacle_mocap_ids=mocap_ids,
+    )
+
+
+def _quat(R: np.ndarray) -> np.ndarray:
+    """(4,) unit quaternion (w, x, y, z) of a rotation matrix."""
+    quat = np.empty(4)
+    mujoco.mju_mat2Quat(quat, np.ascontiguousarray(R, dtype=float).ravel())
+    return quat
+
+
+def _bodies_by_joint(spec: mujoco.MjSpec, robot: RobotModel) -> dict[int, mujoco.MjsBody]:
+    """Map every pinocchio joint index (0 = universe) to the MuJoCo body it moves.
+
+    Checks that MuJoCo's joints are exactly the robot's, in the robot's order, and sets
+    their ranges to the robot's position limits.
+
+    Raises:
+        RobotConfigError: The joint sets or orders differ.
+    """
+    owner: dict[str, mujoco.MjsBody] = {}
+    order: list[str] = []
+    for body in spec.bodies:
+        for joint in body.joints:
+            owner[joint.name] = body
+            order.append(joint.name)
+    if tuple(order) != robot.joint_names:
+        raise RobotConfigError(
+            f"the URDF's movable joints ({join_names(order)}) are not the robot's "
+            f"({join_names(robot.joint_names)}); locked or reordered joints are not supported "
+            "by the MuJoCo model",
+            field="joints",
+            value=tuple(order),
+            valid=robot.joint_names,
+        )
+    bodies: dict[int, mujoco.MjsBody] = {0: spec.worldbody}
+    pin_model = robot.model
+    for i, name in enumerate(robot.joint_names):
+        joint = spec.joint(name)
+        joint.range = [robot.q_min_rad[i], robot.q_max_rad[i]]
+        joint.limited = mujoco.mjtLimited.mjLIMITED_TRUE
+        bodies[pin_model.getJointId(name)] = owner[name]
+    return bodies
+
+
+def _reroot(spec: mujoco.MjSpec, robot: RobotModel) -> None:
+    """Make the world frame the robot's base frame when the URDF root is another link.
+
+    Every top-level body is moved by ``T_base_root``. A no-op when the base frame is the
+    URDF root link or is fixed to it with the identity.
+
+    Raises:
+        RobotConfigError: The base frame is not a link of the URDF.
+    """
+    tops = list(spec.worldbody.bodies)
+    if len(tops) == 1 and tops[0].name == robot.base_frame:
+        return
+    if spec.body(robot.base_frame) is None:
+        raise RobotConfigError(
+            f"base_frame {robot.base_frame!r} is not a link of the URDF",
+            field="base_frame",
+            value=robot.base_frame,
+        )
+    probe = spec.copy()
+    probe.compiler.fusestatic = False
+    model = probe.compile()
+    data = mujoco.MjData(model)
+    mujoco.mj_kinematics(model, data)
+    base = model.body(robot.base_frame).id
+    R_root_base = data.xmat[base].reshape(3, 3).copy()
+    p_root_base = data.xpos[base].copy()
+    if np.allclose(R_root_base, np.eye(3), atol=1e-15) and np.allclose(p_root_base, 0.0):
+        return
+    R_base_root = R_root_base.T
+    for body in tops:
+        R_root_body = np.empty(9)
+        mujoco.mju_quat2Mat(R_root_body, np.asarray(body.quat, dtype=float))
+        body.pos = R_base_root @ (np.asarray(body.pos, dtype=float) - p_root_base)
+        body.quat = _quat(R_base_root @ R_root_body.reshape(3, 3))

@@ -1,0 +1,311 @@
+"""The mink peer: its MuJoCo model against pinocchio, and the law in closed loop."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import mink
+import mujoco
+import numpy as np
+import pytest
+
+from controller.errors import ConfigError
+from controller.laws import make_law
+from controller.laws.base import TickState
+from controller.laws.mink_law import MinkLaw
+from controller.params import ControlParams
+from controller.reference import ReferenceSample
+from robots import RobotModel, load_robot
+from robots.mujoco_model import build_mujoco_model
+from tasks.ee_tracking import ee_tracking, pose_error
+from tasks.geometry import region_distances
+from tasks.obstacles import ObstacleSet
+
+DT = 0.002
+ROBOTS = [("iiwa14", None), ("ur5", "gripper_210mm")]
+
+
+def _site_pose(model: mujoco.MjModel, data: mujoco.MjData, site: str) -> np.ndarray:
+    sid = model.site(site).id
+    T = np.eye(4)
+    T[:3, :3] = data.site_xmat[sid].reshape(3, 3)
+    T[:3, 3] = data.site_xpos[sid]
+    return T
+
+
+def _capsule_ends(model: mujoco.MjModel, data: mujoco.MjData, g: int) -> np.ndarray:
+    """(2, 3) world axis endpoints of a capsule geom (both the centre for a sphere)."""
+    p = data.geom_xpos[g]
+    if model.geom_type[g] == mujoco.mjtGeom.mjGEOM_SPHERE:
+        return np.array([p, p])
+    axis = data.geom_xmat[g].reshape(3, 3)[:, 2] * model.geom_size[g, 1]
+    return np.array([p - axis, p + axis])
+
+
+@pytest.mark.parametrize(("name", "tool"), ROBOTS)
+def test_mujoco_kinematics_equal_pinocchio(name: str, tool: str | None) -> None:
+    robot = load_robot(name, tool=tool)
+    mj = build_mujoco_model(robot, n_obstacles=2)
+    model = mj.model
+    data = mujoco.MjData(model)
+    assert mj.joint_names == robot.joint_names
+    np.testing.assert_array_equal(model.jnt_range, np.c_[robot.q_min_rad, robot.q_max_rad])
+    radius = model.geom_size[mj.region_geom_ids, 0]
+    np.testing.assert_array_equal(radius, robot.region_radius_m)
+    obstacles = ObstacleSet.from_points([[0.3, 0.2, 0.4], [-0.2, 0.4, 0.7]], radius_m=0.04)
+    rng = np.random.default_rng(7)
+    for _ in range(30):
+        q = rng.uniform(robot.q_min_rad, robot.q_max_rad)
+        robot.update(q)
+        data.qpos[:] = q
+        mj.set_obstacles(data, obstacles.position_m, obstacles.radius_m)
+        mujoco.mj_kinematics(model, data)
+        np.testing.assert_allclose(
+            _site_pose(model, data, mj.tool_site), robot.T_world_tool(), atol=1e-9
+        )
+        a, b = robot.region_segments()
+        for k, g in enumerate(mj.region_geom_ids):
+            ends = _capsule_ends(model, data, g)
+            if not np.allclose(ends[0], a[k], atol=1e-9):
+                ends = ends[::-1]
+            np.testing.assert_allclose(ends, np.array([a[k], b[k]]), atol=1e-9)
+        # MuJoCo's capsule-sphere distance is veer's region distance.
+        dist = region_distances(a, b, robot.region_radius_m, obstacles).dist_m
+        fromto = np.empty(6)
+        for k, g in enumerate(mj.region_geom_ids):
+            for j, o in enumerate(mj.obstacle_geom_ids):
+                d = mujoco.mj_geomDistance(model, data, g, o, 10.0, fromto)
+                assert d == pytest.approx(dist[k, j], abs=1e-9)
+
+
+def test_obstacle_geoms_collide_only_with_robot_geoms() -> None:
+    mj = build_mujoco_model(load_robot("ur5"), n_obstacles=3)
+    model = mj.model
+    robot_geoms = set(mj.region_geom_ids.tolist())
+    obstacle_geoms = set(mj.obstacle_geom_ids.tolist())
+    assert robot_geoms | obstacle_geoms == set(range(model.ngeom))
+    for g1 in range(model.ngeom):
+        for g2 in range(g1 + 1, model.ngeom):
+            collide = bool(
+                model.geom_contype[g1] & model.geom_conaffinity[g2]
+                or model.geom_contype[g2] & model.geom_conaffinity[g1]
+            )
+            one_each = (g1 in robot_geoms) != (g2 in robot_geoms)
+            assert collide == one_each
+    # mink keeps every region x obstacle pair: the mocap bodies are not welded to the world.
+    law = MinkLaw(load_robot("ur5"), ControlParams(), n_obstacles=3)
+    assert law.collision_pairs == len(mj.region_geom_ids) * 3
+
+
+def test_mujoco_model_is_rerooted_at_the_base_frame(tmp_path: Path) -> None:
+    """A base frame offset from the URDF root: MuJoCo's world follows pinocchio's."""
+    src = Path(load_robot("ur5").urdf_path).parent
+    dst = tmp_path / "ur5_offset"
+    shutil.copytree(src, dst)
+    urdf = dst / "ur5.urdf"
+    text = urdf.read_text()
+    fixed = '<child link="base_link"/>\n    <origin xyz="0 0 0" rpy="0 0 0"/>'
+    assert fixed in text
+    urdf.write_text(
+        text.replace(
+            fixed, '<child link="base_link"/>\n    <origin xyz="0.1 -0.2 0.3" rpy="0.3 0 2.0"/>'
+        )
+    )
+    toml = dst / "robot.toml"
+    toml.write_text(toml.read_text().replace('base_frame = "base"', 'base_frame = "base_link"'))
+    robot = load_robot(dst)
+    mj = build_mujoco_model(robot, n_obstacles=0)
+    data = mujoco.MjData(mj.model)
+    rng = np.random.default_rng(3)
+    for _ in range(10):
+        q = rng.uniform(robot.q_min_rad, robot.q_max_rad)
+        robot.update(q)
+        data.qpos[:] = q
+        mujoco.mj_kinematics(mj.model, data)
+        np.testing.assert_allclose(
+            _site_pose(mj.model, data, mj.tool_site), robot.T_world_tool(), atol=1e-9
+        )
+
+
+# ---------------------------------------------------------------------------- the law
+
+
+def _state(
+    robot: RobotModel,
+    q: np.ndarray,
+    ref: ReferenceSample,
+    obstacles: ObstacleSet | None = None,
+    mode: str = "full",
+    t_s: float = 0.0,
+) -> TickState:
+    robot.update(q)
+    obstacles = ObstacleSet.empty() if obstacles is None else obstacles
+    return TickState(t_s, DT, q, np.zeros(robot.nq), robot, ref, obstacles, None, mode)
+
+
+def _hold(robot: RobotModel, q: np.ndarray) -> ReferenceSample:
+    robot.update(q)
+    T = robot.T_world_tool().copy()
+    return ReferenceSample(T[:3, 3], T[:3, :3], np.zeros(3), np.zeros(3))
+
+
+def _line(p0: np.ndarray, R: np.ndarray, v: np.ndarray, t_s: float) -> ReferenceSample:
+    return ReferenceSample(p0 + v * t_s, R, v, np.zeros(3))
+
+
+@pytest.mark.parametrize(("name", "tool"), ROBOTS)
+@pytest.mark.parametrize("mode", ["full", "reduced"])
+def test_satisfied_task_gives_zero_velocity(name: str, tool: str | None, mode: str) -> None:
+    robot = load_robot(name, tool=tool)
+    law = MinkLaw(robot, ControlParams())
+    q = robot.q_home_rad.copy()
+    out = law.compute(_state(robot, q, _hold(robot, q), mode=mode))
+    assert out.status == "ok"
+    assert out.solve_time_s > 0.0
+    np.testing.assert_allclose(out.dq, 0.0, atol=1e-9)
+
+
+def test_one_tick_is_the_clik_law() -> None:
+    """Far from limits and obstacles: J dq = v_d + k_e e (the gain mapping, to first order)."""
+    robot = load_robot("iiwa14")
+    params = ControlParams()
+    law = MinkLaw(robot, params)
+    q = robot.q_home_rad.copy()
+    ref0 = _hold(robot, q)
+    w = np.array([0.0, 0.05, 0.02])
+    R = ref0.R @ mink.SO3.exp(np.array([0.004, -0.002, 0.003])).as_matrix()
+    ref = ReferenceSample(
+        ref0.p_m + np.array([0.004, -0.003, 0.002]), R, np.array([0.05, 0.02, -0.03]), w
+    )
+    out = law.compute(_state(robot, q, ref))
+    expected = ee_tracking(robot.tool_jacobian(), robot.T_world_tool(), ref, params.k_e)
+    achieved = robot.tool_jacobian() @ out.dq
+    np.testing.assert_allclose(achieved, expected.target_velocity, atol=1e-3)
+    assert np.linalg.norm(achieved - expected.target_velocity) < 0.01 * np.linalg.norm(
+        expected.target_velocity
+    )
+
+
+@pytest.mark.parametrize("mode", ["full", "reduced"])
+def test_tracking_a_moving_reference_reduces_the_error(mode: str) -> None:
+    robot = load_robot("iiwa14")
+    law = MinkLaw(robot, ControlParams())
+    q = robot.q_home_rad.copy()
+    start = _hold(robot, q)
+    p0 = start.p_m + np.array([0.03, -0.02, 0.02])  # start 4 cm off the reference
+    v = np.array([0.0, 0.1, -0.05])
+
+    def error(t: float) -> float:
+        ref = _line(p0, start.R, v, t)
+        robot.update(q)
+        return float(np.linalg.norm(pose_error(robot.T_world_tool(), ref.p_m, ref.R)))
+
+    e0 = error(0.0)
+    for i in range(200):
+        t = i * DT
+        out = law.compute(_state(robot, q, _line(p0, start.R, v, t), mode=mode, t_s=t))
+        assert out.status == "ok"
+        q = q + out.dq * DT
+        if mode == "reduced":  # the orientation is a hard equality: it stays put
+            robot.update(q)
+            tilt = pose_error(robot.T_world_tool(), start.p_m, start.R)[3:]
+            assert np.linalg.norm(tilt) < 1e-4
+    e_end = error(200 * DT)
+    # First order with k_e = 5/s: e^-2 = 0.135 after 0.4 s; the feed-forward adds no lag.
+    assert e_end < 0.2 * e0
+
+
+def test_velocity_limits_hold_on_a_far_target() -> None:
+    robot = load_robot("ur5", tool="gripper_210mm")
+    law = MinkLaw(robot, ControlParams(k_e=50.0))
+    q = robot.q_home_rad.copy()
+    far = _hold(robot, q)
+    far = ReferenceSample(
+        far.p_m + np.array([-0.4, 0.3, 0.3]), far.R, np.array([-1.0, 1.0, 1.0]), far.w_rad_s
+    )
+    saturated = False
+    for _ in range(50):
+        out = law.compute(_state(robot, q, far))
+        assert out.status == "ok"
+        assert np.all(np.abs(out.dq) <= robot.dq_max_rad_s * (1 + 1e-6) + 1e-9)
+        saturated |= bool(np.any(np.abs(out.dq) > 0.99 * robot.dq_max_rad_s))
+        q = q + out.dq * DT
+    assert saturated  # the test reached the limit
+
+
+@pytest.mark.parametrize(("name", "tool"), ROBOTS)
+def test_static_obstacle_on_the_path_is_not_crossed(name: str, tool: str | None) -> None:
+    robot = load_robot(name, tool=tool)
+    params = ControlParams()
+    law = MinkLaw(robot, params)
+    q = robot.q_home_rad.copy()
+    start = _hold(robot, q)
+    direction = np.array([0.0, 1.0, 0.0])
+    obstacle = ObstacleSet.from_points([start.p_m + 0.30 * direction], radius_m=0.05)
+    v = 0.4 * direction  # the reference runs straight through the obstacle
+    d_min = np.inf
+    for i in range(400):
+        t = i * DT
+        out = law.compute(_state(robot, q, _line(start.p_m, start.R, v, t), obstacle, t_s=t))
+        assert out.status == "ok"
+        q = q + out.dq * DT
+        robot.update(q)
+        a, b = robot.region_segments()
+        dist = region_distances(a, b, robot.region_radius_m, obstacle).dist_m
+        d_min = min(d_min, float(dist.min()))
+    # mink lets the distance dip below d_min by at most about one tick of motion.
+    assert d_min >= params.d_safe_m - 2e-3
+    assert d_min < params.d_safe_m + 5e-3  # the limit was reached, not avoided by luck
+
+
+def test_growing_obstacles_keep_the_collision_limit_exact() -> None:
+    """More obstacles than slots rebuild the model; larger radii refresh the broadphase."""
+    robot = load_robot("iiwa14")
+    law = MinkLaw(robot, ControlParams())
+    q = robot.q_home_rad.copy()
+    ref = _hold(robot, q)
+    p_tool = ref.p_m
+    centres = p_tool + np.array([[0.0, 0.35, 0.0], [0.0, -0.4, 0.1], [0.3, 0.0, 0.2]])
+    for radius in (0.02, 0.2):
+        obstacles = ObstacleSet.from_points(centres, radius_m=radius)
+        law.compute(_state(robot, q, ref, obstacles))
+        assert law.collision_pairs == len(robot.region_names) * 3
+        (limit,) = [x for x in law.limits if isinstance(x, mink.CollisionAvoidanceLimit)]
+        reference = mink.CollisionAvoidanceLimit(
+            law.mujoco.model,
+            [(list(law.mujoco.region_geom_names), list(law.mujoco.obstacle_geom_names))],
+            minimum_distance_from_collisions=limit.minimum_distance_from_collisions,
+            collision_detection_distance=limit.collision_detection_distance,
+            broadphase=False,
+        )
+        got = limit.compute_qp_inequalities(law.configuration, DT)
+        want = reference.compute_qp_inequalities(law.configuration, DT)
+        order_got = np.lexsort(np.array(limit.geom_id_pairs).T)
+        order_want = np.lexsort(np.array(reference.geom_id_pairs).T)
+        np.testing.assert_array_equal(got.h[order_got], want.h[order_want])
+        np.testing.assert_array_equal(got.G[order_got], want.G[order_want])
+    assert np.isfinite(want.h).sum() > 0  # the large spheres are within reach
+
+
+def test_infeasible_problem_returns_nan_and_a_status() -> None:
+    robot = load_robot("iiwa14")
+    law = MinkLaw(robot, ControlParams())
+    q = robot.q_home_rad.copy()
+    ref = _hold(robot, q)
+    q[1] = robot.q_max_rad[1] + 0.5  # far outside: the joint limit cannot be met in one tick
+    out = law.compute(_state(robot, q, ref))
+    assert out.status == "mink: no solution (daqp)"
+    assert out.dq.shape == (robot.nq,)
+    assert np.all(np.isnan(out.dq))
+
+
+def test_solvers_and_unknown_solver() -> None:
+    robot = load_robot("ur5")
+    assert make_law("mink", robot, ControlParams()).solver_name == "daqp"
+    for solver in ("osqp", "proxqp"):
+        assert MinkLaw(robot, ControlParams(), solver=solver).solver_name == solver
+    with pytest.raises(ConfigError, match="daqp, osqp, proxqp"):
+        make_law("mink", robot, ControlParams(), solver="quadprog")
+    with pytest.raises(ConfigError, match=r"gains\.k_e"):
+        MinkLaw(robot, ControlParams(k_e=0.0))
