@@ -9,6 +9,7 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 from controller.errors import ConfigError
+from tasks.repulsion import RepulsionParams
 
 Mode = Literal["full", "reduced"]
 MODES: tuple[str, ...] = ("full", "reduced")
@@ -105,6 +106,17 @@ class ControlParams:
             raise ConfigError("gains.gamma", self.gamma, "a number in (0, 1]")
         if self.max_damper_rows < 1:
             raise ConfigError("gains.max_damper_rows", self.max_damper_rows, "an integer >= 1")
+
+    @property
+    def repulsion(self) -> RepulsionParams:
+        """The repulsion task's parameters drawn from these gains."""
+        return RepulsionParams(
+            v_rep_m_s=self.v_rep_m_s,
+            r_0_m=self.r0_m,
+            r_max_m=self.r_max_m,
+            T_react_s=self.t_react_s,
+            d_crit_m=self.d_crit_m,
+        )
 
     def with_overrides(self, overrides: Mapping[str, Any]) -> ControlParams:
         """Return a copy with ``overrides`` applied; nested tables ``dls`` and ``qp``.

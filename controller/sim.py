@@ -18,6 +18,8 @@ from robots import RobotModel, load_robot
 from robots.plant import KinematicPlant
 from tasks.geometry import region_distances
 
+PLAN_MARGIN_M = 0.02
+
 
 @dataclass(frozen=True)
 class RunResult:
@@ -82,12 +84,21 @@ def build_reference(scenario: Scenario, robot: RobotModel):
         if scenario.goal_position_m is not None
         else p0 + scenario.goal_offset_m
     )
-    statics = [StaticObstacle(s.center_m, s.influence_radius_m) for s in scenario.static_obstacles]
+    statics = [
+        StaticObstacle(
+            center_m=s.center_m, influence_radius_m=s.influence_radius_m, radius_m=s.radius_m
+        )
+        for s in scenario.static_obstacles
+    ]
+    # The planner plans for the tool point; the tool's own safety region (the last one, at
+    # the tool) must keep d_s plus a margin from every static obstacle's surface.
+    clearance_m = float(robot.region_radius_m[-1]) + scenario.params.d_safe_m + PLAN_MARGIN_M
     result = plan(
         p0,
         goal,
         statics,
         apf=ApfParams(),
+        clearance_m=clearance_m,
         v_max_m_s=scenario.v_max_m_s,
         a_max_m_s2=scenario.a_max_m_s2,
         R_start=T0[:3, :3].copy(),
@@ -172,8 +183,9 @@ def run_scenario(
         t = i * dt
         q = plant.measure()
         obs = obstacles_at(scripted, t)
-        t0 = time.perf_counter_ns()
+        # The reference is the off-line plan's output, sampled before the tick's clock starts.
         ref: ReferenceSample = reference.sample(max(0.0, t - t_hold))
+        t0 = time.perf_counter_ns()
         robot.update(q)
         distances = None
         min_dist = np.inf
