@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -107,7 +108,7 @@ class ControlParams:
         if self.max_damper_rows < 1:
             raise ConfigError("gains.max_damper_rows", self.max_damper_rows, "an integer >= 1")
 
-    @property
+    @functools.cached_property
     def repulsion(self) -> RepulsionParams:
         """The repulsion task's parameters drawn from these gains."""
         return RepulsionParams(

@@ -192,9 +192,7 @@ def run_scenario(
         if m:
             a, b = robot.region_segments()
             distances = region_distances(a, b, robot.region_radius_m, obs)
-            k, j = distances.closest()
-            min_dist = float(distances.dist_m[k, j])
-            log_region[i] = k
+            min_dist = float(distances.dist_m.min())
         state = TickState(t, dt, q, dq_prev, robot, ref, obs, distances, scenario.mode)
         out = controller.compute(state)
         cmd = sup.check(
@@ -215,6 +213,8 @@ def run_scenario(
             log_obs[i, :, :3] = obs.position_m
             log_obs[i, :, 3] = obs.radius_m
         log_dist[i] = min_dist
+        if distances is not None:
+            log_region[i] = distances.closest()[0]
         log_slack[i] = out.slack
         if cmd.events:
             events.record(t, cmd.events, dt)

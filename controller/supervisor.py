@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -110,39 +111,42 @@ class Supervisor:
     def decelerate(self, dq_prev: np.ndarray, dt_s: float) -> np.ndarray:
         """One tick of a stop within the acceleration limit, direction kept."""
         mag = np.abs(dq_prev)
-        moving = mag > 0.0
-        if not np.any(moving):
+        peak = float((mag / self.ddq_max).max()) / dt_s  # ticks needed by the slowest joint
+        if peak <= 1.0:
             return np.zeros_like(dq_prev)
-        step = float(np.min(self.ddq_max[moving] * dt_s / mag[moving]))
-        return dq_prev * max(0.0, 1.0 - step)
-
-    def _speed_scaled(self, dq: np.ndarray) -> np.ndarray:
-        mag = np.abs(dq)
-        over = mag > self.dq_max
-        if not np.any(over):
-            return dq
-        return dq * float(np.min(self.dq_max[over] / mag[over]))
+        return dq_prev * (1.0 - 1.0 / peak)
 
     def limit(self, dq: np.ndarray, dq_prev: np.ndarray, q: np.ndarray, dt_s: float) -> np.ndarray:
         """Scale ``dq`` uniformly into the speed, acceleration and position limits."""
-        dq = self._speed_scaled(dq)
+        return self._limit(dq, dq_prev, q, dt_s)[0]
+
+    def _speed_scaled(self, dq: np.ndarray) -> tuple[np.ndarray, bool]:
+        ratio = float((np.abs(dq) / self.dq_max).max())
+        if ratio <= 1.0:
+            return dq, False
+        return dq * (1.0 / ratio), True
+
+    def _limit(
+        self, dq: np.ndarray, dq_prev: np.ndarray, q: np.ndarray, dt_s: float
+    ) -> tuple[np.ndarray, bool]:
+        dq, scaled = self._speed_scaled(dq)
         delta = dq - dq_prev
-        dmag = np.abs(delta)
-        cap = self.ddq_max * dt_s
-        over = dmag > cap
-        if np.any(over):
-            dq = dq_prev + delta * float(np.min(cap[over] / dmag[over]))
+        ratio = float((np.abs(delta) / self.ddq_max).max()) / dt_s
+        if ratio > 1.0:
+            dq = dq_prev + delta * (1.0 / ratio)
             # Only a previous command beyond the speed limit can leave this one beyond
             # it; the speed limit wins over the acceleration limit then.
-            dq = self._speed_scaled(dq)
+            dq = self._speed_scaled(dq)[0]
+            scaled = True
         # Never step past a position limit within this tick.
         q_next = q + dq * dt_s
-        room = np.where(dq > 0.0, self.q_max - q, self.q_min - q)
-        past = (q_next > self.q_max) | (q_next < self.q_min)
-        if np.any(past):
+        if (q_next > self.q_max).any() or (q_next < self.q_min).any():
+            past = (q_next > self.q_max) | (q_next < self.q_min)
+            room = np.where(dq > 0.0, self.q_max - q, self.q_min - q)
             ratios = np.clip(room[past] / (dq[past] * dt_s), 0.0, 1.0)
             dq = dq * float(np.min(ratios))
-        return dq
+            scaled = True
+        return dq, scaled
 
     def check(
         self,
@@ -162,7 +166,7 @@ class Supervisor:
         if status != "ok":
             events[LAW_FAILURE] = status
             reason = LAW_FAILURE
-        elif not np.all(np.isfinite(dq_law)):
+        elif not math.isfinite(float(dq_law.sum())):
             events[NON_FINITE] = "law returned a non-finite joint velocity"
             reason = NON_FINITE
         if obstacle_age_s > self.obstacle_timeout_s:
@@ -175,7 +179,7 @@ class Supervisor:
             events[SLACK_ACTIVE] = f"damper slack {slack:.3g} m/s"
         if reason is not None:
             return SupervisedCommand(self.decelerate(dq_prev, dt_s), events, True)
-        dq = self.limit(dq_law, dq_prev, q, dt_s)
-        if not np.allclose(dq, dq_law, rtol=0.0, atol=1e-12):
+        dq, scaled = self._limit(dq_law, dq_prev, q, dt_s)
+        if scaled:
             events[LIMIT_SCALED] = "command scaled into joint limits"
         return SupervisedCommand(dq, events, False)

@@ -102,6 +102,7 @@ def velocity_damper(
     params: DamperParams,
     *,
     nq: int | None = None,
+    r_eff_m: np.ndarray | None = None,
 ) -> DamperRows:
     """Velocity damper rows for every pair inside its influence distance.
 
@@ -114,6 +115,8 @@ def velocity_damper(
         params: damper parameters.
         nq: number of joints n; needed only to shape an empty constraint. When None and no
             pair is close, ``jacobians_fn`` is called with empty arrays to learn n.
+        r_eff_m: (K, M) influence distances of this tick, overriding ``params.r_eff_m``
+            (so one ``DamperParams`` serves every tick); must be > ``params.d_s_m``.
 
     Returns:
         DamperRows; the constraint has P rows (or ``max_rows`` with ``pad``).
@@ -124,7 +127,7 @@ def velocity_damper(
         raise ValueError(
             f"velocity_damper: {len(obstacles)} obstacles but distances has {m_count} columns"
         )
-    r_eff_all = params.r_eff_m
+    r_eff_all = params.r_eff_m if r_eff_m is None else r_eff_m
     per_pair = isinstance(r_eff_all, np.ndarray) and r_eff_all.ndim > 0
     if per_pair and r_eff_all.shape != dist.shape:
         raise ValueError(

@@ -70,10 +70,34 @@ class TickPieces:
     dq_prev: np.ndarray
 
 
+def damper_params_of(params: ControlParams) -> DamperParams:
+    """The velocity damper's fixed parameters (rows padded to ``max_damper_rows``)."""
+    return DamperParams(
+        xi_m_s=params.xi_m_s,
+        d_s_m=params.d_safe_m,
+        r_eff_m=params.r0_m,
+        max_rows=params.max_damper_rows,
+        pad=True,
+    )
+
+
 def build_pieces(
-    state: TickState, params: ControlParams, limits: JointLimits, *, posture_weight: float
+    state: TickState,
+    params: ControlParams,
+    limits: JointLimits,
+    damper_params: DamperParams,
+    *,
+    posture_weight: float,
 ) -> TickPieces:
-    """Build every task of the tick from the state's one kinematic update."""
+    """Build every task of the tick from the state's one kinematic update.
+
+    Args:
+        state: The tick's state (robot already updated).
+        params: Gains and weights.
+        limits: Joint limits for the tick's period.
+        damper_params: From :func:`damper_params_of` (built once per law).
+        posture_weight: Residual weight of the posture task.
+    """
     robot: RobotModel = state.robot
     n = robot.nq
     w = params.qp
@@ -104,15 +128,13 @@ def build_pieces(
     H_reg, c_reg = reg.H, reg.c
     if state.distances is not None and len(state.obstacles) > 0:
         r_eff = influence_radius(state.distances, state.obstacles, params.repulsion)
-        damper_params = DamperParams(
-            xi_m_s=params.xi_m_s,
-            d_s_m=params.d_safe_m,
-            r_eff_m=r_eff,
-            max_rows=params.max_damper_rows,
-            pad=True,
-        )
         damper = velocity_damper(
-            state.distances, state.obstacles, robot.region_point_jacobians, damper_params, nq=n
+            state.distances,
+            state.obstacles,
+            robot.region_point_jacobians,
+            damper_params,
+            nq=n,
+            r_eff_m=r_eff,
         )
         if w.repulsion > 0.0:
             rep = closest_repulsion(
@@ -259,6 +281,7 @@ class _QpLawBase(Law):
         self._solver_name = solver or DEFAULT_SOLVER
         self._limits: JointLimits | None = None
         self._limits_dt = 0.0
+        self._damper_params = damper_params_of(params)
         # Fail early on an unknown name, listing the installed solvers.
         self._solvers: list[QPSolver] = [make_solver(self._solver_name)]
 
@@ -291,6 +314,7 @@ class _QpLawBase(Law):
             state,
             self.params,
             self.limits(state.dt_s),
+            self._damper_params,
             posture_weight=self._posture_weight(state.mode),
         )
 
