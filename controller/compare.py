@@ -8,12 +8,14 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from controller.errors import ConfigError
 from controller.laws import LAW_NAMES
-from controller.metrics import compute_metrics
+from controller.metrics import compute_metrics, ee_error_mm, free_ticks
 from controller.plots import plot_laws_side_by_side
 from controller.scenario import load_scenario, scenario_names
-from controller.sim import run_scenario
+from controller.sim import RunResult, run_scenario
 
 SOLVER_LAWS = ("qp", "hqp", "mink")
 
@@ -85,7 +87,7 @@ def markdown_table(rows: Sequence[dict[str, Any]]) -> str:
         lines.append(
             f"| {r['scenario']} | {r['law']} | {r['solver'] or '—'} | "
             f"{_fmt(r['min_distance_m'], '.3f')} | {r['time_inside_safety_s']:.3f} | {ratio:.2f} | "
-            f"{_fmt(r['ee_position_error_free_rms_mm'], '.2f')} | "
+            f"{_fmt(r.get('ee_position_error_free_common_rms_mm'), '.4f')} | "
             f"{r['ee_position_error_rms_mm']:.2f} | "
             f"{r['ee_position_error_max_mm']:.1f} | {r['tilt_deviation_max_deg']:.2f} | "
             f"{r['rms_jerk_rad_s3']:.2f} | {_fmt(r['time_to_goal_s'], '.2f')} | "
@@ -93,6 +95,24 @@ def markdown_table(rows: Sequence[dict[str, Any]]) -> str:
             f"{', '.join(events) or '—'} |"
         )
     return head + "\n".join(lines) + "\n"
+
+
+def _add_common_free_error(rows: list[dict[str, Any]], results: list[RunResult]) -> None:
+    """Add ``ee_position_error_free_common_rms_mm`` to every row (``rows[i]`` of ``results[i]``).
+
+    Each run's own "free" ticks depend on how close that law let the obstacle come, so
+    the laws are compared on the ticks that are free in every run of the scenario.
+    """
+    common: dict[str, np.ndarray] = {}
+    for result in results:
+        name = result.scenario.name
+        mask = free_ticks(result)
+        common[name] = mask if name not in common else common[name] & mask
+    for row, result in zip(rows, results, strict=True):
+        err = ee_error_mm(result)[common[result.scenario.name]]
+        row["ee_position_error_free_common_rms_mm"] = (
+            float(np.sqrt(np.mean(err**2))) if err.size else None
+        )
 
 
 def _progress(i: int, total: int, label: str) -> None:
@@ -107,14 +127,17 @@ def run_compare(scenarios: str, laws: str, solvers: str | None, out: Path) -> in
     runs = resolve_runs(scenarios, laws, solvers)
     out.mkdir(parents=True, exist_ok=True)
     rows: list[dict[str, Any]] = []
-    by_scenario: dict[str, list] = {}
+    results: list[RunResult] = []
+    by_scenario: dict[str, list[RunResult]] = {}
     for i, (name, law, solver) in enumerate(runs):
         _progress(i, len(runs), f"{name} {law}{'/' + solver if solver else ''}")
         result = run_scenario(load_scenario(name), law=law, solver=solver)
         rows.append(compute_metrics(result))
+        results.append(result)
         by_scenario.setdefault(name, []).append(result)
     _progress(len(runs), len(runs), "done")
     sys.stderr.write("\n")
+    _add_common_free_error(rows, results)
     (out / "compare.json").write_text(json.dumps(rows, indent=2) + "\n")
     table = markdown_table(rows)
     (out / "compare.md").write_text(table)

@@ -12,6 +12,8 @@ import numpy as np
 from controller.sim import RunResult
 
 GOAL_TOLERANCE_M = 0.005
+#: An obstacle counts as gone once no region has had one within ``r_max_m`` for this long.
+FREE_SETTLE_S = 1.0
 METRIC_KEYS: tuple[str, ...] = (
     "scenario",
     "robot",
@@ -45,7 +47,8 @@ def compute_metrics(result: RunResult) -> dict[str, Any]:
     """Summarise ``result`` as the ``metrics.json`` dictionary (SI units unless named).
 
     ``ee_position_error_free_rms_mm`` is the tracking error over the ticks when no
-    obstacle was within the still-obstacle influence radius ``r0_m`` of any region.
+    obstacle has been within the largest influence radius ``r_max_m`` of any region for
+    the last ``FREE_SETTLE_S`` (plain tracking, without avoidance or its recovery).
     ``tilt_deviation_max_deg`` is the largest angle between the tool's z axis and the
     reference's. ``time_to_goal_s`` is the first time after which the tool stays
     within 5 mm of the goal (None when it never settles there).
@@ -55,8 +58,8 @@ def compute_metrics(result: RunResult) -> dict[str, Any]:
     dq = result.dq_rad_s
     ddq = np.diff(dq, axis=0) / dt
     jerk = np.diff(dq, n=2, axis=0) / (dt * dt)
-    err_mm = np.linalg.norm(result.ee_m - result.ref_m, axis=1) * 1e3
-    free = result.min_dist_m > sc.params.r0_m
+    err_mm = ee_error_mm(result)
+    free = free_ticks(result)
     cos_tilt = np.clip(np.sum(result.tool_z * result.ref_z, axis=1), -1.0, 1.0)
     tilt_deg = np.degrees(np.arccos(cos_tilt))
     goal_err = np.linalg.norm(result.ee_m - result.goal_m, axis=1)
@@ -98,6 +101,25 @@ def compute_metrics(result: RunResult) -> dict[str, Any]:
         "max_slack": float(np.max(result.slack)),
         "supervisor_events": list(result.events.spans),
     }
+
+
+def ee_error_mm(result: RunResult) -> np.ndarray:
+    """(T,) distance between the tool and the reference position, mm."""
+    return np.linalg.norm(result.ee_m - result.ref_m, axis=1) * 1e3
+
+
+def free_ticks(result: RunResult) -> np.ndarray:
+    """(T,) True where no obstacle has been within ``r_max_m`` of any region for the
+    last ``FREE_SETTLE_S`` (no avoidance and no recovery from one under way)."""
+    sc = result.scenario
+    return _held(result.min_dist_m > sc.params.r_max_m, round(FREE_SETTLE_S / sc.dt_s))
+
+
+def _held(clear: np.ndarray, settle_ticks: int) -> np.ndarray:
+    """True where ``clear`` has held for the last ``settle_ticks`` ticks (and now)."""
+    blocked = np.cumsum(~clear)
+    lagged = np.concatenate([np.zeros(settle_ticks, dtype=blocked.dtype), blocked])[: len(blocked)]
+    return (blocked - lagged == 0) & clear
 
 
 def write_trajectory_csv(result: RunResult, path: Path) -> None:

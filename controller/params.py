@@ -39,17 +39,19 @@ class QpWeights:
         orientation: Weight on the EE angular rows, 1/(rad/s).
         repulsion: Weight of the paper-faithful soft repulsion task (0 disables it).
         damping: λ² of the regulariser ‖q̇‖².
-        posture: Weight of the posture task in the redundant directions.
-        smoothness: Weight of ‖q̇ − q̇_prev‖².
+        posture: Weight of the posture task. Small on purpose: where the tracking rows
+            leave a null space (the 7-DOF arm) the posture alone decides the motion
+            there whatever its weight, and elsewhere a small weight biases tracking least.
+        smoothness: Weight of ‖q̇ − q̇_prev‖² (small for the same reason).
         slack: Penalty on the velocity-damper slack (heavy: the slack is a last resort).
     """
 
     position: float = 1.0
     orientation: float = 0.5
     repulsion: float = 0.0
-    damping: float = 1e-4
-    posture: float = 1e-3
-    smoothness: float = 1e-3
+    damping: float = 1e-6
+    posture: float = 1e-6
+    smoothness: float = 1e-6
     slack: float = 1e4
 
 
