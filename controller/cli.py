@@ -11,6 +11,8 @@ from typing import NoReturn
 
 from controller.errors import VeerError
 from controller.params import MODES
+from controller.solvers.errors import UnknownSolverError
+from robots.errors import RobotConfigError
 
 
 class _Parser(argparse.ArgumentParser):
@@ -27,7 +29,9 @@ def _law_names() -> tuple[str, ...]:
 
 
 def _solver_names() -> tuple[str, ...]:
-    return ("osqp", "proxqp", "daqp")
+    from controller.solvers import available_solvers
+
+    return available_solvers()
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -142,7 +146,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.command == "plan":
             return _cmd_plan(args)
         return _cmd_compare(args)
-    except (VeerError, ValueError) as exc:
+    except (VeerError, RobotConfigError, UnknownSolverError) as exc:
         print(f"veer: error: {exc}", file=sys.stderr)
         return 1
 
