@@ -13,8 +13,6 @@ Everything is vectorised over regions x obstacles (no Python loop over pairs).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 from numpy.typing import ArrayLike
 
@@ -27,7 +25,12 @@ _MIN_SEGMENT_SQ_M2 = 1e-20
 _MIN_CENTRE_DIST_M = 1e-12
 
 
-@dataclass(frozen=True)
+#: Above this many (region, obstacle) pairs (a point cloud) only distances and axis
+#: parameters are computed for every pair; closest points and normals are computed for
+#: the pairs asked for (``pair_points``/``pair_normals``) or, on first access, for all.
+CLOUD_PAIRS = 2048
+
+
 class RegionDistances:
     """Distances of every (region k, obstacle j) pair, world frame.
 
@@ -39,33 +42,93 @@ class RegionDistances:
         normal: (K, M, 3) unit vector from the obstacle centre to ``P_r``. When the two
             coincide it is a unit vector perpendicular to the region's axis (+z for a sphere
             region).
+
+    For a point cloud (more than :data:`CLOUD_PAIRS` pairs) ``p_robot_m`` and ``normal``
+    are computed on first access; :meth:`pair_points` and :meth:`pair_normals` give them
+    for a few pairs without that cost. Treat every array as read-only.
     """
 
-    dist_m: np.ndarray
-    t: np.ndarray
-    p_robot_m: np.ndarray
-    normal: np.ndarray
+    __slots__ = ("_normal", "_obstacle_m", "_p_robot", "_seg_a", "_seg_ab", "dist_m", "t")
 
-    def __post_init__(self) -> None:
-        shape = self.dist_m.shape
+    def __init__(
+        self,
+        dist_m: np.ndarray,
+        t: np.ndarray,
+        p_robot_m: np.ndarray | None = None,
+        normal: np.ndarray | None = None,
+        *,
+        seg_a_m: np.ndarray | None = None,
+        seg_ab_m: np.ndarray | None = None,
+        obstacle_m: np.ndarray | None = None,
+    ) -> None:
+        shape = dist_m.shape
         if len(shape) != 2:
             raise ValueError(f"RegionDistances.dist_m: expected shape (K, M), got {shape}")
-        if self.t.shape != shape:
-            raise ValueError(f"RegionDistances.t: expected shape {shape}, got {self.t.shape}")
+        if t.shape != shape:
+            raise ValueError(f"RegionDistances.t: expected shape {shape}, got {t.shape}")
         shape3 = (*shape, 3)
-        if self.p_robot_m.shape != shape3:
+        if p_robot_m is not None and p_robot_m.shape != shape3:
             raise ValueError(
-                f"RegionDistances.p_robot_m: expected shape {shape3}, got {self.p_robot_m.shape}"
+                f"RegionDistances.p_robot_m: expected shape {shape3}, got {p_robot_m.shape}"
             )
-        if self.normal.shape != shape3:
+        if normal is not None and normal.shape != shape3:
+            raise ValueError(f"RegionDistances.normal: expected shape {shape3}, got {normal.shape}")
+        if (p_robot_m is None or normal is None) and (
+            seg_a_m is None or seg_ab_m is None or obstacle_m is None
+        ):
             raise ValueError(
-                f"RegionDistances.normal: expected shape {shape3}, got {self.normal.shape}"
+                "RegionDistances: without p_robot_m and normal, seg_a_m, seg_ab_m and "
+                "obstacle_m are needed to compute them"
             )
+        self.dist_m = dist_m
+        self.t = t
+        self._p_robot = p_robot_m
+        self._normal = normal
+        self._seg_a = seg_a_m
+        self._seg_ab = seg_ab_m
+        self._obstacle_m = obstacle_m
 
     @property
     def shape(self) -> tuple[int, int]:
         """(K, M): number of regions and of obstacles."""
         return self.dist_m.shape
+
+    @property
+    def p_robot_m(self) -> np.ndarray:
+        """(K, M, 3) closest points on the region axes, metres."""
+        if self._p_robot is None:
+            k_count, m_count = self.dist_m.shape
+            kk, jj = np.divmod(np.arange(k_count * m_count), m_count)
+            self._p_robot = self.pair_points(kk, jj).reshape(k_count, m_count, 3)
+        return self._p_robot
+
+    @property
+    def normal(self) -> np.ndarray:
+        """(K, M, 3) unit normals from the obstacle centres to the robot points."""
+        if self._normal is None:
+            k_count, m_count = self.dist_m.shape
+            kk, jj = np.divmod(np.arange(k_count * m_count), m_count)
+            self._normal = self.pair_normals(kk, jj).reshape(k_count, m_count, 3)
+        return self._normal
+
+    def pair_points(self, kk: np.ndarray, jj: np.ndarray) -> np.ndarray:
+        """(P, 3) closest points ``P_r`` of the pairs ``(kk[i], jj[i])``, metres."""
+        if self._p_robot is not None:
+            return self._p_robot[kk, jj]
+        return self._seg_a[kk] + self._seg_ab[kk] * self.t[kk, jj][:, None]
+
+    def pair_normals(self, kk: np.ndarray, jj: np.ndarray) -> np.ndarray:
+        """(P, 3) unit normals of the pairs ``(kk[i], jj[i])``."""
+        if self._normal is not None:
+            return self._normal[kk, jj]
+        diff = self.pair_points(kk, jj) - self._obstacle_m[jj]
+        norm = np.linalg.norm(diff, axis=1)
+        coincident = norm <= _MIN_CENTRE_DIST_M
+        if coincident.any():
+            diff[coincident] = _perpendicular_unit(self._seg_ab[kk[coincident]])
+            norm[coincident] = 1.0
+        diff /= norm[:, None]
+        return diff
 
     def closest(self) -> tuple[int, int]:
         """(k, j) of the pair with the smallest surface distance.
@@ -77,8 +140,8 @@ class RegionDistances:
             raise ValueError(
                 f"RegionDistances.closest: no (region, obstacle) pair, shape {self.dist_m.shape}"
             )
-        k, j = np.unravel_index(int(np.argmin(self.dist_m)), self.dist_m.shape)
-        return int(k), int(j)
+        k, j = divmod(int(np.argmin(self.dist_m)), self.dist_m.shape[1])
+        return k, j
 
 
 def segment_point_closest(
@@ -161,6 +224,8 @@ def region_distances(
     po = obstacles.position_m  # (M, 3)
 
     m_count = po.shape[0]
+    if k_count * m_count > CLOUD_PAIRS:
+        return _cloud_distances(a, b, radius, obstacles, spheres=seg_b_m is seg_a_m)
     if seg_b_m is seg_a_m:
         # The same array for both ends (RobotModel does this when every region is a sphere):
         # P_r = a, t = 0, no segment projection.
@@ -203,3 +268,58 @@ def region_distances(
     return RegionDistances(
         dist_m=dist, t=t, p_robot_m=p_robot.transpose(1, 2, 0), normal=diff.transpose(1, 2, 0)
     )
+
+
+def _cloud_distances(
+    a: np.ndarray, b: np.ndarray, radius: np.ndarray, obstacles: ObstacleSet, *, spheres: bool
+) -> RegionDistances:
+    """Distances and axis parameters of every pair, from (K, M) products only.
+
+    With ``d = a − P_o`` the squared centre distance at parameter t is
+    ``|d|² + 2t ab·d + t²|ab|²``; every term is a (K, M) matrix built from one matrix
+    product, so no (K, M, 3) array is formed. Closest points and normals are left to
+    :meth:`RegionDistances.pair_normals` for the few pairs that need them.
+    """
+    po = obstacles.position_m
+    ab = b - a
+    # |a − P_o|² = |a|² − 2 a·P_o + |P_o|²
+    sq = a @ po.T
+    sq *= -2.0
+    sq += np.vecdot(a, a)[:, None]
+    sq += np.vecdot(po, po)[None, :]
+    if spheres:  # every region a sphere (a is b): t = 0
+        t = np.zeros_like(sq)
+        return _finish_cloud(sq, t, a, ab, radius, obstacles)
+    ab_sq = np.vecdot(ab, ab)
+    ab_po = ab @ po.T  # (K, M)
+    ab_a = np.vecdot(ab, a)
+    # t = clip((P_o − a)·ab / |ab|², 0, 1)
+    t = ab_po - ab_a[:, None]
+    t *= (1.0 / np.maximum(ab_sq, _MIN_SEGMENT_SQ_M2))[:, None]
+    np.clip(t, 0.0, 1.0, out=t)
+    # + 2t ab·(a − P_o) + t²|ab|²
+    cross = ab_a[:, None] - ab_po
+    cross *= t
+    cross *= 2.0
+    sq += cross
+    tt = t * t
+    tt *= ab_sq[:, None]
+    sq += tt
+    return _finish_cloud(sq, t, a, ab, radius, obstacles)
+
+
+def _finish_cloud(
+    sq: np.ndarray,
+    t: np.ndarray,
+    a: np.ndarray,
+    ab: np.ndarray,
+    radius: np.ndarray,
+    obstacles: ObstacleSet,
+) -> RegionDistances:
+    """Squared centre distances (K, M) → RegionDistances of a cloud, in place."""
+    po = obstacles.position_m
+    np.maximum(sq, 0.0, out=sq)  # rounding can leave a tiny negative
+    dist = np.sqrt(sq, out=sq)
+    dist -= radius[:, None]
+    dist -= obstacles.radius_m
+    return RegionDistances(dist, t, seg_a_m=a, seg_ab_m=ab, obstacle_m=po)

@@ -97,8 +97,20 @@ def approach_speed(distances: RegionDistances, obstacles: ObstacleSet) -> np.nda
 def influence_radius(
     distances: RegionDistances, obstacles: ObstacleSet, params: RepulsionParams
 ) -> np.ndarray:
-    """(K, M) influence radius ``clip(r_0 + T_react max(0, n^T v_obs), r_0, r_max)``, m."""
-    return _speed_to_radius(approach_speed(distances, obstacles), params)
+    """(K, M) influence radius ``clip(r_0 + T_react max(0, n^T v_obs), r_0, r_max)``, m.
+
+    For a point cloud (more pairs than the dense limit) only the pairs closer than
+    ``r_max`` get their own radius; the others get ``r_0``: no radius can make them
+    active, since ``r_eff <= r_max``.
+    """
+    if distances.dist_m.size <= _DENSE_PAIRS:
+        return _speed_to_radius(approach_speed(distances, obstacles), params)
+    radius = np.full(distances.dist_m.shape, params.r_0_m)
+    kk, jj = np.nonzero(distances.dist_m < params.r_max_m)
+    if kk.size:
+        speed = np.vecdot(distances.pair_normals(kk, jj), obstacles.velocity_m_s[jj])
+        radius[kk, jj] = _speed_to_radius(speed, params)
+    return radius
 
 
 def _speed_to_radius(speed: np.ndarray, params: RepulsionParams) -> np.ndarray:
@@ -215,7 +227,7 @@ def closest_repulsion(
         kk, jj = np.nonzero(dist < params.r_max_m)
         d_c = dist[kk, jj]
         if r_eff_m is None:
-            r_c = np.vecdot(distances.normal[kk, jj], obstacles.velocity_m_s[jj])
+            r_c = np.vecdot(distances.pair_normals(kk, jj), obstacles.velocity_m_s[jj])
             _speed_to_radius(r_c, params)
         else:
             r_c = r_eff_m[kk, jj]
@@ -236,12 +248,13 @@ def closest_repulsion(
     else:
         k, j = int(kk[best]), int(jj[best])
     t = float(distances.t[k, j])
-    normal = np.array(distances.normal[k, j])
+    kj = (np.array([k]), np.array([j]))
+    normal = np.array(distances.pair_normals(*kj)[0])
     return Repulsion(
         region=k,
         obstacle=j,
         t=t,
-        p_robot_m=np.array(distances.p_robot_m[k, j]),
+        p_robot_m=np.array(distances.pair_points(*kj)[0]),
         normal=normal,
         dist_m=float(dist[k, j]),
         r_eff_m=r_best,

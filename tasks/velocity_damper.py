@@ -153,7 +153,7 @@ def velocity_damper(
     n_rows = cap if params.pad else p
     if p:
         jac = jacobians_fn(kk, distances.t[kk, jj])  # (P, 3, n)
-        normal = distances.normal[kk, jj]  # (P, 3)
+        normal = distances.pair_normals(kk, jj)  # (P, 3)
         # -n^T J_p, batched: (P, 1, 3) @ (P, 3, n) -> (P, 1, n)
         g_rows = np.matmul(normal[:, None, :], jac)[:, 0, :]
         np.negative(g_rows, out=g_rows)

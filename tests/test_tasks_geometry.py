@@ -184,3 +184,52 @@ def test_bad_shapes_raise(a, b, r, match):
 def test_region_distances_rejects_inconsistent_shapes():
     with pytest.raises(ValueError, match="normal"):
         RegionDistances(np.zeros((2, 3)), np.zeros((2, 3)), np.zeros((2, 3, 3)), np.zeros((2, 3)))
+
+
+def test_point_cloud_path_matches_the_dense_path():
+    """Above CLOUD_PAIRS pairs only dist and t are eager; every value must agree."""
+    from tasks.geometry import CLOUD_PAIRS
+
+    rng = np.random.default_rng(7)
+    k = 7
+    a = rng.uniform(-0.5, 0.5, (k, 3))
+    b = a + rng.uniform(-0.3, 0.3, (k, 3))
+    b[2] = a[2]  # one sphere region
+    r = rng.uniform(0.05, 0.1, k)
+    m = CLOUD_PAIRS // k + 50
+    pts = rng.uniform(-1.0, 1.0, (m, 3))
+    pts[0] = a[3]  # a point on an axis: coincident pair
+    cloud = ObstacleSet.from_points(pts, radius_m=0.01)
+    far = region_distances(a, b, r, cloud)
+    assert far._normal is None  # the cloud path was taken
+    # The dense path on the same data, 100 obstacles at a time.
+    for start in range(0, m, 100):
+        part = ObstacleSet.from_points(pts[start : start + 100], radius_m=0.01)
+        near = region_distances(a, b, r, part)
+        cols = slice(start, start + 100)
+        np.testing.assert_allclose(far.dist_m[:, cols], near.dist_m, atol=1e-9)
+        np.testing.assert_allclose(far.t[:, cols], near.t, atol=1e-9)
+        np.testing.assert_allclose(far.p_robot_m[:, cols], near.p_robot_m, atol=1e-9)
+        ok = np.abs(near.dist_m + r[:, None] + 0.01) > 1e-9  # normals of coincident pairs differ
+        np.testing.assert_allclose(far.normal[:, cols][ok], near.normal[ok], atol=1e-7)
+    kk, jj = np.nonzero(far.dist_m < 0.2)
+    np.testing.assert_allclose(far.pair_normals(kk, jj), far.normal[kk, jj], atol=1e-12)
+    assert np.allclose(np.linalg.norm(far.normal, axis=2), 1.0)
+
+
+def test_point_cloud_path_for_an_all_sphere_robot():
+    from tasks.geometry import CLOUD_PAIRS
+
+    rng = np.random.default_rng(8)
+    a = rng.uniform(-0.5, 0.5, (14, 3))
+    r = np.full(14, 0.08)
+    pts = rng.uniform(-1.0, 1.0, (CLOUD_PAIRS // 14 + 10, 3))
+    cloud = ObstacleSet.from_points(pts, radius_m=0.02)
+    far = region_distances(a, a, r, cloud)
+    brute = np.linalg.norm(a[:, None, :] - pts[None, :, :], axis=2) - 0.08 - 0.02
+    np.testing.assert_allclose(far.dist_m, brute, atol=1e-9)
+    np.testing.assert_array_equal(far.t, 0.0)
+    kk, jj = np.nonzero(far.dist_m < 0.1)
+    expected = a[kk] - pts[jj]
+    expected /= np.linalg.norm(expected, axis=1)[:, None]
+    np.testing.assert_allclose(far.pair_normals(kk, jj), expected, atol=1e-12)
