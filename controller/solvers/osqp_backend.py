@@ -1,0 +1,179 @@
+"""OSQP backend: one ``osqp.OSQP`` workspace kept alive, updated and warm-started every tick.
+
+OSQP solves ``min ½ xᵀPx + qᵀx  s.t.  l ≤ C x ≤ u``. The three constraint blocks are stacked as
+
+    C = [G; A; I],   l = [-inf; b; lb],   u = [h; b; ub]
+
+(the identity block only when the problem has bounds). Both ``P`` (upper triangle, which is all
+OSQP reads) and ``C`` are stored as CSC matrices with a FIXED pattern: every entry of ``P``'s
+upper triangle and of ``[G; A]`` is stored, zeros included, so that a later ``update(Px=, Ax=)``
+(which replaces the value arrays and cannot change the pattern) stays valid when an entry that was
+zero becomes nonzero. The workspace is set up again only when the :class:`QPShape` changes or
+after a failed solve. Matrix updates are skipped when ``P`` or ``[G; A]`` are bit-for-bit equal
+to the previous tick's, since each one costs a KKT refactorisation.
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import numpy as np
+import osqp
+import scipy.sparse as spa
+
+from controller.solvers.base import BackendResult, DenseQP, QPShape, QPSolver, SolveStatus
+
+_OSQP_STATUS: dict[int, SolveStatus] = {
+    osqp.SolverStatus.OSQP_SOLVED: SolveStatus.SOLVED,
+    osqp.SolverStatus.OSQP_SOLVED_INACCURATE: SolveStatus.INACCURATE,
+    osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE: SolveStatus.PRIMAL_INFEASIBLE,
+    osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE_INACCURATE: SolveStatus.PRIMAL_INFEASIBLE,
+    osqp.SolverStatus.OSQP_DUAL_INFEASIBLE: SolveStatus.DUAL_INFEASIBLE,
+    osqp.SolverStatus.OSQP_DUAL_INFEASIBLE_INACCURATE: SolveStatus.DUAL_INFEASIBLE,
+    osqp.SolverStatus.OSQP_MAX_ITER_REACHED: SolveStatus.MAX_ITER_REACHED,
+    osqp.SolverStatus.OSQP_TIME_LIMIT_REACHED: SolveStatus.TIME_LIMIT_REACHED,
+    osqp.SolverStatus.OSQP_NON_CVX: SolveStatus.NON_CONVEX,
+}
+
+
+def _osqp_setting_names() -> frozenset[str]:
+    ext = osqp.OSQP().ext  # cheap: no workspace is allocated
+    return frozenset(k for k in dir(ext.OSQPSettings) if not k.startswith("_"))
+
+
+class OSQPSolver(QPSolver):
+    """Persistent OSQP (ADMM) backend.
+
+    Settings are OSQP 1.x names (``eps_abs``, ``polishing``, ``max_iter``, ...). Defaults and
+    what was measured to choose them (8-variable drifting problems, DAQP as the exact
+    reference):
+
+    - ``eps_abs = eps_rel = 1e-6`` with ``polishing = True``: polishing returns the exact
+      active-set solution (errors ~1e-13; it succeeded on every tick measured). Without it,
+      1e-6 left x up to 2e-5 off, and 1e-7 ran into the iteration limit on ill-conditioned
+      ticks. Pitfall: OSQP 1.1 then prints "Polishing not needed - no active set detected at
+      optimal point" from C, straight to file descriptor 1 and regardless of ``verbose``, on
+      every solve whose solution has no active constraint. The QP law's damper slack sits on
+      its bound s ≥ 0 whenever no damper is violated, so that is rare there; pass
+      ``polishing=False`` (and a tighter eps) where it is not.
+    - ``adaptive_rho_interval = 25`` (OSQP 1.x default 50): with 50, a warm start sometimes
+      stalled for 1000-1700 iterations on a nearly unchanged problem.
+    - ``max_iter = 10000`` (default 4000): some ill-conditioned ticks (rank-deficient JᵀJ next
+      to a 1e3 slack weight) need more than 4000 ADMM iterations even from a cold start. That
+      is ~10 ms, beyond a 2 ms tick: set OSQP's ``time_limit`` (seconds) to bound it and let
+      the failure be handled as one. ADMM needs 100-300 iterations per tick at this accuracy
+      even warm-started (linear convergence), which is why OSQP is not the default backend.
+    """
+
+    name: ClassVar[str] = "osqp"
+    DEFAULT_SETTINGS: ClassVar[dict[str, Any]] = {
+        "eps_abs": 1e-6,
+        "eps_rel": 1e-6,
+        "polishing": True,
+        "verbose": False,
+        "max_iter": 10000,
+        "adaptive_rho_interval": 25,
+    }
+    _SETTING_NAMES: ClassVar[frozenset[str] | None] = None
+
+    def __init__(self, *, warm_start: bool = True, **settings: Any) -> None:
+        super().__init__(warm_start=warm_start, **settings)
+        self._discard_workspace()
+
+    @classmethod
+    def valid_settings(cls) -> frozenset[str]:
+        if cls._SETTING_NAMES is None:
+            cls._SETTING_NAMES = _osqp_setting_names()
+        return cls._SETTING_NAMES
+
+    def _discard_workspace(self) -> None:
+        self._osqp: osqp.OSQP | None = None
+        self._shape: QPShape | None = None
+        self._x_prev: np.ndarray | None = None
+        self._y_prev: np.ndarray | None = None
+
+    def _setup(self, qp: DenseQP) -> None:
+        n, n_in, n_eq, has_box = shape = qp.shape
+        m_dense = n_in + n_eq
+        m = m_dense + (n if has_box else 0)
+        # P: upper triangle, column j holds rows 0..j. np.tril_indices enumerates (j, i<=j)
+        # row by row, i.e. exactly the CSC order of the upper triangle when read as (col, row).
+        cols, rows = np.tril_indices(n)
+        self._P_rows, self._P_cols = rows, cols
+        P_indptr = np.concatenate(([0], np.cumsum(np.arange(1, n + 1))))
+        P_csc = spa.csc_matrix((qp.P[rows, cols], rows, P_indptr), shape=(n, n))
+        # C = [G; A; I]: column j holds rows 0..m_dense-1, then (bounds) row m_dense + j.
+        per_col = m_dense + (1 if has_box else 0)
+        self._C_data = np.empty((n, per_col))
+        self._C_data[:, m_dense:] = 1.0
+        C_indices = np.empty((n, per_col), dtype=np.int64)
+        C_indices[:, :m_dense] = np.arange(m_dense)
+        if has_box:
+            C_indices[:, m_dense] = m_dense + np.arange(n)
+        C_indptr = np.arange(n + 1) * per_col
+        self._fill_C(qp)
+        C_csc = spa.csc_matrix((self._C_data.ravel(), C_indices.ravel(), C_indptr), shape=(m, n))
+        self._l = np.empty(m)
+        self._u = np.empty(m)
+        self._l[:n_in] = -np.inf
+        self._fill_bounds(qp)
+        solver = osqp.OSQP()
+        solver.setup(P_csc, qp.q, C_csc, self._l, self._u, **self._settings)
+        self._osqp = solver
+        self._shape = shape
+        self._P_last = qp.P.copy()
+        self._GA_last = (qp.G.copy(), qp.A.copy())
+
+    def _fill_C(self, qp: DenseQP) -> None:
+        n_in = qp.G.shape[0]
+        self._C_data[:, :n_in] = qp.G.T
+        self._C_data[:, n_in : n_in + qp.A.shape[0]] = qp.A.T
+
+    def _fill_bounds(self, qp: DenseQP) -> None:
+        n_in, n_eq = qp.G.shape[0], qp.A.shape[0]
+        m_dense = n_in + n_eq
+        self._u[:n_in] = qp.h
+        self._l[n_in:m_dense] = qp.b
+        self._u[n_in:m_dense] = qp.b
+        if qp.lb is not None:
+            self._l[m_dense:] = qp.lb
+            self._u[m_dense:] = qp.ub
+
+    def _update(self, qp: DenseQP) -> None:
+        solver = self._osqp
+        matrices: dict[str, np.ndarray] = {}
+        if not np.array_equal(qp.P, self._P_last):
+            matrices["Px"] = qp.P[self._P_rows, self._P_cols]
+            self._P_last = qp.P.copy()
+        G_last, A_last = self._GA_last
+        if not (np.array_equal(qp.G, G_last) and np.array_equal(qp.A, A_last)):
+            self._fill_C(qp)
+            matrices["Ax"] = self._C_data.ravel()
+            self._GA_last = (qp.G.copy(), qp.A.copy())
+        self._fill_bounds(qp)
+        solver.update(q=qp.q, l=self._l, u=self._u, **matrices)
+
+    def _solve_dense(self, qp: DenseQP) -> BackendResult:
+        reuse = self._osqp is not None and self._shape == qp.shape
+        try:
+            if reuse:
+                self._update(qp)
+            else:
+                self._setup(qp)
+        except osqp.OSQPException as error:
+            self._discard_workspace()
+            return BackendResult(None, SolveStatus.FAILED, None, False, f"OSQP error {error}")
+        warm = reuse and self.warm_start and self._x_prev is not None
+        if warm:
+            self._osqp.warm_start(x=self._x_prev, y=self._y_prev)
+        elif reuse:
+            n, m = qp.shape.n, self._l.shape[0]
+            self._osqp.warm_start(x=np.zeros(n), y=np.zeros(m))
+        result = self._osqp.solve(raise_error=False)
+        info = result.info
+        status = _OSQP_STATUS.get(int(info.status_val), SolveStatus.FAILED)
+        if status is not SolveStatus.SOLVED:
+            return BackendResult(None, status, int(info.iter), warm, f"OSQP status '{info.status}'")
+        self._x_prev = np.array(result.x)
+        self._y_prev = np.array(result.y)
+        return BackendResult(result.x, status, int(info.iter), warm, objective=float(info.obj_val))

@@ -1,0 +1,180 @@
+"""ProxQP backend: one ``proxsuite.proxqp.dense.QP`` kept alive and warm-started every tick.
+
+ProxQP's dense model is ``min ½ xᵀHx + gᵀx  s.t.  A x = b,  l ≤ C x ≤ u,  l_box ≤ x ≤ u_box``;
+our ``G x ≤ h`` becomes ``C = G, l = -inf, u = h`` and the bounds use ProxQP's native box
+constraints (``box_constraints=True``), so they are not stacked into ``C``. The model is created
+and ``init``-ed when the :class:`QPShape` changes (or after a failure); otherwise ``update`` +
+``solve`` with ``InitialGuess.WARM_START_WITH_PREVIOUS_RESULT``. ``H`` and ``C`` are passed to
+``update`` only when they differ from the previous tick's, since a matrix update refactorises.
+Two guards against warm-start pathologies measured on tick-like problems: proximal parameters
+that ProxQP "cold reset" are put back to their defaults, and a "solved" result with a
+wrong-sign inequality multiplier is re-solved cold (see the methods' docstrings).
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import numpy as np
+from proxsuite import proxqp
+
+from controller.solvers.base import BackendResult, DenseQP, QPShape, QPSolver, SolveStatus
+
+_PROXQP_STATUS: dict[Any, SolveStatus] = {
+    proxqp.QPSolverOutput.PROXQP_SOLVED: SolveStatus.SOLVED,
+    proxqp.QPSolverOutput.PROXQP_MAX_ITER_REACHED: SolveStatus.MAX_ITER_REACHED,
+    proxqp.QPSolverOutput.PROXQP_PRIMAL_INFEASIBLE: SolveStatus.PRIMAL_INFEASIBLE,
+    # Only with primal_infeasibility_solving: the problem is infeasible, x is a least-violation
+    # point. Not a solution the robot may act on.
+    proxqp.QPSolverOutput.PROXQP_SOLVED_CLOSEST_PRIMAL_FEASIBLE: SolveStatus.PRIMAL_INFEASIBLE,
+    proxqp.QPSolverOutput.PROXQP_DUAL_INFEASIBLE: SolveStatus.DUAL_INFEASIBLE,
+}
+
+#: Multipliers of ``G x ≤ h`` rows below -_Z_SIGN_RTOL * (1 + max|z|) are a wrong sign.
+_Z_SIGN_RTOL = 1e-8
+
+# ``initial_guess`` is driven by the ``warm_start`` argument, not by a raw setting.
+_PROXQP_SETTING_NAMES = frozenset(
+    k
+    for k in dir(proxqp.dense.QP(1, 0, 0, False).settings)
+    if not k.startswith("_") and k != "initial_guess"
+)
+
+
+class ProxQPSolver(QPSolver):
+    """Persistent ProxQP (proximal augmented Lagrangian, dense backend).
+
+    Settings are ``proxqp.Settings`` attribute names. Defaults:
+
+    - ``eps_abs = 1e-9``, ``eps_rel = 0``. ProxQP's residuals are measured after its
+      preconditioning, so on the ill-conditioned tick problems of the QP law (rank-deficient
+      JᵀJ + 1e-2 damping next to a 1e3 slack weight) ``eps_abs = 1e-7`` returned "solved"
+      points up to 4e-2 away from the optimum (5 % of ticks over 1e-5) -- warm-started or not.
+      1e-9 brings the error below 1e-8 for ~0.5 more iterations per tick.
+    - ``eps_primal_inf = 1e-6``: with the default 1e-4 a solve warm-started from a very
+      different previous problem of the same shape was declared primal infeasible although it
+      is feasible.
+    - ``max_iter = 1000``: a well-posed tick converges in a handful of iterations; an infeasible
+      one should fail fast rather than spin ProxQP's default 10 000.
+    - no printing.
+    """
+
+    name: ClassVar[str] = "proxqp"
+    DEFAULT_SETTINGS: ClassVar[dict[str, Any]] = {
+        "eps_abs": 1e-9,
+        "eps_rel": 0.0,
+        "eps_primal_inf": 1e-6,
+        "max_iter": 1000,
+        "verbose": False,
+    }
+
+    def __init__(self, *, warm_start: bool = True, **settings: Any) -> None:
+        super().__init__(warm_start=warm_start, **settings)
+        self._discard_workspace()
+
+    @classmethod
+    def valid_settings(cls) -> frozenset[str]:
+        return _PROXQP_SETTING_NAMES
+
+    def _discard_workspace(self) -> None:
+        self._qp: Any = None  # proxqp.dense.QP (nanobind class, no useful static type)
+        self._shape: QPShape | None = None
+        self._solved_once = False
+
+    def _setup(self, qp: DenseQP) -> None:
+        n, n_in, n_eq, has_box = shape = qp.shape
+        model = proxqp.dense.QP(n, n_eq, n_in, has_box)
+        for key, value in self._settings.items():
+            setattr(model.settings, key, value)
+        model.settings.initial_guess = (
+            proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
+            if self.warm_start
+            else proxqp.InitialGuess.EQUALITY_CONSTRAINED_INITIAL_GUESS
+        )
+        self._l_in = np.full(n_in, -np.inf)
+        eq = (qp.A, qp.b) if n_eq else (None, None)
+        ineq = (qp.G, self._l_in, qp.h) if n_in else (None, None, None)
+        if has_box:
+            model.init(qp.P, qp.q, *eq, *ineq, qp.lb, qp.ub)
+        else:
+            model.init(qp.P, qp.q, *eq, *ineq)
+        self._qp = model
+        self._shape = shape
+        self._solved_once = False
+        self._P_last = qp.P.copy()
+        self._G_last = qp.G.copy()
+        self._A_last = qp.A.copy()
+
+    def _update(self, qp: DenseQP) -> None:
+        n_in, n_eq, has_box = self._shape.n_in, self._shape.n_eq, self._shape.has_box
+        H = None
+        if not np.array_equal(qp.P, self._P_last):
+            H = qp.P
+            self._P_last = qp.P.copy()
+        A = None
+        if n_eq and not np.array_equal(qp.A, self._A_last):
+            A = qp.A
+            self._A_last = qp.A.copy()
+        C = None
+        if n_in and not np.array_equal(qp.G, self._G_last):
+            C = qp.G
+            self._G_last = qp.G.copy()
+        b = qp.b if n_eq else None
+        l_in, u_in = (self._l_in, qp.h) if n_in else (None, None)
+        # WARM_START_WITH_PREVIOUS_RESULT also inherits the proximal parameters. When ProxQP has
+        # "cold reset" them (mu ~ 0.9, after a stalled solve) every later warm start crawls
+        # (~250 iterations instead of ~5, measured); put them back to their defaults.
+        mu: dict[str, float] = {}
+        if self._qp.results.info.mu_in > self._qp.settings.default_mu_in:
+            mu = {
+                "mu_in": self._qp.settings.default_mu_in,
+                "mu_eq": self._qp.settings.default_mu_eq,
+            }
+        if has_box:
+            self._qp.update(H, qp.q, A, b, C, l_in, u_in, qp.lb, qp.ub, **mu)
+        else:
+            self._qp.update(H, qp.q, A, b, C, l_in, u_in, **mu)
+
+    def _wrong_sign_multiplier(self, n_in: int) -> float | None:
+        """Most negative multiplier of a ``G x ≤ h`` row when ProxQP claims a solution with one.
+
+        ProxQP's stopping test (primal and dual residuals) does not check the multipliers'
+        signs. Measured at eps_abs = 1e-9: 1 warm-started tick in ~4000 (benchmark sequence,
+        and only in some processes: ProxQP's rounding differs between runs) stopped after 5
+        iterations at the optimum of a problem in which one of these one-sided rows is an
+        equality, z_i = -6.4e-5, x 5e-4 away from the solution. Legitimate solves measured
+        z_i >= -1e-12.
+        """
+        if not n_in or self._qp.results.info.status != proxqp.QPSolverOutput.PROXQP_SOLVED:
+            return None
+        z = self._qp.results.z[:n_in]
+        z_min = float(z.min())
+        if z_min < -_Z_SIGN_RTOL * (1.0 + float(np.abs(z).max())):
+            return z_min
+        return None
+
+    def _solve_dense(self, qp: DenseQP) -> BackendResult:
+        reuse = self._qp is not None and self._shape == qp.shape
+        if reuse:
+            self._update(qp)
+        else:
+            self._setup(qp)
+        warm = reuse and self.warm_start and self._solved_once
+        self._qp.solve()
+        z_min = self._wrong_sign_multiplier(qp.shape.n_in)
+        if z_min is not None and warm:
+            self._setup(qp)  # the warm start led ProxQP astray: solve this tick cold
+            warm = False
+            self._qp.solve()
+            z_min = self._wrong_sign_multiplier(qp.shape.n_in)
+        results = self._qp.results
+        info = results.info
+        status = _PROXQP_STATUS.get(info.status, SolveStatus.FAILED)
+        iterations = int(info.iter)
+        if status is not SolveStatus.SOLVED:
+            return BackendResult(None, status, iterations, warm, f"ProxQP status {info.status}")
+        if z_min is not None:
+            detail = f"ProxQP reported solved with an inequality multiplier of {z_min:.3g} < 0"
+            return BackendResult(None, SolveStatus.INACCURATE, iterations, warm, detail)
+        self._solved_once = True
+        return BackendResult(results.x, status, iterations, warm, objective=float(info.objValue))
