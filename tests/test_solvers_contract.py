@@ -223,7 +223,7 @@ def test_random_problems_are_solved_to_kkt_and_match_reference(
         assert_optimal(problem, solution.x, solver.name)
         x = solution.x
         expected_objective = 0.5 * x @ problem.P @ x + problem.q @ x
-        assert solution.objective == pytest.approx(expected_objective, rel=1e-9, abs=1e-12)
+        assert solution.objective == pytest.approx(expected_objective, rel=1e-12, abs=1e-12)
         assert solution.solve_time_s > 0.0
 
 
@@ -281,6 +281,29 @@ def test_padding_rows_and_zero_entries_that_become_nonzero(solver: QPSolver) -> 
         solution = solver.solve(problem)
         assert_optimal(problem, solution.x, solver.name)
     assert solution.warm_started
+
+
+def test_positive_semidefinite_P_like_an_hqp_slack_level(solver: QPSolver) -> None:
+    """Singular P (only the slack is penalised): x is not unique, the optimal value is."""
+    rng = np.random.default_rng(41)
+    n_joints, n_rows = 7, 12
+    P = np.zeros((n_joints + 1, n_joints + 1))
+    P[n_joints, n_joints] = 1.0
+    q = np.zeros(n_joints + 1)
+    G = np.hstack([rng.standard_normal((n_rows, n_joints)), -np.ones((n_rows, 1))])
+    h = rng.uniform(-0.3, 0.2, n_rows)
+    lb = np.concatenate([np.full(n_joints, -0.2), [0.0]])
+    ub = np.concatenate([np.full(n_joints, 0.2), [np.inf]])
+    problem = qpsolvers.Problem(P, q, G, h, lb=lb, ub=ub)
+    solution = solver.solve(problem)
+    x = solution.x
+    assert kkt_residuals(problem, x)["primal"] <= KKT_TOL
+    assert kkt_residuals(problem, x)["stationarity"] <= KKT_TOL
+    x_ref = reference_solve(problem, solver.name)
+    expected = 0.5 * x_ref @ P @ x_ref
+    assert solution.objective == pytest.approx(0.5 * x @ P @ x, rel=1e-12, abs=1e-15)
+    assert solution.objective == pytest.approx(expected, abs=1e-6)
+    assert expected > 1e-4  # the slack is needed: the test is not trivially zero
 
 
 def test_unconstrained_problem_matches_closed_form(solver: QPSolver) -> None:

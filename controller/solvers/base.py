@@ -65,7 +65,7 @@ class QPSolution:
             native update and solve).
         warm_started: True when the native workspace was reused and seeded with the previous
             solution (same shape as the previous successful solve; for DAQP, its active set).
-        objective: ½ xᵀ P x + qᵀ x at ``x`` (as reported by the backend, or computed here).
+        objective: ½ xᵀ P x + qᵀ x at ``x``, computed here the same way for every backend.
     """
 
     x: np.ndarray
@@ -164,7 +164,6 @@ class BackendResult(NamedTuple):
     iterations: int | None
     warm_started: bool
     detail: str = ""
-    objective: float | None = None  # ½ xᵀPx + qᵀx if the backend reports it (saves ~2 us)
 
 
 class QPSolver(ABC):
@@ -241,9 +240,9 @@ class QPSolver(ABC):
             )
         x = np.array(result.x, dtype=np.float64)  # copy: native buffers are reused
         x.flags.writeable = False
-        objective = result.objective
-        if objective is None:
-            objective = 0.5 * float(x @ qp.P @ x) + float(qp.q @ x)
+        # Computed here, not taken from the backend: DAQP's fval includes its proximal
+        # regularisation when P is singular (off by ~3e-7 on an HQP slack level).
+        objective = 0.5 * float(x @ qp.P @ x) + float(qp.q @ x)
         return QPSolution(
             x=x,
             status=SolveStatus.SOLVED,

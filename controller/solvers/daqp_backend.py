@@ -164,9 +164,9 @@ class DAQPSolver(QPSolver):
         warm = reuse and self.warm_start and self._solved_once
         if exitflag < 0:
             return _exit_result(exitflag, None, warm)
-        x, fval, exitflag, info = self._model.solve()
+        x, _, exitflag, info = self._model.solve()
         iterations = int(info["iterations"])
         if exitflag != 1:
             return _exit_result(int(exitflag), iterations, warm)
         self._solved_once = True
-        return BackendResult(x, SolveStatus.SOLVED, iterations, warm, objective=float(fval))
+        return BackendResult(x, SolveStatus.SOLVED, iterations, warm)

@@ -176,4 +176,4 @@ class OSQPSolver(QPSolver):
             return BackendResult(None, status, int(info.iter), warm, f"OSQP status '{info.status}'")
         self._x_prev = np.array(result.x)
         self._y_prev = np.array(result.y)
-        return BackendResult(result.x, status, int(info.iter), warm, objective=float(info.obj_val))
+        return BackendResult(result.x, status, int(info.iter), warm)

@@ -177,4 +177,4 @@ class ProxQPSolver(QPSolver):
             detail = f"ProxQP reported solved with an inequality multiplier of {z_min:.3g} < 0"
             return BackendResult(None, SolveStatus.INACCURATE, iterations, warm, detail)
         self._solved_once = True
-        return BackendResult(results.x, status, iterations, warm, objective=float(info.objValue))
+        return BackendResult(results.x, status, iterations, warm)
