@@ -114,13 +114,14 @@ class RegionDistances:
     def pair_points(self, kk: np.ndarray, jj: np.ndarray) -> np.ndarray:
         """(P, 3) closest points ``P_r`` of the pairs ``(kk[i], jj[i])``, metres."""
         if self._p_robot is not None:
-            return self._p_robot[kk, jj]
-        return self._seg_a[kk] + self._seg_ab[kk] * self.t[kk, jj][:, None]
+            return _gather_pairs(self._p_robot, kk * self.dist_m.shape[1] + jj)
+        t = self.t.ravel().take(kk * self.dist_m.shape[1] + jj)
+        return self._seg_a.take(kk, axis=0) + self._seg_ab.take(kk, axis=0) * t[:, None]
 
     def pair_normals(self, kk: np.ndarray, jj: np.ndarray) -> np.ndarray:
         """(P, 3) unit normals of the pairs ``(kk[i], jj[i])``."""
         if self._normal is not None:
-            return self._normal[kk, jj]
+            return _gather_pairs(self._normal, kk * self.dist_m.shape[1] + jj)
         diff = self.pair_points(kk, jj) - self._obstacle_m[jj]
         norm = np.linalg.norm(diff, axis=1)
         coincident = norm <= _MIN_CENTRE_DIST_M
@@ -142,6 +143,24 @@ class RegionDistances:
             )
         k, j = divmod(int(np.argmin(self.dist_m)), self.dist_m.shape[1])
         return k, j
+
+
+def _gather_pairs(field: np.ndarray, flat: np.ndarray) -> np.ndarray:
+    """(P, 3) rows ``flat`` (indices k M + j) of a (K, M, 3) array without copying it whole.
+
+    ``region_distances`` builds its (K, M, 3) results as transposed views of contiguous
+    (3, K, M) arrays; gathering from that base is a cheap ``take`` per component.
+    """
+    base = field.base
+    k_count, m_count, _ = field.shape
+    if (
+        base is not None
+        and base.shape == (3, k_count, m_count)
+        and base.flags.c_contiguous
+        and field.strides[2] == base.strides[0]
+    ):
+        return base.reshape(3, -1).take(flat, axis=1).T
+    return field.reshape(-1, 3).take(flat, axis=0)
 
 
 def segment_point_closest(

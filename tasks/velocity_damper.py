@@ -135,31 +135,35 @@ def velocity_damper(
             f"got {r_eff_all.shape}"
         )
 
-    kk, jj = np.nonzero(dist < r_eff_all)  # row-major: ascending k M + j
-    p = kk.size
+    # Flat pair indices k M + j, ascending: gathers by ``take`` on raveled arrays are
+    # several times cheaper than 2-D fancy indexing at these sizes.
+    flat = np.flatnonzero(dist < r_eff_all)
+    dist_flat = dist.ravel()
+    p = flat.size
     cap = params.max_rows
     if cap is not None and p > cap:
         if cap == 0:
-            kk, jj = kk[:0], jj[:0]
+            flat = flat[:0]
         else:
-            keep = np.argpartition(dist[kk, jj], cap - 1)[:cap]
+            keep = np.argpartition(dist_flat.take(flat), cap - 1)[:cap]
             keep.sort()
-            kk, jj = kk[keep], jj[keep]
+            flat = flat.take(keep)
         p = cap
-    d_rows = dist[kk, jj]
-    r_rows = r_eff_all[kk, jj] if per_pair else np.full(p, float(r_eff_all))
-    pairs = np.array((kk, jj)).T
+    kk, jj = np.divmod(flat, m_count)
+    d_rows = dist_flat.take(flat)
+    r_rows = r_eff_all.ravel().take(flat) if per_pair else np.full(p, float(r_eff_all))
+    pairs = np.stack((kk, jj), axis=1)
 
     n_rows = cap if params.pad else p
     if p:
-        jac = jacobians_fn(kk, distances.t[kk, jj])  # (P, 3, n)
+        jac = jacobians_fn(kk, distances.t.ravel().take(flat))  # (P, 3, n)
         normal = distances.pair_normals(kk, jj)  # (P, 3)
         # -n^T J_p, batched: (P, 1, 3) @ (P, 3, n) -> (P, 1, n)
         g_rows = np.matmul(normal[:, None, :], jac)[:, 0, :]
         np.negative(g_rows, out=g_rows)
         h_rows = d_rows - params.d_s_m
         h_rows *= params.xi_m_s / (r_rows - params.d_s_m)
-        h_rows -= np.vecdot(normal, obstacles.velocity_m_s[jj])
+        h_rows -= np.vecdot(normal, obstacles.velocity_m_s.take(jj, axis=0))
         if n_rows == p:
             G, h = g_rows, h_rows
         else:
