@@ -234,10 +234,14 @@ def build_qp(pieces: TickPieces, params: ControlParams) -> qpsolvers.Problem:
 def build_hqp_level1(pieces: TickPieces) -> qpsolvers.Problem:
     """HQP level 1, safety: the smallest slack the hard constraints allow.
 
-    A tiny pull towards the previous command keeps the q̇ block strictly convex.
+    A pull ``1e-2 ‖q̇ − q̇_prev‖²`` keeps the q̇ block strictly convex. It cannot trade
+    safety for smoothness: the acceleration bounds keep every ``|q̇_i − q̇_prev,i|``
+    within ``q̈_max·dt`` (0.01 rad/s at 500 Hz), so the pull costs at most ~1e-6 against
+    a slack priced at 1 per m/s. Smaller pulls left the level so ill-conditioned that
+    ProxQP needed tens of milliseconds on some ticks.
     """
     n = pieces.n
-    eps = 1e-6
+    eps = 1e-2
     H = np.eye(n) * (2.0 * eps)
     c = -2.0 * eps * pieces.dq_prev
     return _assemble(pieces, H, c, 2.0, 1.0, SLACK_MAX_M_S)
