@@ -1,0 +1,60 @@
+"""Shared fixtures: each (scenario, law, solver) runs once; each robot model loads once."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import pytest
+
+from controller.metrics import compute_metrics
+from controller.scenario import load_scenario
+from controller.sim import RunResult, run_scenario
+from robots import RobotModel, load_robot
+
+
+@dataclass(frozen=True)
+class ScenarioRun:
+    """One simulated run of a shipped scenario and its metrics."""
+
+    result: RunResult
+    metrics: dict[str, Any]
+
+
+class ScenarioRuns:
+    """Runs shipped scenarios on demand, each (scenario, law, solver) at most once per session."""
+
+    def __init__(self) -> None:
+        self._runs: dict[tuple[str, str | None, str | None], ScenarioRun] = {}
+
+    def get(self, name: str, law: str | None = None, solver: str | None = None) -> ScenarioRun:
+        """The run of scenario ``name`` (law and solver as shipped when None)."""
+        key = (name, law, solver)
+        if key not in self._runs:
+            result = run_scenario(load_scenario(name), law=law, solver=solver)
+            self._runs[key] = ScenarioRun(result, compute_metrics(result))
+        return self._runs[key]
+
+
+@pytest.fixture(scope="session")
+def scenario_runs() -> ScenarioRuns:
+    """Session cache of scenario runs: ``scenario_runs.get("paper-test1")``."""
+    return ScenarioRuns()
+
+
+@pytest.fixture(scope="session")
+def robot_factory() -> Callable[[str, str | None], RobotModel]:
+    """``robot_factory(name, tool)``: a robot model, loaded once per session.
+
+    The model is stateful (``update(q)``); tests run one at a time, so sharing it is safe as
+    long as every tick calls ``update`` before reading it.
+    """
+    cache: dict[tuple[str, str | None], RobotModel] = {}
+
+    def get(name: str, tool: str | None = None) -> RobotModel:
+        if (name, tool) not in cache:
+            cache[(name, tool)] = load_robot(name, tool=tool)
+        return cache[(name, tool)]
+
+    return get

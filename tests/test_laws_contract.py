@@ -1,0 +1,744 @@
+"""One contract for every law × solver: what any of them must do, whatever its maths.
+
+Laws ``qp`` and ``hqp`` run with every installed QP backend, ``dls`` alone and ``mink`` with
+its qpsolvers backends. States are built by hand (robot updated at q, a reference sample,
+obstacles, region distances, mode); closed loops integrate ``q += dq·dt`` through the
+:class:`~controller.supervisor.Supervisor`, as ``controller/sim.py`` does.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+import pytest
+import qpsolvers
+
+from controller.laws import Law, TickState, make_law
+from controller.laws.mink_law import MINK_SOLVERS
+from controller.laws.qp import (
+    build_hqp_level1,
+    build_hqp_level2,
+    build_hqp_level3,
+    build_qp,
+)
+from controller.params import ControlParams
+from controller.reference import ReferenceSample, so3_exp
+from controller.solvers import available_solvers
+from controller.supervisor import LAW_FAILURE, PROTECTIVE_STOP, SLACK_ACTIVE, Supervisor
+from robots import RobotModel
+from tasks.geometry import region_distances
+from tasks.obstacles import ObstacleSet
+
+DT = 0.002
+ROBOTS = (("ur5", "gripper_210mm"), ("iiwa14", None))
+QP_SOLVERS = available_solvers()
+MINK_BACKENDS = tuple(s for s in MINK_SOLVERS if s in qpsolvers.available_solvers)
+QP_LAWS = tuple((law, s) for law in ("qp", "hqp") for s in QP_SOLVERS)
+ALL_LAWS = (("dls", None), *QP_LAWS, *(("mink", s) for s in MINK_BACKENDS))
+#: +y from the tool: free space in front of both robots' home poses.
+SIDE = np.array([0.0, 1.0, 0.0])
+TOL = 1e-9
+
+# qpsolvers' OSQP wrapper (used by the mink peer) warns on every dense matrix it converts.
+pytestmark = [
+    pytest.mark.filterwarnings("ignore:Converted matrix"),
+    pytest.mark.filterwarnings("ignore:The default value of raise_error"),
+    pytest.mark.filterwarnings("ignore:OSQP exited with status"),
+]
+
+# Known defects D1-D6 are marked where they bite, with strict xfails (their reasons say what
+# was measured). D2: hqp with the proxqp backend on the 7-DOF iiwa: level 3 (posture inside
+# the tracked rows' ±1e-5 slab) is declared primal infeasible or hits max_iter (1-15 s per
+# tick) on problems DAQP solves; closed loops with it are skipped (they would take minutes).
+_D2 = "D2: hqp/proxqp fails level 3 on the 7-DOF iiwa (see test_hqp_proxqp_level3_on_iiwa)"
+
+
+# ----------------------------------------------------------------------------- helpers
+
+
+def _id(law: str, solver: str | None) -> str:
+    return law if solver is None else f"{law}-{solver}"
+
+
+def _cases(
+    laws: tuple[tuple[str, str | None], ...],
+    *,
+    closed_loop: bool = True,
+    xfail: dict[tuple[str, str | None, str], str] | None = None,
+) -> list:
+    """pytest params ``(law, solver, robot, tool)`` with the known-defect marks."""
+    params = []
+    for law, solver in laws:
+        for robot, tool in ROBOTS:
+            marks = []
+            if closed_loop and (law, solver, robot) == ("hqp", "proxqp", "iiwa14"):
+                marks.append(pytest.mark.skip(reason=_D2))
+            reason = (xfail or {}).get((law, solver, robot))
+            if reason:
+                marks.append(pytest.mark.xfail(strict=True, reason=reason))
+            params.append(
+                pytest.param(
+                    law, solver, robot, tool, marks=marks, id=f"{_id(law, solver)}-{robot}"
+                )
+            )
+    return params
+
+
+def _hold(robot: RobotModel, q: np.ndarray) -> ReferenceSample:
+    """Reference = the tool pose at q, zero twist."""
+    robot.update(q)
+    T = robot.T_world_tool().copy()
+    return ReferenceSample(T[:3, 3], T[:3, :3], np.zeros(3), np.zeros(3))
+
+
+def _line(start: ReferenceSample, v_m_s: np.ndarray) -> Callable[[float], ReferenceSample]:
+    """Reference moving at constant velocity from ``start``, orientation held."""
+    return lambda t: ReferenceSample(start.p_m + v_m_s * t, start.R, v_m_s, np.zeros(3))
+
+
+def _no_obstacles(t: float) -> ObstacleSet:
+    return ObstacleSet.empty()
+
+
+def _state(
+    robot: RobotModel,
+    q: np.ndarray,
+    dq_prev: np.ndarray,
+    ref: ReferenceSample,
+    obstacles: ObstacleSet,
+    mode: str,
+    t_s: float = 0.0,
+) -> TickState:
+    robot.update(q)
+    distances = None
+    if len(obstacles):
+        a, b = robot.region_segments()
+        distances = region_distances(a, b, robot.region_radius_m, obstacles)
+    return TickState(t_s, DT, q, dq_prev, robot, ref, obstacles, distances, mode)
+
+
+def _supervisor(robot: RobotModel, params: ControlParams) -> Supervisor:
+    return Supervisor(
+        robot.q_min_rad, robot.q_max_rad, robot.dq_max_rad_s, robot.ddq_max_rad_s2, params.d_safe_m
+    )
+
+
+def _min_distance(robot: RobotModel, obstacles: ObstacleSet) -> float:
+    if not len(obstacles):
+        return float("inf")
+    a, b = robot.region_segments()
+    return float(region_distances(a, b, robot.region_radius_m, obstacles).dist_m.min())
+
+
+@dataclass(frozen=True)
+class Loop:
+    """A closed loop of T ticks. Arrays with T + 1 rows include the state after the last tick.
+
+    Attributes:
+        q: (T + 1, n) joint positions, rad.
+        dq_law, dq_cmd, dq_prev: (T, n) the law's proposal, the supervisor's command and the
+            previous command of each tick, rad/s.
+        min_dist_m: (T + 1,) smallest region-obstacle distance.
+        orientation_err_deg: (T + 1,) rotation angle between the tool and the reference.
+        tool_m: (T + 1, 3) tool position.
+        slack: (T,) the law's reported slack.
+        status: the law's status per tick.
+        events: the supervisor's event kinds per tick.
+    """
+
+    q: np.ndarray
+    dq_law: np.ndarray
+    dq_cmd: np.ndarray
+    dq_prev: np.ndarray
+    min_dist_m: np.ndarray
+    orientation_err_deg: np.ndarray
+    tool_m: np.ndarray
+    slack: np.ndarray
+    status: tuple[str, ...]
+    events: tuple[frozenset[str], ...]
+
+    @property
+    def event_kinds(self) -> set[str]:
+        return set().union(*self.events)
+
+
+def _closed_loop(
+    robot: RobotModel,
+    law: Law,
+    params: ControlParams,
+    reference: Callable[[float], ReferenceSample],
+    obstacles: Callable[[float], ObstacleSet],
+    mode: str,
+    n_ticks: int,
+    q0: np.ndarray,
+) -> Loop:
+    sup = _supervisor(robot, params)
+    n = robot.nq
+    q = q0.copy()
+    dq_prev = np.zeros(n)
+    qs, laws, cmds, prevs, dists, errs, tools, slacks = [], [], [], [], [], [], [], []
+    status, events = [], []
+
+    def observe(t: float) -> None:
+        robot.update(q)
+        T = robot.T_world_tool()
+        qs.append(q.copy())
+        tools.append(T[:3, 3].copy())
+        R_err = reference(t).R @ T[:3, :3].T
+        errs.append(np.degrees(np.linalg.norm(pin.log3(R_err))))
+        dists.append(_min_distance(robot, obstacles(t)))
+
+    for i in range(n_ticks):
+        t = i * DT
+        observe(t)
+        obs = obstacles(t)
+        state = _state(robot, q.copy(), dq_prev.copy(), reference(t), obs, mode, t)
+        out = law.compute(state)
+        cmd = sup.check(
+            out.dq,
+            status=out.status,
+            slack=out.slack,
+            dq_prev=dq_prev,
+            q=q,
+            dt_s=DT,
+            min_dist_m=dists[-1],
+        )
+        laws.append(np.array(out.dq, dtype=float))
+        cmds.append(cmd.dq.copy())
+        prevs.append(dq_prev.copy())
+        slacks.append(out.slack)
+        status.append(out.status)
+        events.append(frozenset(cmd.events))
+        q = q + cmd.dq * DT
+        dq_prev = cmd.dq.copy()
+    observe(n_ticks * DT)
+    return Loop(
+        np.array(qs),
+        np.array(laws),
+        np.array(cmds),
+        np.array(prevs),
+        np.array(dists),
+        np.array(errs),
+        np.array(tools),
+        np.array(slacks),
+        tuple(status),
+        tuple(events),
+    )
+
+
+# ----------------------------------------------------------------------------- satisfied task
+
+
+@pytest.mark.parametrize("mode", ["full", "reduced"])
+@pytest.mark.parametrize(
+    ("law_name", "solver", "robot_name", "tool"), _cases(ALL_LAWS, closed_loop=False)
+)
+def test_satisfied_task_gives_zero_velocity(
+    robot_factory, law_name, solver, robot_name, tool, mode
+):
+    """At the home pose with the reference on the tool, no twist, no obstacle: nothing moves."""
+    robot = robot_factory(robot_name, tool)
+    params = ControlParams()
+    law = make_law(law_name, robot, params, solver=solver)
+    q0 = robot.q_home_rad.copy()
+    here = _hold(robot, q0)
+    out = law.compute(_state(robot, q0.copy(), np.zeros(robot.nq), here, ObstacleSet.empty(), mode))
+    assert out.status == "ok"
+    assert out.slack <= 1e-9
+    np.testing.assert_allclose(out.dq, 0.0, atol=1e-9)
+    # And it stays put over a short closed loop.
+    loop = _closed_loop(robot, law, params, lambda t: here, _no_obstacles, mode, 20, q0)
+    np.testing.assert_allclose(loop.q, np.broadcast_to(q0, loop.q.shape), atol=1e-9)
+    assert all(s == "ok" for s in loop.status)
+
+
+# ----------------------------------------------------------------------------- limits
+
+#: D4: the supervisor stops a joint at its position limit within one tick by scaling the
+#: whole command, whatever the acceleration limit says.
+_D4_AT_SPEED = (
+    "D4: the supervisor has no braking bound: a law that drives a joint into its position "
+    "limit at speed (dls, mink) is stopped there within one tick by a uniform scaling of the "
+    "whole command, 50-80x ddq_max*dt on every joint"
+)
+_D4_OVERSHOOT = (
+    "D4: a joint resting exactly on its limit and a solver-tolerance overshoot (1e-13..1e-9 "
+    "rad) make the supervisor's uniform position scaling zero the whole command: a one-tick "
+    "stop of every other joint, 110-160x ddq_max*dt"
+)
+_D5 = (
+    "D5: MinkLaw calls mink.solve_ik with qpsolvers' default tolerances: with osqp (proxqp) "
+    "the returned velocity exceeds mink's own VelocityLimit by up to 26 % (0.3 %) and the "
+    "configuration limit by 9e-5 rad"
+)
+
+
+def _drive_past_joint_1_limit(robot_factory, law_name, solver, robot_name, tool) -> tuple:
+    """Joint 1 starts 0.08 rad below its upper limit; the target, 0.6 m away along the tool
+    motion of joint 1, needs it to go further, at k_e = 20 /s."""
+    robot = robot_factory(robot_name, tool)
+    params = ControlParams(k_e=20.0)
+    law = make_law(law_name, robot, params, solver=solver)
+    q0 = robot.q_home_rad.copy()
+    q0[0] = robot.q_max_rad[0] - 0.08
+    start = _hold(robot, q0)
+    J1 = robot.tool_jacobian()[:3, 0]
+    p_far = start.p_m + 0.6 * J1 / np.linalg.norm(J1)
+    far = ReferenceSample(p_far, start.R, np.zeros(3), np.zeros(3))
+    loop = _closed_loop(robot, law, params, lambda t: far, _no_obstacles, "full", 300, q0)
+    # Not vacuous: joint 1 was driven onto its limit.
+    assert robot.q_max_rad[0] - loop.q[:, 0].max() < 1e-3
+    return robot, loop
+
+
+def _speed_excess(robot: RobotModel, dq: np.ndarray) -> float:
+    """Largest |dq_i| − dq_max_i over the loop, rad/s (≤ 0 when within the limit)."""
+    return float(np.max(np.abs(dq) - robot.dq_max_rad_s))
+
+
+def _accel_excess(robot: RobotModel, loop: Loop, dq: np.ndarray) -> float:
+    """Largest |dq − dq_prev| − ddq_max·dt over the loop, rad/s (≤ 0 when within the limit)."""
+    return float(np.max(np.abs(dq - loop.dq_prev) - robot.ddq_max_rad_s2 * DT))
+
+
+def _accel_ratio(robot: RobotModel, loop: Loop, dq: np.ndarray) -> float:
+    """Largest |dq − dq_prev| / (ddq_max·dt) over the loop."""
+    return float(np.max(np.abs(dq - loop.dq_prev) / (robot.ddq_max_rad_s2 * DT)))
+
+
+def _position_excess(robot: RobotModel, loop: Loop, dq: np.ndarray) -> float:
+    """Largest step past a position limit that ``q + dq·dt`` would take, rad (≤ 0: none)."""
+    q_next = loop.q[:-1] + dq * DT
+    return float(max(np.max(q_next - robot.q_max_rad), np.max(robot.q_min_rad - q_next)))
+
+
+#: How far a solver's output may stray past a hard bound: DAQP is exact, ProxQP runs at
+#: eps_abs 1e-9; OSQP (ADMM) meets constraints only to its eps_abs = 1e-7 residuals, which
+#: measured up to 9e-7 rad/s on the acceleration bound (the supervisor scales that away).
+BOUND_TOL = {"daqp": TOL, "proxqp": TOL, "osqp": 2e-6}
+
+
+@pytest.mark.parametrize(("law_name", "solver", "robot_name", "tool"), _cases(QP_LAWS))
+def test_qp_laws_respect_speed_acceleration_and_position_limits_themselves(
+    robot_factory, law_name, solver, robot_name, tool
+):
+    """The QP laws' own output, before the supervisor (position to a solver tolerance)."""
+    robot, loop = _drive_past_joint_1_limit(robot_factory, law_name, solver, robot_name, tool)
+    tol = BOUND_TOL[solver]
+    assert all(s == "ok" for s in loop.status)
+    assert _speed_excess(robot, loop.dq_law) <= tol
+    assert _accel_excess(robot, loop, loop.dq_law) <= tol
+    assert _position_excess(robot, loop, loop.dq_law) <= tol * DT
+    assert _accel_ratio(robot, loop, loop.dq_law) > 0.99  # the acceleration limit was used
+
+
+@pytest.mark.parametrize(
+    ("law_name", "solver", "robot_name", "tool"),
+    _cases(
+        (("mink", s) for s in MINK_BACKENDS),
+        xfail={("mink", s, r): _D5 for s in ("osqp", "proxqp") for r, _ in ROBOTS},
+    ),
+)
+def test_mink_respects_its_speed_and_position_limits(
+    robot_factory, law_name, solver, robot_name, tool
+):
+    """mink has a velocity and a configuration limit (no acceleration limit)."""
+    robot, loop = _drive_past_joint_1_limit(robot_factory, law_name, solver, robot_name, tool)
+    assert all(s == "ok" for s in loop.status)
+    assert _speed_excess(robot, loop.dq_law) <= TOL
+    assert _position_excess(robot, loop, loop.dq_law) <= TOL
+    assert _speed_excess(robot, loop.dq_law) > -0.01  # the speed limit was reached
+
+
+@pytest.mark.parametrize(
+    ("law_name", "solver", "robot_name", "tool"),
+    _cases(
+        ALL_LAWS,
+        xfail={
+            **{("dls", None, r): _D4_AT_SPEED for r, _ in ROBOTS},
+            **{("mink", s, r): _D4_AT_SPEED for s in MINK_BACKENDS for r, _ in ROBOTS},
+            **{("qp", "proxqp", r): _D4_OVERSHOOT for r, _ in ROBOTS},
+            ("hqp", "proxqp", "ur5"): _D4_OVERSHOOT,
+            ("hqp", "osqp", "iiwa14"): _D4_OVERSHOOT,
+        },
+    ),
+)
+def test_commands_after_the_supervisor_respect_every_limit(
+    robot_factory, law_name, solver, robot_name, tool
+):
+    robot, loop = _drive_past_joint_1_limit(robot_factory, law_name, solver, robot_name, tool)
+    print(
+        f"\n{_id(law_name, solver)} {robot_name}: command accel / limit "
+        f"{_accel_ratio(robot, loop, loop.dq_cmd):.3g}, law accel / limit "
+        f"{_accel_ratio(robot, loop, loop.dq_law):.3g}"
+    )
+    assert _speed_excess(robot, loop.dq_cmd) <= TOL
+    assert _position_excess(robot, loop, loop.dq_cmd) <= TOL
+    assert np.all(loop.q <= robot.q_max_rad + TOL) and np.all(loop.q >= robot.q_min_rad - TOL)
+    assert _accel_excess(robot, loop, loop.dq_cmd) <= TOL
+
+
+@pytest.mark.xfail(strict=True, reason=_D4_OVERSHOOT)
+def test_supervisor_keeps_the_acceleration_limit_when_one_joint_rests_on_its_limit() -> None:
+    """Joint 1 on its upper limit, the others moving; the law asks joint 1 for 1e-13 rad/s
+    more (a solver tolerance). Clamping joint 1 costs nothing; stopping the others does."""
+    q_max = np.array([1.0, 1.0, 1.0])
+    sup = Supervisor(-q_max, q_max, np.full(3, 2.0), np.full(3, 4.0), 0.03)
+    q = np.array([1.0, 0.0, 0.0])
+    dq_prev = np.array([0.0, 0.5, -0.3])
+    dq = np.array([1e-13, 0.5, -0.3])
+    cmd = sup.check(dq, status="ok", slack=0.0, dq_prev=dq_prev, q=q, dt_s=DT, min_dist_m=1.0)
+    assert np.all(q + cmd.dq * DT <= q_max)
+    assert np.all(np.abs(cmd.dq - dq_prev) <= 4.0 * DT + TOL)
+
+
+# ----------------------------------------------------------------------------- static obstacle
+
+#: mink integrated like controller/sim.py: mink plans a full-speed approach and a one-tick
+#: stop (its collision limit bounds a displacement and binds only near d_min), which needs
+#: more than ddq_max; the supervisor's acceleration scaling then carries the arm on.
+_MINK_SUPERVISED = (
+    "D6: mink ignores ddq_max; behind the supervisor (as in sim.py) its one-tick stop at d_min is "
+    "scaled into the acceleration limit and the arm coasts on: d_min 0.4 mm (UR5) / 11.7 mm "
+    "(iiwa) against d_s = 30 mm, while q += dq_law*dt alone keeps d_s - 0.4 mm"
+)
+
+
+def _through_an_obstacle(robot: RobotModel, q0: np.ndarray):
+    start = _hold(robot, q0)
+    obstacle = ObstacleSet.from_points([start.p_m + 0.25 * SIDE], radius_m=0.05)
+    return _line(start, 0.3 * SIDE), (lambda t: obstacle)
+
+
+@pytest.mark.parametrize(
+    ("law_name", "solver", "robot_name", "tool"),
+    _cases(
+        (*QP_LAWS, *(("mink", s) for s in MINK_BACKENDS)),
+        xfail={("mink", s, r): _MINK_SUPERVISED for s in MINK_BACKENDS for r, _ in ROBOTS},
+    ),
+)
+@pytest.mark.parametrize("mode", ["full", "reduced"])
+def test_static_obstacle_on_the_straight_path_is_not_crossed(
+    robot_factory, law_name, solver, robot_name, tool, mode
+):
+    """The reference runs at 0.3 m/s straight through a sphere 25 cm ahead of the tool."""
+    robot = robot_factory(robot_name, tool)
+    params = ControlParams()
+    law = make_law(law_name, robot, params, solver=solver)
+    q0 = robot.q_home_rad.copy()
+    reference, obstacles = _through_an_obstacle(robot, q0)
+    loop = _closed_loop(robot, law, params, reference, obstacles, mode, 400, q0)
+    d_min = float(loop.min_dist_m.min())
+    print(f"\n{_id(law_name, solver)} {robot_name} {mode}: min distance {d_min * 1e3:.2f} mm")
+    margin = 2e-3 if law_name == "mink" else 1e-3
+    assert d_min >= params.d_safe_m - margin
+    # Not vacuous: the arm was held at the obstacle, not kept away by luck.
+    assert d_min < params.d_safe_m + 0.01
+
+
+@pytest.mark.parametrize(
+    ("robot_name", "tool", "mode"),
+    [
+        ("ur5", "gripper_210mm", "full"),
+        ("ur5", "gripper_210mm", "reduced"),
+        ("iiwa14", None, "reduced"),
+    ],
+)
+def test_dls_repulsion_holds_d_s_while_the_tracking_pull_is_weaker(
+    robot_factory, robot_name, tool, mode
+):
+    """DLS adds a repulsive velocity (at most v_rep) to the tracking term k_e·e, which grows
+    without bound as the reference runs on through the obstacle: the repulsion wins while
+    k_e·e < v_rep. With k_e = 2 /s (tracking error at contact ≈ 0.15 m) it holds d_s.
+
+    Not for the iiwa in Full mode: there (paper eq. 19) the repulsion acts only in the null
+    space of the tool task, which cannot move the tool itself.
+    """
+    robot = robot_factory(robot_name, tool)
+    params = ControlParams(k_e=2.0)
+    law = make_law("dls", robot, params)
+    q0 = robot.q_home_rad.copy()
+    reference, obstacles = _through_an_obstacle(robot, q0)
+    loop = _closed_loop(robot, law, params, reference, obstacles, mode, 500, q0)
+    assert loop.min_dist_m.min() >= params.d_safe_m - 1e-3
+    assert loop.min_dist_m.min() < params.r0_m  # the repulsion was active
+    assert PROTECTIVE_STOP not in loop.event_kinds
+
+
+@pytest.mark.parametrize(("robot_name", "tool"), ROBOTS)
+@pytest.mark.parametrize("mode", ["full", "reduced"])
+def test_dls_at_default_gains_is_stopped_by_the_supervisor_before_contact(
+    robot_factory, robot_name, tool, mode
+):
+    """With k_e = 5 the tracking pull beats the repulsion (see above): the supervisor's
+    protective stop is the backstop, on every tick inside d_s, before any contact."""
+    robot = robot_factory(robot_name, tool)
+    params = ControlParams()
+    law = make_law("dls", robot, params)
+    q0 = robot.q_home_rad.copy()
+    reference, obstacles = _through_an_obstacle(robot, q0)
+    loop = _closed_loop(robot, law, params, reference, obstacles, mode, 400, q0)
+    inside = loop.min_dist_m[:-1] < params.d_safe_m
+    assert inside.any()  # documents the limitation: DLS alone crosses d_s here
+    assert all(PROTECTIVE_STOP in loop.events[i] for i in np.flatnonzero(inside))
+    assert loop.min_dist_m.min() > 0.0
+
+
+# ----------------------------------------------------------------------------- too fast
+
+
+def _fast(robot: RobotModel, q0: np.ndarray) -> Callable[[float], ObstacleSet]:
+    """A sphere 0.4 m from the tool coming straight at it at 2 m/s."""
+    p0 = _hold(robot, q0).p_m
+    return lambda t: ObstacleSet.from_points(
+        [p0 + (0.4 - 2.0 * t) * SIDE], velocity_m_s=-2.0 * SIDE, radius_m=0.05
+    )
+
+
+def _inside(robot: RobotModel, q0: np.ndarray) -> Callable[[float], ObstacleSet]:
+    """A still sphere 1 cm from the tool region's surface (d_s = 3 cm)."""
+    p0 = _hold(robot, q0).p_m
+    rho = 0.05
+    obstacle = ObstacleSet.from_points(
+        [p0 + (robot.region_radius_m[-1] + rho + 0.01) * SIDE], radius_m=rho
+    )
+    return lambda t: obstacle
+
+
+@pytest.mark.parametrize("case", ["fast", "inside"])
+@pytest.mark.parametrize(("law_name", "solver", "robot_name", "tool"), _cases(ALL_LAWS))
+def test_an_obstacle_too_fast_to_flee_degrades_instead_of_failing(
+    robot_factory, law_name, solver, robot_name, tool, case
+):
+    robot = robot_factory(robot_name, tool)
+    params = ControlParams()
+    law = make_law(law_name, robot, params, solver=solver)
+    q0 = robot.q_home_rad.copy()
+    obstacles = (_fast if case == "fast" else _inside)(robot, q0)
+    here = _hold(robot, q0)
+    n_ticks = 150 if case == "fast" else 60
+    loop = _closed_loop(robot, law, params, lambda t: here, obstacles, "full", n_ticks, q0)
+    if case == "inside":
+        assert loop.min_dist_m[0] < params.d_safe_m
+    assert np.all(np.isfinite(loop.dq_cmd))
+    assert np.all(np.abs(loop.dq_cmd) <= robot.dq_max_rad_s * (1 + TOL))
+    assert loop.event_kinds & {SLACK_ACTIVE, PROTECTIVE_STOP}
+    if law_name in ("qp", "hqp"):
+        assert max(loop.slack) > 0.0
+        assert SLACK_ACTIVE in loop.event_kinds
+
+
+# ----------------------------------------------------------------------------- Reduced mode
+
+
+@pytest.mark.parametrize(("law_name", "solver", "robot_name", "tool"), _cases(ALL_LAWS))
+def test_reduced_mode_holds_the_tool_orientation_while_dodging(
+    robot_factory, law_name, solver, robot_name, tool
+):
+    """A sphere comes at the tool from the side at 0.25 m/s, from 20 cm off to contact, and
+    stays there; the reference holds the start pose."""
+    robot = robot_factory(robot_name, tool)
+    params = ControlParams()
+    law = make_law(law_name, robot, params, solver=solver)
+    q0 = robot.q_home_rad.copy()
+    here = _hold(robot, q0)
+    rho, v, travel = 0.04, 0.25, 0.20
+    start = here.p_m + (robot.region_radius_m[-1] + rho + travel) * SIDE
+    t_end = travel / v
+
+    def push(t: float) -> ObstacleSet:
+        moving = t < t_end
+        return ObstacleSet.from_points(
+            [start - v * min(t, t_end) * SIDE],
+            velocity_m_s=-v * SIDE if moving else np.zeros(3),
+            radius_m=rho,
+        )
+
+    loop = _closed_loop(robot, law, params, lambda t: here, push, "reduced", 450, q0)
+    moved = float(np.linalg.norm(loop.tool_m - here.p_m, axis=1).max())
+    print(
+        f"\n{_id(law_name, solver)} {robot_name}: orientation error max "
+        f"{loop.orientation_err_deg.max():.2e} deg, tool moved {moved * 1e3:.1f} mm, "
+        f"min distance {loop.min_dist_m.min() * 1e3:.1f} mm"
+    )
+    assert loop.orientation_err_deg.max() <= 0.5
+    if law_name != "mink":  # mink sees no obstacle velocity: it does not dodge a moving one
+        assert moved > 0.02
+    if law_name in ("qp", "hqp"):
+        assert loop.min_dist_m.min() >= params.d_safe_m - 1e-3
+
+
+# ----------------------------------------------------------------------------- failed solve
+
+
+def _infeasible_for_qp(robot: RobotModel) -> TickState:
+    """Reduced mode, previous command 3× the speed limit: the acceleration window misses the
+    speed bounds, so the box collapses to a point, which the orientation lock (a 0.05 rad
+    error to correct) cannot meet."""
+    q = robot.q_home_rad.copy()
+    here = _hold(robot, q)
+    ref = ReferenceSample(
+        here.p_m, so3_exp(np.array([0.05, 0.0, 0.0])) @ here.R, np.zeros(3), np.zeros(3)
+    )
+    return _state(robot, q, 3.0 * robot.dq_max_rad_s, ref, ObstacleSet.empty(), "reduced")
+
+
+def _infeasible_for_mink(robot: RobotModel) -> TickState:
+    """Joint 2 half a radian beyond its upper limit: mink's configuration limit cannot be met."""
+    q = robot.q_home_rad.copy()
+    here = _hold(robot, q)
+    q[1] = robot.q_max_rad[1] + 0.5
+    return _state(robot, q, np.zeros(robot.nq), here, ObstacleSet.empty(), "full")
+
+
+@pytest.mark.parametrize(
+    ("law_name", "solver", "robot_name", "tool"),
+    _cases((*QP_LAWS, *(("mink", s) for s in MINK_BACKENDS)), closed_loop=False),
+)
+def test_a_failed_solve_never_reaches_the_command(
+    robot_factory, law_name, solver, robot_name, tool
+):
+    robot = robot_factory(robot_name, tool)
+    params = ControlParams()
+    law = make_law(law_name, robot, params, solver=solver)
+    state = (_infeasible_for_mink if law_name == "mink" else _infeasible_for_qp)(robot)
+    if law_name != "mink":
+        # The problem itself is infeasible, not just hard for this backend.
+        problem = build_qp(law.pieces(state), params)
+        assert not qpsolvers.solve_problem(problem, solver="daqp").found
+    out = law.compute(state)
+    assert out.status != "ok"
+    assert not np.any(np.isfinite(out.dq))
+    cmd = _supervisor(robot, params).check(
+        out.dq,
+        status=out.status,
+        slack=out.slack,
+        dq_prev=state.dq_prev,
+        q=state.q,
+        dt_s=DT,
+        min_dist_m=float("inf"),
+    )
+    assert LAW_FAILURE in cmd.events and cmd.stopping
+    assert np.all(np.isfinite(cmd.dq))
+    # A decelerating stop: slower on every joint, within the acceleration limit.
+    assert np.all(np.abs(cmd.dq) <= np.abs(state.dq_prev) + TOL)
+    assert np.all(np.abs(cmd.dq - state.dq_prev) <= robot.ddq_max_rad_s2 * DT + TOL)
+
+
+# ----------------------------------------------------------------------------- vs qpsolvers
+
+
+def _reference_solve(problem: qpsolvers.Problem) -> np.ndarray:
+    """The exact solution through qpsolvers' DAQP (a fresh solve, no warm start)."""
+    solution = qpsolvers.solve_problem(problem, solver="daqp")
+    assert solution.found
+    return np.asarray(solution.x)
+
+
+def _reference_dq(law: Law, state: TickState, params: ControlParams) -> tuple[np.ndarray, int]:
+    """The law's q̇ re-solved by qpsolvers from the law's own build steps; active damper rows."""
+    pieces = law.pieces(state)
+    n = pieces.n
+    if law.name == "qp":
+        return _reference_solve(build_qp(pieces, params))[:n], pieces.damper.n_active
+    slack = 0.0
+    if pieces.damper.n_active > 0:
+        slack = max(float(_reference_solve(build_hqp_level1(pieces))[n]), 0.0)
+    dq = _reference_solve(build_hqp_level2(pieces, params, slack))[:n]
+    locked = 0 if pieces.A_eq is None else pieces.A_eq.shape[0]
+    if n > pieces.J_track.shape[0] + locked:
+        dq = _reference_solve(build_hqp_level3(pieces, slack, dq))[:n]
+    return dq, pieces.damper.n_active
+
+
+_D1 = (
+    "D1: OSQP (eps 1e-7) on the 7-DOF iiwa's QP (Hessian eigenvalues down to ~1e-6 along the "
+    "tool task's null space) stops up to 1e-2 rad/s from the exact optimum, and hits max_iter "
+    "on feasible ticks (hqp level 3)"
+)
+_D3 = (
+    "D3: ProxQP on the 7-DOF iiwa's weighted QP reports max_iter_reached on feasible ticks "
+    "(DAQP solves them); in paper-test4/5 that is 93/148 LAW_FAILURE ticks"
+)
+
+
+@pytest.mark.parametrize("mode", ["full", "reduced"])
+@pytest.mark.parametrize(
+    ("law_name", "solver", "robot_name", "tool"),
+    _cases(
+        QP_LAWS,
+        xfail={
+            ("qp", "osqp", "iiwa14"): _D1,
+            ("hqp", "osqp", "iiwa14"): _D1,
+            ("qp", "proxqp", "iiwa14"): _D3,
+        },
+    ),
+)
+def test_warm_started_solver_agrees_with_a_qpsolvers_reference(
+    robot_factory, law_name, solver, robot_name, tool, mode
+):
+    """Along a closed loop towards an obstacle (damper rows active), every 10th tick."""
+    robot = robot_factory(robot_name, tool)
+    params = ControlParams()
+    law = make_law(law_name, robot, params, solver=solver)
+    sup = _supervisor(robot, params)
+    q = robot.q_home_rad.copy()
+    start = _hold(robot, q)
+    obstacle = ObstacleSet.from_points([start.p_m + 0.22 * SIDE], radius_m=0.05)
+    reference = _line(start, 0.3 * SIDE)
+    dq_prev = np.zeros(robot.nq)
+    errors, active = [], 0
+    for i in range(150):
+        t = i * DT
+        state = _state(robot, q.copy(), dq_prev.copy(), reference(t), obstacle, mode, t)
+        out = law.compute(state)
+        assert out.status == "ok", f"tick {i}: {out.status}"
+        if i % 10 == 0:
+            dq_ref, rows = _reference_dq(law, state, params)
+            errors.append(float(np.abs(out.dq - dq_ref).max()))
+            active += rows > 0
+        d = float(state.distances.dist_m.min())
+        cmd = sup.check(
+            out.dq, status=out.status, slack=out.slack, dq_prev=dq_prev, q=q, dt_s=DT, min_dist_m=d
+        )
+        q = q + cmd.dq * DT
+        dq_prev = cmd.dq
+    print(f"\n{_id(law_name, solver)} {robot_name} {mode}: max |dq - reference| {max(errors):.2e}")
+    assert active >= 3  # the damper rows took part
+    assert max(errors) <= 1e-5
+
+
+# ----------------------------------------------------------------------------- known defects
+
+
+@pytest.mark.skipif("proxqp" not in QP_SOLVERS, reason="proxqp not installed")
+@pytest.mark.xfail(
+    strict=True,
+    reason="D2: hqp/proxqp on the 7-DOF iiwa: level 3 (posture inside the ±1e-5 slab "
+    "around level 2's tracked rows) is declared primal infeasible on feasible ticks (DAQP "
+    "solves them); with obstacles it also hits max_iter after 1-15 s per tick",
+)
+def test_hqp_proxqp_level3_on_iiwa(robot_factory):
+    """No obstacle: a 0.3 m/s line from the home pose; states from an hqp/daqp loop."""
+    robot = robot_factory("iiwa14", None)
+    params = ControlParams()
+    driver = make_law("hqp", robot, params, solver="daqp")
+    law = make_law("hqp", robot, params, solver="proxqp")
+    q = robot.q_home_rad.copy()
+    reference = _line(_hold(robot, q), 0.3 * SIDE)
+    dq_prev = np.zeros(robot.nq)
+    failed = []
+    for i in range(25):
+        state = _state(
+            robot, q.copy(), dq_prev.copy(), reference(i * DT), ObstacleSet.empty(), "full"
+        )
+        out = driver.compute(state)
+        assert out.status == "ok"
+        if law.compute(state).status != "ok":
+            failed.append(i)
+        q = q + out.dq * DT
+        dq_prev = out.dq
+    assert failed == []
