@@ -1,0 +1,830 @@
+"""Latency of one whole control tick, per robot × law × solver × obstacle scene, mink beside ours.
+
+A tick is exactly the timed block of :func:`controller.sim.run_scenario`::
+
+    robot.update(q); a, b = robot.region_segments()
+    distances = region_distances(a, b, robot.region_radius_m, obstacles); distances.closest()
+    out = law.compute(TickState(...)); cmd = supervisor.check(out.dq, ...)
+
+run in closed loop: the robot starts at its home pose, the reference is a
+:class:`~controller.reference.LinearReference` along a 0.3 m line (world +y) at 0.1 m/s from
+the tool's home position, the obstacles move slowly, and ``q += cmd.dq · dt`` (dt = 2 ms) with
+the supervisor's output. The reference sample, the obstacle set and the integration happen
+outside the timed block, as in ``sim.py``. Three extra clock reads inside the block split it
+into kinematics (update + segments), distances (+ closest), law and supervisor (each read costs
+well under 1 µs); the thread's CPU time over the block is recorded too, so that time the process
+spent descheduled on a shared machine can be told apart from work.
+
+Scenes, per robot, placed around the arm as it sweeps along the reference in an obstacle-free
+``dls`` run (sampled every 0.1 s), so that no obstacle sits on the arm's way:
+
+- 1, 4, 16, 64 spheres (radius 2-8 cm) oscillating ±2 cm at 0.3 Hz. Up to 8 sit 6-11 cm
+  (surface gap) from the tool at points of its path or from inner links at mid-run,
+  alternately, so that several (region, obstacle) pairs are inside the influence radius
+  r0 = 15 cm; the others are scattered over the workspace at least 12 cm from the swept arm.
+- 1,000 and 10,000 points of radius 0 as a depth camera gives them (velocity unknown, 0): a
+  hand-sized blob (a quarter of the points, σ = 2 cm, ±5 cm) at least 7 cm from the tool's
+  mid-run position on the freest side of its path, moving ±2 cm towards it, plus a static
+  background filling a box from the floor to the tool's height over the arm's reach, at least
+  10 cm from the swept arm.
+
+Every law runs the identical scene from the identical start: ours (``dls``; ``qp`` and ``hqp``
+per solver) and the mink peer (``mink`` with its default solver daqp and with each solver of
+ours), so the ratios mink / ours are measured in one run. For mink, "solve" is the whole
+``mink.solve_ik`` call. mink + proxqp is skipped when mink would hand proxqp more than
+:data:`PROXQP_MAX_ROWS` inequality rows (proxsuite aborts the process there).
+
+Each case runs ``--warmup`` ticks (default 200), then ``--ticks`` timed ticks (default 2000;
+``--quick``: 300). Slow cases are capped to ``--case-budget-s`` of wall time (default 4 s; the
+warm-up gets at most a fifth, at least ``MIN_TICKS`` ticks are timed unless the case passes three
+budgets); the table shows the ticks actually timed. The garbage collector stays on (it runs in
+the real loop too); ``gc.collect()`` runs before every case.
+
+    .venv/bin/python benchmarks/tick_latency.py [--json FILE] [--ticks N] [--quick]
+        [--robots ur5,iiwa14] [--laws dls,qp,hqp,mink] [--solvers osqp,proxqp,daqp]
+        [--obstacles 1,4,16,64] [--points 1000,10000] [--mode full|reduced]
+        [--case-budget-s 4]
+
+``--profile LAW`` runs one case instead (first robot of ``--robots``, default iiwa14; first
+solver of ``--solvers``, default daqp; first of ``--points`` if given, else of ``--obstacles``,
+default 4 spheres): the ticks once unprofiled (phase means), then once under cProfile, enabled
+for the timed block only, and prints the ``--top`` (15) functions by own time, per tick.
+"""
+
+from __future__ import annotations
+
+import argparse
+import cProfile
+import gc
+import json
+import platform
+import pstats
+import time
+import warnings
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from controller.laws import LAW_NAMES, Law, LawOutput, TickState, make_law
+from controller.params import MODES, ControlParams, Mode
+from controller.reference import LinearReference
+from controller.solvers import available_solvers
+from controller.supervisor import SupervisedCommand, Supervisor
+from robots import RobotModel, load_robot
+from tasks.geometry import region_distances
+from tasks.obstacles import ObstacleSet
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+DT_S = 0.002
+"""Control period, s (500 Hz, the simulation default)."""
+LINE_M = np.array([0.0, 0.3, 0.0])
+"""Reference: the tool moves 0.3 m along world +y, ..."""
+LINE_SPEED_M_S = 0.1
+"""... at 0.1 m/s, ..."""
+LINE_ACCEL_M_S2 = 0.5
+"""... with this acceleration limit (rest to rest), orientation held."""
+NEAR_MAX = 8
+"""Most spheres placed close to the arm; the others are background."""
+NEAR_GAP_M = (0.06, 0.11)
+"""Surface gap of a close sphere to its region (inside r0 = 0.15 m, outside d_crit = 0.06 m)."""
+FAR_GAP_M = 0.12
+"""Least gap of a background sphere to the arm at home and to the tool's path."""
+BLOB_GAP_M = 0.07
+"""Least gap of a blob (hand) point to the arm at home and to the tool's path."""
+BACKGROUND_GAP_M = 0.10
+"""Least gap of a background point to the arm at home and to the tool's path."""
+SWEEP_PERIOD_S = 0.1
+"""Sampling period of the obstacle-free run that scenes are placed around, s."""
+SWEEP_CHUNK = 500
+"""Points per region_distances call while placing a cloud (bounds memory)."""
+MOTION_AMPLITUDE_M = 0.02
+MOTION_FREQUENCY_HZ = 0.3
+BLOB_FRACTION = 0.25
+BLOB_SIGMA_M = 0.02
+BLOB_HALF_WIDTH_M = 0.05
+MIN_TICKS = 20
+"""Least timed ticks of a case, unless it exceeds three budgets."""
+WARMUP_SHARE = 0.2
+"""Share of a case's budget the warm-up may use."""
+PROXQP_MAX_ROWS = 25_000
+"""proxsuite 0.8's dense QP aborts the process (std::terminate) with 30,000 inequality rows
+and 8 variables (25,000 solved); mink passes one row per (region, obstacle geom) pair."""
+DEFAULT_SEED = 7
+
+DEFAULT_ROBOTS = ("ur5", "iiwa14")
+DEFAULT_LAWS = ("dls", "qp", "hqp", "mink")
+DEFAULT_SOLVERS = ("osqp", "proxqp", "daqp")
+DEFAULT_OBSTACLES = (1, 4, 16, 64)
+DEFAULT_POINTS = (1000, 10000)
+MINK_DEFAULT_SOLVER = "daqp"
+
+
+# --------------------------------------------------------------------------- scene
+
+
+@dataclass(frozen=True)
+class Scene:
+    """Obstacles that oscillate about fixed centres: ``p(t) = p0 + A sin(ω t + φ)``.
+
+    Attributes:
+        robot: Robot name.
+        count: Number of obstacles M.
+        points: True for a point cloud (radius 0, velocity unknown = 0).
+        center_m: (M, 3) centres, world, m.
+        amplitude_m: (M, 3) motion amplitudes, m (zero rows are static).
+        phase_rad: (M,) motion phases.
+        radius_m: (M,) radii, m.
+    """
+
+    robot: str
+    count: int
+    points: bool
+    center_m: np.ndarray
+    amplitude_m: np.ndarray
+    phase_rad: np.ndarray
+    radius_m: np.ndarray
+
+    @property
+    def label(self) -> str:
+        return f"{self.count} pts" if self.points else f"{self.count} sph"
+
+    def at(self, t_s: float) -> ObstacleSet:
+        """The obstacle set at ``t_s``: positions, velocities (zero for points), radii."""
+        w = 2.0 * np.pi * MOTION_FREQUENCY_HZ
+        arg = w * t_s + self.phase_rad
+        position = self.center_m + self.amplitude_m * np.sin(arg)[:, None]
+        if self.points:
+            velocity = np.zeros_like(position)
+        else:
+            velocity = self.amplitude_m * (w * np.cos(arg))[:, None]
+        return ObstacleSet(position, velocity, self.radius_m)
+
+
+def make_reference(robot: RobotModel) -> LinearReference:
+    """0.3 m line from the tool's home position, 0.1 m/s, home orientation held."""
+    robot.update(robot.q_home_rad)
+    T = robot.T_world_tool()
+    p0 = T[:3, 3].copy()
+    return LinearReference(p0, p0 + LINE_M, LINE_SPEED_M_S, LINE_ACCEL_M_S2, T[:3, :3].copy())
+
+
+@dataclass(frozen=True)
+class Sweep:
+    """The arm's regions along an obstacle-free run of the reference, stacked.
+
+    Attributes:
+        a_m, b_m: (S·K, 3) region axis endpoints at S sampled configurations, world, m.
+        radius_m: (S·K,) region radii, m.
+        samples: S.
+    """
+
+    a_m: np.ndarray
+    b_m: np.ndarray
+    radius_m: np.ndarray
+    samples: int
+
+    def region(self, s: int, k: int) -> tuple[np.ndarray, np.ndarray, float]:
+        """Axis endpoints and radius of region ``k`` at sample ``s``."""
+        i = s * (len(self.radius_m) // self.samples) + k
+        return self.a_m[i], self.b_m[i], float(self.radius_m[i])
+
+    def gap(self, p_m: np.ndarray, r_m: np.ndarray) -> np.ndarray:
+        """(P,) least surface gap of spheres (p_m (P, 3), r_m (P,)) to the swept arm, m."""
+        out = np.empty(len(p_m))
+        for i in range(0, len(p_m), SWEEP_CHUNK):
+            p, r = p_m[i : i + SWEEP_CHUNK], r_m[i : i + SWEEP_CHUNK]
+            obs = ObstacleSet(p, np.zeros_like(p), r)
+            d = region_distances(self.a_m, self.b_m, self.radius_m, obs).dist_m
+            out[i : i + SWEEP_CHUNK] = d.min(axis=0)
+        return out
+
+
+def make_sweep(robot: RobotModel, params: ControlParams) -> Sweep:
+    """Run the ``dls`` law without obstacles along the reference; sample every SWEEP_PERIOD_S."""
+    reference = make_reference(robot)
+    law = make_law("dls", robot, params)
+    sup = Supervisor(
+        robot.q_min_rad, robot.q_max_rad, robot.dq_max_rad_s, robot.ddq_max_rad_s2, 0.0
+    )
+    q = robot.q_home_rad.copy()
+    dq_prev = np.zeros(robot.nq)
+    empty = ObstacleSet.empty()
+    a_all, b_all = [], []
+    every = round(SWEEP_PERIOD_S / DT_S)
+    for i in range(round((reference.duration_s + 0.2) / DT_S) + 1):
+        t = i * DT_S
+        robot.update(q)
+        if i % every == 0:
+            a, b = robot.region_segments()
+            a_all.append(np.array(a))
+            b_all.append(np.array(b))
+        ref = reference.sample(t)
+        out = law.compute(TickState(t, DT_S, q, dq_prev, robot, ref, empty, None, "full"))
+        cmd = sup.check(
+            out.dq, status=out.status, slack=0.0, dq_prev=dq_prev, q=q, dt_s=DT_S, min_dist_m=1.0
+        )
+        q = q + cmd.dq * DT_S
+        dq_prev = cmd.dq
+    robot.update(robot.q_home_rad)
+    samples = len(a_all)
+    radius = np.tile(np.asarray(robot.region_radius_m), samples)
+    return Sweep(np.concatenate(a_all), np.concatenate(b_all), radius, samples)
+
+
+def _unit_perpendicular(rng: np.random.Generator, axis: np.ndarray) -> np.ndarray:
+    v = rng.standard_normal(3)
+    norm = np.linalg.norm(axis)
+    if norm > 0.0:
+        u = axis / norm
+        v -= (v @ u) * u
+    return v / np.linalg.norm(v)
+
+
+def make_scene(
+    robot: RobotModel, sweep: Sweep, count: int, points: bool, seed: int = DEFAULT_SEED
+) -> Scene:
+    """Place ``count`` spheres (or points) around the swept arm (see the module docstring)."""
+    rng = np.random.default_rng(seed + count + (1 if points else 0))
+    reach = float(np.max(np.linalg.norm(sweep.b_m, axis=1))) + 0.3
+    if points:
+        return _point_scene(robot, sweep, count, rng, reach)
+    k_tool = len(robot.region_radius_m) - 1
+    mid = sweep.samples // 2
+    inner = np.linspace(1, k_tool - 1, 4).round().astype(int)
+    slots: list[tuple[np.ndarray, np.ndarray, float]] = []  # (anchor, axis, region radius)
+    tool_fractions = (0.5, 0.15, 0.85, 0.35)
+    for i in range(NEAR_MAX):
+        if i % 2 == 0:
+            s = round(tool_fractions[i // 2] * (sweep.samples - 1))
+            a, b, r_region = sweep.region(s, k_tool)
+            slots.append((0.5 * (a + b), LINE_M, r_region))
+        else:
+            a, b, r_region = sweep.region(mid, int(inner[i // 2]))
+            slots.append((0.5 * (a + b), b - a, r_region))
+    centers, rads = [], []
+    for anchor, axis, r_region in slots[: min(count, NEAR_MAX)]:
+        for _ in range(200):
+            rho = rng.uniform(0.03, 0.05)
+            gap = rng.uniform(*NEAR_GAP_M)
+            p = anchor + _unit_perpendicular(rng, axis) * (r_region + rho + gap)
+            if sweep.gap(p[None], np.array([rho]))[0] >= NEAR_GAP_M[0] - 1e-9:
+                break
+        centers.append(p)
+        rads.append(rho)
+    for _ in range(100 * count):
+        if len(centers) == count:
+            break
+        p = rng.uniform((-reach, -reach, 0.0), (reach, reach, reach))
+        rho = rng.uniform(0.02, 0.08)
+        if sweep.gap(p[None], np.array([rho]))[0] >= FAR_GAP_M:
+            centers.append(p)
+            rads.append(rho)
+    else:
+        raise RuntimeError(f"only {len(centers)} of {count} spheres fit around the arm")
+    center = np.array(centers).reshape(-1, 3)
+    directions = rng.standard_normal((count, 3))
+    directions /= np.linalg.norm(directions, axis=1, keepdims=True)
+    return Scene(
+        robot.name,
+        count,
+        False,
+        center,
+        MOTION_AMPLITUDE_M * directions,
+        rng.uniform(0.0, 2.0 * np.pi, count),
+        np.array(rads),
+    )
+
+
+def _draw(count: int, sample, sweep: Sweep, gap_m: float, what: str) -> np.ndarray:
+    """(count, 3) points from ``sample(size)`` kept when at least ``gap_m`` from the swept arm.
+
+    Raises:
+        RuntimeError: Nothing was kept from 20 draws (the region is inside the arm).
+    """
+    kept: list[np.ndarray] = []
+    n = 0
+    for _ in range(20):
+        p = sample(max(2 * (count - n), 64))
+        p = p[sweep.gap(p, np.zeros(len(p))) >= gap_m]
+        kept.append(p)
+        n += len(p)
+        if n >= count:
+            return np.concatenate(kept)[:count]
+    raise RuntimeError(f"cloud {what}: only {n} of {count} points {gap_m} m clear of the arm")
+
+
+def _point_scene(
+    robot: RobotModel, sweep: Sweep, count: int, rng: np.random.Generator, reach: float
+) -> Scene:
+    """A hand-sized blob near the middle of the tool's path plus a static background."""
+    n_blob = round(BLOB_FRACTION * count)
+    a, b, tool_r = sweep.region(sweep.samples // 2, len(robot.region_radius_m) - 1)
+    # The hand comes from the side of the path with the most room (a blob on the arm's side
+    # would be inside the arm).
+    sides = np.array([_unit_perpendicular(rng, LINE_M) for _ in range(32)])
+    offset = tool_r + BLOB_GAP_M + BLOB_HALF_WIDTH_M
+    side = sides[np.argmax(sweep.gap(0.5 * (a + b) + offset * sides, np.zeros(len(sides))))]
+    blob_center = 0.5 * (a + b) + offset * side
+
+    def blob_points(size: int) -> np.ndarray:
+        spread = rng.normal(0.0, BLOB_SIGMA_M, (size, 3))
+        return blob_center + np.clip(spread, -BLOB_HALF_WIDTH_M, BLOB_HALF_WIDTH_M)
+
+    blob_p = _draw(n_blob, blob_points, sweep, BLOB_GAP_M, "blob")
+    # A box from the floor to the tool's height, spanning the arm's reach.
+    k_tool = len(robot.region_radius_m) - 1
+    top = float(np.max(sweep.b_m[k_tool :: k_tool + 1, 2]))
+    low, high = np.array([-reach, -reach, 0.0]), np.array([reach, reach, top])
+    back_p = _draw(
+        count - n_blob,
+        lambda size: rng.uniform(low, high, (size, 3)),
+        sweep,
+        BACKGROUND_GAP_M,
+        "background",
+    )
+    amplitude = np.zeros((count, 3))
+    amplitude[:n_blob] = MOTION_AMPLITUDE_M * side  # the hand moves towards and away
+    return Scene(
+        robot.name,
+        count,
+        True,
+        np.concatenate([blob_p, back_p]),
+        amplitude,
+        np.zeros(count),
+        np.zeros(count),
+    )
+
+
+# --------------------------------------------------------------------------- one case
+
+
+@dataclass(frozen=True)
+class CaseResult:
+    """Timings of one robot × law × solver × scene case, µs (tick = the whole timed block).
+
+    ``p50_us``/``p99_us``/``max_us``: wall time (perf_counter_ns) of the tick; ``cpu_*``: the
+    thread's CPU time over the same block (time the process was descheduled is left out);
+    the ``*_mean_us`` phases add up to ``mean_us``. Timings are None for a skipped case
+    (``note`` says why).
+    """
+
+    robot: str
+    law: str
+    solver: str | None
+    obstacles: int
+    points: bool
+    ticks: int = 0
+    p50_us: float | None = None
+    p99_us: float | None = None
+    max_us: float | None = None
+    cpu_p50_us: float | None = None
+    cpu_p99_us: float | None = None
+    mean_us: float | None = None
+    solve_mean_us: float | None = None
+    kin_mean_us: float | None = None
+    dist_mean_us: float | None = None
+    law_mean_us: float | None = None
+    sup_mean_us: float | None = None
+    pairs_mean: float | None = None
+    failures: int = 0
+    stops: int = 0
+    min_dist_mm: float | None = None
+    mink_ratio_p50: float | None = None
+    mink_ratio_p99: float | None = None
+    mink_ratio_cpu_p99: float | None = None
+    mink_daqp_ratio_p99: float | None = None
+    note: str = ""
+
+
+def make_controller(name: str, robot: RobotModel, params: ControlParams, solver, scene: Scene):
+    """The law, with mink's MuJoCo model sized to the scene up front (no rebuild mid-run)."""
+    if name == "mink":
+        from controller.laws.mink_law import MinkLaw
+
+        return MinkLaw(robot, params, solver=solver, n_obstacles=scene.count)
+    return make_law(name, robot, params, solver=solver)
+
+
+class _Loop:
+    """The closed loop of one case: state, reference, scene, law, supervisor."""
+
+    def __init__(
+        self, robot: RobotModel, law: Law, scene: Scene, params: ControlParams, mode: Mode
+    ) -> None:
+        self.robot, self.law, self.scene, self.params, self.mode = robot, law, scene, params, mode
+        self.reference = make_reference(robot)
+        self.sup = Supervisor(
+            robot.q_min_rad,
+            robot.q_max_rad,
+            robot.dq_max_rad_s,
+            robot.ddq_max_rad_s2,
+            params.d_safe_m,
+        )
+        self.q = robot.q_home_rad.copy()
+        self.dq_prev = np.zeros(robot.nq)
+        self.i = 0
+        self.profiler: cProfile.Profile | None = None
+
+    def tick(self, stamps: np.ndarray) -> tuple[LawOutput, SupervisedCommand, float, float]:
+        """One tick; fills ``stamps`` (6,): perf_counter_ns at the 5 phase boundaries, CPU ns.
+
+        Returns:
+            The law's output, the supervisor's command, the least region-obstacle distance
+            (m) and the number of pairs with d < r0.
+        """
+        robot, q, dq_prev = self.robot, self.q, self.dq_prev
+        t = self.i * DT_S
+        obs = self.scene.at(t)
+        ref = self.reference.sample(t)
+        if self.profiler is not None:
+            self.profiler.enable()
+        c0 = time.thread_time_ns()
+        # ---- timed block, as in controller/sim.py
+        t0 = time.perf_counter_ns()
+        robot.update(q)
+        a, b = robot.region_segments()
+        t1 = time.perf_counter_ns()
+        distances = region_distances(a, b, robot.region_radius_m, obs)
+        k, j = distances.closest()
+        min_dist = float(distances.dist_m[k, j])
+        t2 = time.perf_counter_ns()
+        state = TickState(t, DT_S, q, dq_prev, robot, ref, obs, distances, self.mode)
+        out = self.law.compute(state)
+        t3 = time.perf_counter_ns()
+        cmd = self.sup.check(
+            out.dq,
+            status=out.status,
+            slack=out.slack,
+            dq_prev=dq_prev,
+            q=q,
+            dt_s=DT_S,
+            min_dist_m=min_dist,
+        )
+        t4 = time.perf_counter_ns()
+        # ---- end of timed block
+        c4 = time.thread_time_ns()
+        if self.profiler is not None:
+            self.profiler.disable()
+        stamps[:] = (t0, t1, t2, t3, t4, c4 - c0)
+        self.q = q + cmd.dq * DT_S
+        self.dq_prev = cmd.dq
+        self.i += 1
+        pairs = float(np.count_nonzero(distances.dist_m < self.params.r0_m))
+        return out, cmd, min_dist, pairs
+
+
+def _skip_reason(law: Law) -> str | None:
+    """Why a case cannot run at all, or None."""
+    from controller.laws.mink_law import MinkLaw
+
+    if isinstance(law, MinkLaw) and law.solver_name == "proxqp":
+        rows = law.collision_pairs + 4 * law.robot.nq
+        if rows > PROXQP_MAX_ROWS:
+            return f"skipped: mink hands proxqp {rows} rows (> {PROXQP_MAX_ROWS} aborts it)"
+    return None
+
+
+def run_case(
+    robot: RobotModel,
+    law_name: str,
+    solver: str | None,
+    scene: Scene,
+    params: ControlParams,
+    mode: Mode,
+    *,
+    ticks: int,
+    warmup: int,
+    budget_s: float,
+) -> CaseResult:
+    """Warm up, then time up to ``ticks`` ticks, fewer when they would exceed ``budget_s``.
+
+    The warm-up stops early after a fifth of the budget; the timed ticks stop once the
+    budget is spent and ``MIN_TICKS`` were timed, or at three budgets whatever the count.
+    """
+    law = make_controller(law_name, robot, params, solver, scene)
+    reason = _skip_reason(law)
+    if reason is not None:
+        return CaseResult(robot.name, law_name, solver, scene.count, scene.points, note=reason)
+    loop = _Loop(robot, law, scene, params, mode)
+    stamps = np.zeros(6, dtype=np.int64)
+    gc.collect()
+    start = time.perf_counter()
+    for _ in range(warmup):
+        loop.tick(stamps)
+        if time.perf_counter() - start > WARMUP_SHARE * budget_s:
+            break
+    phases = np.zeros((ticks, 4))
+    cpu = np.zeros(ticks)
+    solve = np.zeros(ticks)
+    pairs = np.zeros(ticks)
+    failures = stops = 0
+    min_dist = np.inf
+    n = 0
+    while n < ticks:
+        out, cmd, dist, pairs[n] = loop.tick(stamps)
+        phases[n] = np.diff(stamps[:5]) * 1e-3
+        cpu[n] = stamps[5] * 1e-3
+        solve[n] = out.solve_time_s * 1e6
+        failures += out.status != "ok"
+        stops += cmd.stopping
+        min_dist = min(min_dist, dist)
+        n += 1
+        elapsed = time.perf_counter() - start
+        if (elapsed > budget_s and n >= MIN_TICKS) or elapsed > 3.0 * budget_s:
+            break
+    phases, cpu, solve, pairs = phases[:n], cpu[:n], solve[:n], pairs[:n]
+    total = phases.sum(axis=1)
+    return CaseResult(
+        robot=robot.name,
+        law=law_name,
+        solver=solver,
+        obstacles=scene.count,
+        points=scene.points,
+        ticks=n,
+        p50_us=float(np.percentile(total, 50)),
+        p99_us=float(np.percentile(total, 99)),
+        max_us=float(total.max()),
+        cpu_p50_us=float(np.percentile(cpu, 50)),
+        cpu_p99_us=float(np.percentile(cpu, 99)),
+        mean_us=float(total.mean()),
+        solve_mean_us=float(solve.mean()),
+        kin_mean_us=float(phases[:, 0].mean()),
+        dist_mean_us=float(phases[:, 1].mean()),
+        law_mean_us=float(phases[:, 2].mean()),
+        sup_mean_us=float(phases[:, 3].mean()),
+        pairs_mean=float(pairs.mean()),
+        failures=failures,
+        stops=stops,
+        min_dist_mm=min_dist * 1e3,
+    )
+
+
+def _div(num: CaseResult | None, den: CaseResult, key: str) -> float | None:
+    if num is None or getattr(num, key) is None or getattr(den, key) is None:
+        return None
+    return getattr(num, key) / getattr(den, key)
+
+
+def with_ratios(group: list[CaseResult]) -> list[CaseResult]:
+    """Add mink / ours ratios to our rows (same solver; and against mink's default daqp)."""
+    mink = {r.solver: r for r in group if r.law == "mink"}
+    out = []
+    for r in group:
+        if r.law == "mink":
+            out.append(r)
+            continue
+        same = mink.get(r.solver if r.solver is not None else MINK_DEFAULT_SOLVER)
+        default = mink.get(MINK_DEFAULT_SOLVER)
+        out.append(
+            replace(
+                r,
+                mink_ratio_p50=_div(same, r, "p50_us"),
+                mink_ratio_p99=_div(same, r, "p99_us"),
+                mink_ratio_cpu_p99=_div(same, r, "cpu_p99_us"),
+                mink_daqp_ratio_p99=_div(default, r, "p99_us"),
+            )
+        )
+    return out
+
+
+# --------------------------------------------------------------------------- output
+
+_COLUMNS: tuple[tuple[str, str, int, str], ...] = (
+    # (header, CaseResult field, width, format)
+    ("law", "law", 4, "{}"),
+    ("solver", "solver", 6, "{}"),
+    ("ticks", "ticks", 5, "{}"),
+    ("p50", "p50_us", 7, "{:.0f}"),
+    ("p99", "p99_us", 7, "{:.0f}"),
+    ("max", "max_us", 7, "{:.0f}"),
+    ("cpu50", "cpu_p50_us", 7, "{:.0f}"),
+    ("cpu99", "cpu_p99_us", 7, "{:.0f}"),
+    ("kin", "kin_mean_us", 5, "{:.0f}"),
+    ("dist", "dist_mean_us", 6, "{:.0f}"),
+    ("law_t", "law_mean_us", 7, "{:.0f}"),
+    ("solve", "solve_mean_us", 7, "{:.0f}"),
+    ("sup", "sup_mean_us", 4, "{:.0f}"),
+    ("pairs", "pairs_mean", 6, "{:.0f}"),
+    ("fail", "failures", 4, "{}"),
+    ("stop", "stops", 4, "{}"),
+    ("dmin", "min_dist_mm", 5, "{:.0f}"),
+    ("mk50", "mink_ratio_p50", 5, "{:.1f}"),
+    ("mk99", "mink_ratio_p99", 5, "{:.1f}"),
+    ("mkc99", "mink_ratio_cpu_p99", 5, "{:.1f}"),
+    ("mkd99", "mink_daqp_ratio_p99", 5, "{:.1f}"),
+)
+
+
+def format_group(group: list[CaseResult]) -> str:
+    """A Markdown-style table of one robot × scene group."""
+    r0 = group[0]
+    kind = "points (radius 0)" if r0.points else ("sphere" if r0.obstacles == 1 else "spheres")
+    lines = [f"\n## {r0.robot}, {r0.obstacles} {kind}"]
+    lines.append(" ".join(f"{head:>{w}}" for head, _, w, _ in _COLUMNS))
+    for r in group:
+        cells = []
+        for _, key, w, fmt in _COLUMNS:
+            v = getattr(r, key)
+            text = "-" if v is None else (v if isinstance(v, str) else fmt.format(v))
+            cells.append(f"{text:>{w}}")
+        line = " ".join(cells)
+        if r.note:
+            line = " ".join(cells[:3]) + "  " + r.note
+        lines.append(line)
+    return "\n".join(lines)
+
+
+LEGEND = """\
+Times in µs. p50/p99/max: wall time of the whole tick (kinematics + distances + law +
+supervisor); cpu50/cpu99: the thread's CPU time over the same block (preemption by other
+processes left out). kin, dist, law_t, sup: mean wall time of each phase; solve: mean
+LawOutput.solve_time_s (for mink the whole solve_ik call). pairs: mean (region, obstacle) pairs
+with d < r0. fail: ticks whose law reported a failure; stop: ticks the supervisor turned into a
+stop; dmin: least surface distance over the run, mm. Ratios mink / ours, same solver (daqp for
+dls): mk50 wall p50, mk99 wall p99, mkc99 CPU p99; mkd99: mink with daqp (its default) / ours,
+wall p99."""
+
+
+# --------------------------------------------------------------------------- main
+
+
+def _csv(text: str) -> list[str]:
+    return [x.strip() for x in text.split(",") if x.strip()]
+
+
+def _ints(text: str) -> list[int]:
+    return [int(x) for x in _csv(text)] if text.strip() else []
+
+
+def _check(kind: str, values: list[str], valid: tuple[str, ...]) -> list[str]:
+    bad = [v for v in values if v not in valid]
+    if bad:
+        raise SystemExit(f"--{kind}: unknown {bad}; valid: {', '.join(valid)}")
+    return values
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--json", type=Path, help="write the rows to this JSON file")
+    p.add_argument("--ticks", type=int, default=None, help="timed ticks per case (default 2000)")
+    p.add_argument("--warmup", type=int, default=200, help="untimed ticks first (default 200)")
+    p.add_argument("--quick", action="store_true", help="300 timed ticks per case")
+    p.add_argument("--robots", default=None, help="comma list (default ur5,iiwa14)")
+    p.add_argument("--laws", default=",".join(DEFAULT_LAWS), help="comma list")
+    p.add_argument("--solvers", default=None, help="comma list (default osqp,proxqp,daqp)")
+    p.add_argument("--obstacles", default=None, help="sphere counts (default 1,4,16,64)")
+    p.add_argument("--points", default=None, help="point-cloud sizes (default 1000,10000)")
+    p.add_argument("--mode", default="full", choices=MODES)
+    p.add_argument(
+        "--case-budget-s",
+        type=float,
+        default=4.0,
+        help="wall time cap per case, s (slow cases time fewer ticks; default 4)",
+    )
+    p.add_argument("--profile", metavar="LAW", help="cProfile one case of this law instead")
+    p.add_argument("--top", type=int, default=15, help="functions listed by --profile")
+    return p.parse_args(argv)
+
+
+def profile(args: argparse.Namespace, params: ControlParams) -> None:
+    """cProfile the timed block of one case and print the top functions by tottime."""
+    robot_name = _csv(args.robots)[0] if args.robots else "iiwa14"
+    law_name = _check("profile", [args.profile], LAW_NAMES)[0]
+    solver = None
+    if law_name != "dls":
+        solver = _csv(args.solvers)[0] if args.solvers else "daqp"
+    if args.points:
+        count, points = _ints(args.points)[0], True
+    else:
+        count, points = (_ints(args.obstacles)[0] if args.obstacles else 4), False
+    ticks = args.ticks or (300 if args.quick else 2000)
+    robot = load_robot(robot_name)
+    scene = make_scene(robot, make_sweep(robot, params), count, points)
+    law = make_controller(law_name, robot, params, solver, scene)
+    loop = _Loop(robot, law, scene, params, args.mode)
+    stamps = np.zeros(6, dtype=np.int64)
+    for _ in range(args.warmup):
+        loop.tick(stamps)
+    phases = np.zeros((ticks, 4))
+    solve = np.zeros(ticks)
+    for i in range(ticks):
+        out = loop.tick(stamps)[0]
+        phases[i] = np.diff(stamps[:5]) * 1e-3
+        solve[i] = out.solve_time_s * 1e6
+    prof = cProfile.Profile()
+    loop.profiler = prof  # on for the timed block only
+    profiled = np.zeros(ticks)
+    for i in range(ticks):
+        loop.tick(stamps)
+        profiled[i] = (stamps[4] - stamps[0]) * 1e-3
+    kin, dist, law_t, sup = phases.mean(axis=0)
+    print(
+        f"# profile: {robot_name} / {law_name} / {solver or '-'} / {scene.label}, mode "
+        f"{args.mode}, {args.warmup} warm-up ticks\n"
+        f"# {ticks} ticks unprofiled: p50 {np.median(phases.sum(axis=1)):.0f} µs; mean µs: "
+        f"kinematics {kin:.1f}, distances {dist:.1f}, law {law_t:.1f} (of which solve "
+        f"{solve.mean():.1f}), supervisor {sup:.1f}\n"
+        f"# then {ticks} ticks under cProfile: p50 {np.median(profiled):.0f} µs (the profiler "
+        "inflates cheap Python calls)"
+    )
+    print(format_profile(pstats.Stats(prof), ticks, args.top))
+
+
+def _short_path(filename: str) -> str:
+    """A file name relative to the repository or to site-packages (no machine paths)."""
+    path = Path(filename)
+    for root in (REPO_ROOT, *(p for p in path.parents if p.name == "site-packages")):
+        if path.is_relative_to(root):
+            return str(path.relative_to(root))
+    return filename  # built-ins: "~" or "<...>"
+
+
+def format_profile(stats: pstats.Stats, ticks: int, top: int) -> str:
+    """The ``top`` functions by own time, per tick in µs, with the share of all profiled time."""
+    rows = []
+    total = 0.0
+    for (filename, line, name), (_, ncalls, tottime, cumtime, _) in stats.stats.items():
+        total += tottime
+        where = name if filename == "~" else f"{_short_path(filename)}:{line}({name})"
+        rows.append((tottime, cumtime, ncalls, where))
+    rows.sort(reverse=True)
+    scale = 1e6 / ticks
+    lines = [
+        f"{'calls/tick':>10} {'own µs/tick':>11} {'own %':>6} {'cum µs/tick':>11}  function",
+    ]
+    for tottime, cumtime, ncalls, where in rows[:top]:
+        lines.append(
+            f"{ncalls / ticks:>10.1f} {tottime * scale:>11.1f} {100 * tottime / total:>6.1f} "
+            f"{cumtime * scale:>11.1f}  {where}"
+        )
+    lines.append(f"# profiled total {total * scale:.0f} µs/tick over {len(rows)} functions")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> None:
+    args = parse_args(argv)
+    # qpsolvers warns (once) that mink's dense matrices are converted for OSQP: the cost of
+    # that conversion is part of mink/osqp's tick, the message is noise.
+    warnings.filterwarnings("ignore", message="Converted matrix")
+    params = ControlParams()
+    if args.profile:
+        profile(args, params)
+        return
+    robots = _csv(args.robots) if args.robots else list(DEFAULT_ROBOTS)
+    laws = _check("laws", _csv(args.laws), LAW_NAMES)
+    installed = available_solvers()
+    solvers = _check("solvers", _csv(args.solvers or ",".join(DEFAULT_SOLVERS)), installed)
+    spheres = _ints(args.obstacles) if args.obstacles is not None else list(DEFAULT_OBSTACLES)
+    clouds = _ints(args.points) if args.points is not None else list(DEFAULT_POINTS)
+    ticks = args.ticks or (300 if args.quick else 2000)
+    warmup = args.warmup
+    mink_solvers = list(dict.fromkeys([MINK_DEFAULT_SOLVER, *solvers]))
+
+    print(
+        f"# tick_latency: python {platform.python_version()}, numpy {np.__version__}, "
+        f"{platform.machine()}, dt {DT_S * 1e3:g} ms, mode {args.mode}, {ticks} ticks "
+        f"after {warmup} warm-up per case (budget {args.case_budget_s:g} s per case)"
+    )
+    print(LEGEND)
+    rows: list[CaseResult] = []
+    started = time.perf_counter()
+    for robot_name in robots:
+        robot = load_robot(robot_name)
+        sweep = make_sweep(robot, params)
+        scenes = [make_scene(robot, sweep, m, False) for m in spheres]
+        scenes += [make_scene(robot, sweep, m, True) for m in clouds]
+        for scene in scenes:
+            cases: list[tuple[str, str | None]] = []
+            for law_name in laws:
+                if law_name == "dls":
+                    cases.append(("dls", None))
+                elif law_name == "mink":
+                    cases += [("mink", s) for s in mink_solvers]
+                else:
+                    cases += [(law_name, s) for s in solvers]
+            group = [
+                run_case(
+                    robot,
+                    law_name,
+                    solver,
+                    scene,
+                    params,
+                    args.mode,
+                    ticks=ticks,
+                    warmup=warmup,
+                    budget_s=args.case_budget_s,
+                )
+                for law_name, solver in cases
+            ]
+            group = with_ratios(group)
+            rows += group
+            print(format_group(group), flush=True)
+    print(f"\n# total wall time {time.perf_counter() - started:.0f} s")
+    if args.json:
+        args.json.write_text(json.dumps([asdict(r) for r in rows], indent=1) + "\n")
+        print(f"# wrote {len(rows)} rows to {args.json}")
+
+
+if __name__ == "__main__":
+    main()
