@@ -72,7 +72,7 @@ def _fmt(x: Any, spec: str) -> str:
 def markdown_table(rows: Sequence[dict[str, Any]]) -> str:
     """One readable table: safety, tracking, smoothness and speed of every run."""
     head = (
-        "| scenario | law | solver | min dist [m] | inside d_s [s] | max |q̇|/limit | "
+        "| scenario | law | solver | min dist [m] | inside d_s [s] | max q̇ / limit | "
         "EE rms free [mm] | EE rms [mm] | EE max [mm] | tilt max [°] | RMS jerk [rad/s³] | "
         "goal [s] | tick p50/p99 [µs] | events |\n"
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n"

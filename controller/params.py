@@ -49,8 +49,8 @@ class QpWeights:
     position: float = 1.0
     orientation: float = 0.5
     repulsion: float = 0.0
-    damping: float = 1e-6
-    posture: float = 1e-6
+    damping: float = 1e-5
+    posture: float = 1e-4
     smoothness: float = 1e-6
     slack: float = 1e4
 

@@ -13,6 +13,8 @@ NON_FINITE = "NON_FINITE"
 PROTECTIVE_STOP = "PROTECTIVE_STOP"
 LIMIT_SCALED = "LIMIT_SCALED"
 SLACK_ACTIVE = "SLACK_ACTIVE"
+#: Position error below which a joint counts as on its limit, rad.
+POSITION_TOL_RAD = 1e-9
 EVENT_KINDS: tuple[str, ...] = (
     STALE_OBSTACLES,
     LAW_FAILURE,
@@ -78,7 +80,9 @@ class Supervisor:
       (``STALE_OBSTACLES``).
     - A region closer than ``d_safe_m`` → protective stop until clear (``PROTECTIVE_STOP``).
     - Otherwise the proposal is scaled uniformly (direction kept) into the
-      velocity, acceleration and position limits (``LIMIT_SCALED`` when it had to).
+      velocity limit, a braking bound (no joint faster towards its position limit
+      than a stop within the acceleration limit allows), the acceleration limit and
+      the position limit (``LIMIT_SCALED`` when it had to).
 
     Args:
         q_min_rad, q_max_rad: Joint position limits, (n,).
@@ -129,7 +133,24 @@ class Supervisor:
     def _limit(
         self, dq: np.ndarray, dq_prev: np.ndarray, q: np.ndarray, dt_s: float
     ) -> tuple[np.ndarray, bool]:
+        # Room to each joint's limit in its direction of motion (0 at or past the limit).
+        room = np.where(dq > 0.0, self.q_max - q, q - self.q_min)
+        np.maximum(room, 0.0, out=room)
+        # A rounding-level push into a limit the joint already rests on (a solver's
+        # tolerance, well below a nanometre per tick) is dropped, not obeyed by stopping
+        # every other joint: it carries no direction worth keeping.
+        creep = (room <= POSITION_TOL_RAD) & (np.abs(dq) * dt_s <= POSITION_TOL_RAD)
+        if creep.any():
+            dq = np.where(creep, 0.0, dq)
         dq, scaled = self._speed_scaled(dq)
+        # Braking: never faster towards a limit than a stop within q̈_max allows,
+        # |q̇| ≤ √(a²dt² + 2a·room) − a·dt (the discrete-time braking distance).
+        a_dt = self.ddq_max * dt_s
+        brake = np.sqrt(a_dt * a_dt + 2.0 * self.ddq_max * room) - a_dt
+        ratio = float((np.abs(dq) / np.maximum(brake, 1e-300)).max())
+        if ratio > 1.0:
+            dq = dq * (1.0 / ratio)
+            scaled = True
         delta = dq - dq_prev
         ratio = float((np.abs(delta) / self.ddq_max).max()) / dt_s
         if ratio > 1.0:
@@ -140,10 +161,10 @@ class Supervisor:
             scaled = True
         # Never step past a position limit within this tick.
         q_next = q + dq * dt_s
-        if (q_next > self.q_max).any() or (q_next < self.q_min).any():
-            past = (q_next > self.q_max) | (q_next < self.q_min)
+        over = (q_next > self.q_max + POSITION_TOL_RAD) | (q_next < self.q_min - POSITION_TOL_RAD)
+        if over.any():
             room = np.where(dq > 0.0, self.q_max - q, self.q_min - q)
-            ratios = np.clip(room[past] / (dq[past] * dt_s), 0.0, 1.0)
+            ratios = np.clip(room[over] / (dq[over] * dt_s), 0.0, 1.0)
             dq = dq * float(np.min(ratios))
             scaled = True
         return dq, scaled

@@ -205,12 +205,6 @@ def test_compare_writes_json_markdown_and_a_plot(compare_out: Path) -> None:
     _assert_png(pngs[0])
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="D7: controller/compare.py markdown_table: the header cell 'max |q̇|/limit' holds two "
-    "unescaped '|', so the header has 16 cells against 14 in the delimiter row and in every "
-    "data row; GitHub-flavoured Markdown then does not render it as a table",
-)
 def test_compare_markdown_rows_all_have_the_header_cell_count(compare_out: Path) -> None:
     table = (compare_out / "compare.md").read_text().strip().splitlines()
     counts = {len(_cells(line)) for line in table}

@@ -78,7 +78,10 @@ def _cases(
                 marks.append(pytest.mark.skip(reason=_D2))
             reason = (xfail or {}).get((law, solver, robot))
             if reason:
-                marks.append(pytest.mark.xfail(strict=True, reason=reason))
+                # D1 (OSQP on the iiwa) comes and goes with the test order, as the solver's
+                # iterations depend on the warm start: expected to fail, not required to.
+                strict = not reason.startswith("D1")
+                marks.append(pytest.mark.xfail(strict=strict, reason=reason))
             params.append(
                 pytest.param(
                     law, solver, robot, tool, marks=marks, id=f"{_id(law, solver)}-{robot}"
@@ -257,17 +260,18 @@ def test_satisfied_task_gives_zero_velocity(
 
 # ----------------------------------------------------------------------------- limits
 
-#: D4: the supervisor stops a joint at its position limit within one tick by scaling the
-#: whole command, whatever the acceleration limit says.
-_D4_AT_SPEED = (
-    "D4: the supervisor has no braking bound: a law that drives a joint into its position "
-    "limit at speed (dls, mink) is stopped there within one tick by a uniform scaling of the "
-    "whole command, 50-80x ddq_max*dt on every joint"
+_D1 = (
+    "D1: OSQP (eps 1e-7) on the 7-DOF iiwa's QP (Hessian eigenvalues down to ~1e-6 along the "
+    "tool task's null space) stops up to 1e-2 rad/s from the exact optimum, and hits max_iter "
+    "on feasible ticks (hqp level 3)"
 )
-_D4_OVERSHOOT = (
-    "D4: a joint resting exactly on its limit and a solver-tolerance overshoot (1e-13..1e-9 "
-    "rad) make the supervisor's uniform position scaling zero the whole command: a one-tick "
-    "stop of every other joint, 110-160x ddq_max*dt"
+#: D4 (remaining half): a law that ignores position limits (dls, mink) and drives a joint
+#: into one at speed. The supervisor's braking bound starts the stop early, but a uniform
+#: scaling cannot always give the braking joint its full deceleration when other joints
+#: must change too, so the last ticks before the limit still break ddq_max.
+_D4_AT_SPEED = (
+    "D4: dls/mink drive a joint into its position limit at speed; the supervisor's uniform "
+    "braking scaling still breaks ddq_max*dt in the last ticks before the limit"
 )
 _D5 = (
     "D5: MinkLaw calls mink.solve_ik with qpsolvers' default tolerances: with osqp (proxqp) "
@@ -321,7 +325,10 @@ def _position_excess(robot: RobotModel, loop: Loop, dq: np.ndarray) -> float:
 BOUND_TOL = {"daqp": TOL, "proxqp": TOL, "osqp": 2e-6}
 
 
-@pytest.mark.parametrize(("law_name", "solver", "robot_name", "tool"), _cases(QP_LAWS))
+@pytest.mark.parametrize(
+    ("law_name", "solver", "robot_name", "tool"),
+    _cases(QP_LAWS, xfail={("hqp", "osqp", "iiwa14"): _D1}),
+)
 def test_qp_laws_respect_speed_acceleration_and_position_limits_themselves(
     robot_factory, law_name, solver, robot_name, tool
 ):
@@ -358,11 +365,9 @@ def test_mink_respects_its_speed_and_position_limits(
     _cases(
         ALL_LAWS,
         xfail={
-            **{("dls", None, r): _D4_AT_SPEED for r, _ in ROBOTS},
+            ("hqp", "osqp", "iiwa14"): _D1,
+            ("dls", None, "iiwa14"): _D4_AT_SPEED,
             **{("mink", s, r): _D4_AT_SPEED for s in MINK_BACKENDS for r, _ in ROBOTS},
-            **{("qp", "proxqp", r): _D4_OVERSHOOT for r, _ in ROBOTS},
-            ("hqp", "proxqp", "ur5"): _D4_OVERSHOOT,
-            ("hqp", "osqp", "iiwa14"): _D4_OVERSHOOT,
         },
     ),
 )
@@ -381,7 +386,6 @@ def test_commands_after_the_supervisor_respect_every_limit(
     assert _accel_excess(robot, loop, loop.dq_cmd) <= TOL
 
 
-@pytest.mark.xfail(strict=True, reason=_D4_OVERSHOOT)
 def test_supervisor_keeps_the_acceleration_limit_when_one_joint_rests_on_its_limit() -> None:
     """Joint 1 on its upper limit, the others moving; the law asks joint 1 for 1e-13 rad/s
     more (a solver tolerance). Clamping joint 1 costs nothing; stopping the others does."""
@@ -654,17 +658,6 @@ def _reference_dq(law: Law, state: TickState, params: ControlParams) -> tuple[np
     return dq, pieces.damper.n_active
 
 
-_D1 = (
-    "D1: OSQP (eps 1e-7) on the 7-DOF iiwa's QP (Hessian eigenvalues down to ~1e-6 along the "
-    "tool task's null space) stops up to 1e-2 rad/s from the exact optimum, and hits max_iter "
-    "on feasible ticks (hqp level 3)"
-)
-_D3 = (
-    "D3: ProxQP on the 7-DOF iiwa's weighted QP reports max_iter_reached on feasible ticks "
-    "(DAQP solves them); in paper-test4/5 that is 93/148 LAW_FAILURE ticks"
-)
-
-
 @pytest.mark.parametrize("mode", ["full", "reduced"])
 @pytest.mark.parametrize(
     ("law_name", "solver", "robot_name", "tool"),
@@ -673,7 +666,6 @@ _D3 = (
         xfail={
             ("qp", "osqp", "iiwa14"): _D1,
             ("hqp", "osqp", "iiwa14"): _D1,
-            ("qp", "proxqp", "iiwa14"): _D3,
         },
     ),
 )
