@@ -13,7 +13,7 @@ from controller.sim import RunResult
 
 GOAL_TOLERANCE_M = 0.005
 #: An obstacle counts as gone once no region has had one within ``r_max_m`` for this long.
-FREE_SETTLE_S = 1.0
+FREE_SETTLE_S = 2.0
 METRIC_KEYS: tuple[str, ...] = (
     "scenario",
     "robot",

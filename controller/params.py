@@ -38,10 +38,10 @@ class QpWeights:
         position: Weight on the EE linear rows, 1/(m/s).
         orientation: Weight on the EE angular rows, 1/(rad/s).
         repulsion: Weight of the paper-faithful soft repulsion task (0 disables it).
-        damping: λ² of the regulariser ‖q̇‖².
-        posture: Weight of the posture task. Small on purpose: where the tracking rows
-            leave a null space (the 7-DOF arm) the posture alone decides the motion
-            there whatever its weight, and elsewhere a small weight biases tracking least.
+        damping: Constant floor of λ² in the regulariser ‖q̇‖²; the law adds the DLS
+            laws' variable damping on top, so it is damped like DLS near a singularity.
+        posture: Weight of the posture task, which acts in the tool task's null space
+            only (the 7-DOF arm's self-motion), so it never pulls on the tracking.
         smoothness: Weight of ‖q̇ − q̇_prev‖² (small for the same reason).
         slack: Penalty on the velocity-damper slack (heavy: the slack is a last resort).
     """
@@ -49,8 +49,8 @@ class QpWeights:
     position: float = 1.0
     orientation: float = 0.5
     repulsion: float = 0.0
-    damping: float = 1e-5
-    posture: float = 1e-4
+    damping: float = 1e-7
+    posture: float = 1e-2
     smoothness: float = 1e-6
     slack: float = 1e4
 

@@ -8,6 +8,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from controller.errors import ConfigError
 from controller.laws import Law, TickState, make_law
 from controller.motions import ScriptedObstacle, Static, obstacles_at
 from controller.params import Mode, check_mode
@@ -134,14 +135,14 @@ def run_scenario(
     law_name = law or scenario.law
     solver_name = solver if solver is not None else (scenario.solver if law is None else None)
     if law_name == "dls":
+        if solver is not None:
+            raise ConfigError("--solver", solver, "no solver: law 'dls' is closed-form")
         solver_name = None
     scenario = replace(
         scenario, law=law_name, solver=solver_name, mode=check_mode(mode or scenario.mode)
     )
     robot = load_robot(scenario.robot, tool=scenario.tool)
     if scenario.q_start_rad.shape != (robot.nq,):
-        from controller.errors import ConfigError
-
         raise ConfigError("start.q_deg", scenario.q_start_rad.size, f"{robot.nq} joint angles")
     plan_result, goal = build_reference(scenario, robot)
     reference = plan_result.reference
@@ -193,7 +194,9 @@ def run_scenario(
             a, b = robot.region_segments()
             distances = region_distances(a, b, robot.region_radius_m, obs)
             min_dist = float(distances.dist_m.min())
-        state = TickState(t, dt, q, dq_prev, robot, ref, obs, distances, scenario.mode)
+        state = TickState(
+            t, dt, q, dq_prev, robot, ref, obs, distances, scenario.mode, scenario.q_start_rad
+        )
         out = controller.compute(state)
         cmd = sup.check(
             out.dq,

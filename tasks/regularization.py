@@ -11,6 +11,7 @@ scales with its square. Weights may be a scalar or one per joint (n,).
 
 from __future__ import annotations
 
+import eigenpy
 import numpy as np
 from numpy.typing import ArrayLike
 
@@ -18,6 +19,7 @@ from tasks.base import Objective, sum_objectives
 
 __all__ = [
     "damping_objective",
+    "null_space_posture_objective",
     "posture_objective",
     "regularization_objective",
     "smoothness_objective",
@@ -146,3 +148,44 @@ def regularization_objective(
     const = float(np.vdot(w_post * posture_target, posture_target))
     const += float(np.vdot(w_smooth * dq_prev, dq_prev))
     return Objective(H, weighted, const)
+
+
+#: Damping of the pseudo-inverse inside the null-space projector (keeps it finite at a
+#: singularity, where the projector then leaks slightly into the task directions).
+_PROJECTOR_DAMPING = 1e-8
+
+
+def null_space_posture_objective(
+    J: np.ndarray, q: np.ndarray, q_home: np.ndarray, k_p: float, weight: float
+) -> Objective:
+    """Posture in the redundant directions only: ``||w N (dq - k_p (q_home - q))||^2``.
+
+    ``N = I - J⁺J`` projects onto the null space of the task Jacobian ``J``, so the
+    posture cannot pull the task away from its target however large ``w`` is; on a
+    non-redundant arm N ≈ 0 and the term vanishes.
+
+    Args:
+        J: (m, n) task Jacobian, m ≤ n (the tool Jacobian: its null space is the arm's
+            self-motion).
+        q, q_home: (n,) joint positions and home pose, rad.
+        k_p: posture gain, 1/s (>= 0).
+        weight: residual weight, >= 0.
+    """
+    m, n = J.shape
+    if q.shape != (n,) or q_home.shape != (n,):
+        raise ValueError(
+            f"null_space_posture_objective: q and q_home must have shape ({n},), got "
+            f"{q.shape}, {q_home.shape}"
+        )
+    if not (k_p >= 0.0 and weight >= 0.0):
+        raise ValueError(
+            f"null_space_posture_objective: k_p and weight must be >= 0, got {k_p}, {weight}"
+        )
+    A = J @ J.T
+    A.flat[:: m + 1] += _PROJECTOR_DAMPING
+    N = -(eigenpy.LLT(A).solve(J).T @ J)
+    N.flat[:: n + 1] += 1.0
+    NtN = N.T @ N
+    NtN *= 2.0 * weight * weight
+    target = (q_home - q) * k_p
+    return Objective(NtN, -(NtN @ target), float(weight * weight * target @ (N.T @ N) @ target))

@@ -663,10 +663,7 @@ def _reference_dq(law: Law, state: TickState, params: ControlParams) -> tuple[np
     ("law_name", "solver", "robot_name", "tool"),
     _cases(
         QP_LAWS,
-        xfail={
-            ("qp", "osqp", "iiwa14"): _D1,
-            ("hqp", "osqp", "iiwa14"): _D1,
-        },
+        xfail={("hqp", "osqp", "iiwa14"): _D1},
     ),
 )
 def test_warm_started_solver_agrees_with_a_qpsolvers_reference(

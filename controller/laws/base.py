@@ -34,6 +34,8 @@ class TickState:
         obstacles: Obstacles in the base frame.
         distances: Region × obstacle distances, or None without obstacles.
         mode: ``"full"`` or ``"reduced"`` (tool orientation held).
+        q_posture: Posture the redundant directions drift towards, (n,) rad; None means
+            the robot's home pose. The scenario runner uses the start pose.
     """
 
     t_s: float
@@ -45,6 +47,7 @@ class TickState:
     obstacles: ObstacleSet
     distances: RegionDistances | None
     mode: Mode
+    q_posture: np.ndarray | None = None
 
 
 @dataclass(frozen=True)

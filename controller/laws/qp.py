@@ -17,27 +17,31 @@ solver from :mod:`controller.solvers`, kept alive and warm-started between ticks
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
+import eigenpy
 import numpy as np
 import qpsolvers
 
 from controller.laws.base import Law, LawOutput, TickState
+from controller.laws.dls import variable_damping
 from controller.params import ControlParams, Mode
 from controller.solvers import DEFAULT_SOLVER, QPSolver, SolverError, make_solver
 from robots import RobotModel
 from tasks.ee_tracking import ee_tracking
 from tasks.joint_limits import JointLimits
 from tasks.orientation_lock import orientation_lock
-from tasks.regularization import regularization_objective
+from tasks.regularization import null_space_posture_objective, regularization_objective
 from tasks.repulsion import closest_repulsion, influence_radius
 from tasks.velocity_damper import DamperParams, DamperRows, velocity_damper
 
+_EIGENVALUES_ONLY = eigenpy.DecompositionOptions.EigenvaluesOnly
 #: Largest slack the problem may use, m/s (a finite box keeps every backend happy).
 SLACK_MAX_M_S = 10.0
 #: Tolerance with which a lower HQP level keeps the optimum of the levels above.
 HQP_SLACK_TOL_M_S = 1e-6
-HQP_TRACKING_TOL = 1e-5
+HQP_TRACKING_TOL = 1e-6
 
 
 @dataclass(frozen=True)
@@ -105,6 +109,7 @@ def build_pieces(
     T = robot.T_world_tool()
     ee = ee_tracking(J, T, state.reference, params.k_e)
     reduced = state.mode == "reduced"
+    q_posture = robot.q_home_rad if state.q_posture is None else state.q_posture
     obj = ee.objective(w.position, 0.0 if reduced else w.orientation)
     H_track, c_track = obj.H, obj.c
     if reduced:
@@ -118,14 +123,14 @@ def build_pieces(
         A_eq = b_eq = None
     reg = regularization_objective(
         state.q,
-        robot.q_home_rad,
+        q_posture,
         state.dq_prev,
-        lam=float(np.sqrt(w.damping)),
-        k_p=params.k_p,
-        posture_weight=posture_weight,
+        lam=float(np.sqrt(w.damping + _task_damping(J, params))),
         smoothness_weight=float(np.sqrt(w.smoothness)),
     )
-    H_reg, c_reg = reg.H, reg.c
+    posture = null_space_posture_objective(J, state.q, q_posture, params.k_p, posture_weight)
+    H_reg = reg.H + posture.H
+    c_reg = reg.c + posture.c
     if state.distances is not None and len(state.obstacles) > 0:
         r_eff = influence_radius(state.distances, state.obstacles, params.repulsion)
         damper = velocity_damper(
@@ -165,6 +170,17 @@ def build_pieces(
         b_eq,
         state.dq_prev,
     )
+
+
+def _task_damping(J: np.ndarray, params: ControlParams) -> float:
+    """λ² of the DLS laws' variable damping for the tool Jacobian (0 away from singularities).
+
+    The QP's counterpart of DLS damping: added to the small constant ``qp.damping``, so the
+    QP tracks exactly like DLS away from singularities and is damped like DLS near one.
+    """
+    lowest = float(eigenpy.SelfAdjointEigenSolver(J @ J.T, _EIGENVALUES_ONLY).eigenvalues()[0])
+    sigma_min = math.sqrt(lowest) if lowest > 0.0 else 0.0
+    return variable_damping(sigma_min, params.dls.epsilon, params.dls.lambda_max)
 
 
 def _empty_damper(n: int, rows: int) -> DamperRows:
