@@ -336,3 +336,25 @@ def test_damper_rows_on_a_real_robot_match_finite_differences(name):
         d_dot = ((d_pm[0] - d_pm[1]) / (2 * step))[kk, jj]
         bound = -0.5 * (rows.dist_m - 0.03) / (2.0 - 0.03)
         np.testing.assert_allclose(h - G @ dq, d_dot - bound, atol=1e-6)
+
+
+def test_null_space_posture_acts_only_in_the_redundant_directions():
+    from tasks.regularization import null_space_posture_objective
+
+    rng = np.random.default_rng(11)
+    J = rng.normal(size=(6, 7))
+    q, q_home = rng.normal(size=7), rng.normal(size=7)
+    obj = null_space_posture_objective(J, q, q_home, 0.5, 0.3)
+    N = np.eye(7) - np.linalg.pinv(J) @ J
+    target = 0.5 * (q_home - q)
+    for _ in range(5):
+        dq = rng.normal(size=7)
+        expected = float(np.sum((0.3 * N @ (dq - target)) ** 2))
+        assert obj.value(dq) == pytest.approx(expected, rel=1e-6, abs=1e-12)
+    # No pull along any task direction: the gradient lies in the null space of J.
+    for _ in range(5):
+        dq = rng.normal(size=7)
+        np.testing.assert_allclose(J @ (obj.H @ dq + obj.c), 0.0, atol=1e-7)
+    # A square, full-rank Jacobian leaves no redundant direction: the term vanishes.
+    square = null_space_posture_objective(rng.normal(size=(6, 6)), q[:6], q_home[:6], 0.5, 0.3)
+    np.testing.assert_allclose(square.H, 0.0, atol=1e-6)
