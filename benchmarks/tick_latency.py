@@ -762,6 +762,11 @@ def format_profile(stats: pstats.Stats, ticks: int, top: int) -> str:
     return "\n".join(lines)
 
 
+def _rounded(row: dict) -> dict:
+    """Floats rounded to 3 decimals (µs to 1 ns, ratios to 0.001)."""
+    return {k: round(v, 3) if isinstance(v, float) else v for k, v in row.items()}
+
+
 def main(argv: list[str] | None = None) -> None:
     args = parse_args(argv)
     # qpsolvers warns (once) that mink's dense matrices are converted for OSQP: the cost of
@@ -822,7 +827,9 @@ def main(argv: list[str] | None = None) -> None:
             print(format_group(group), flush=True)
     print(f"\n# total wall time {time.perf_counter() - started:.0f} s")
     if args.json:
-        args.json.write_text(json.dumps([asdict(r) for r in rows], indent=1) + "\n")
+        data = [_rounded(asdict(r)) for r in rows]
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(data, indent=1) + "\n")
         print(f"# wrote {len(rows)} rows to {args.json}")
 
 
