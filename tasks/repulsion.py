@@ -99,14 +99,23 @@ def influence_radius(
 ) -> np.ndarray:
     """(K, M) influence radius ``clip(r_0 + T_react max(0, n^T v_obs), r_0, r_max)``, m.
 
-    For a point cloud (more pairs than the dense limit) only the pairs closer than
-    ``r_max`` get their own radius; the others get ``r_0``: no radius can make them
-    active, since ``r_eff <= r_max``.
+    For a point cloud (more pairs than the dense limit) only the pairs that their radius
+    could make active (closer than ``min(r_max, r_0 + T_react |v_j|)``) get their own
+    radius; the others get ``r_0``, which leaves them inactive as their own would.
     """
     if distances.dist_m.size <= _DENSE_PAIRS:
         return _speed_to_radius(approach_speed(distances, obstacles), params)
     radius = np.full(distances.dist_m.shape, params.r_0_m)
-    kk, jj = np.nonzero(distances.dist_m < params.r_max_m)
+    # A still obstacle (a depth camera's points) keeps r_0; a moving one can reach at most
+    # r_0 + T_react |v|, so only pairs closer than that need their approach speed.
+    reach = np.linalg.norm(obstacles.velocity_m_s, axis=1)
+    reach *= params.T_react_s
+    reach += params.r_0_m
+    np.minimum(reach, params.r_max_m, out=reach)
+    moving = reach > params.r_0_m
+    if not moving.any():
+        return radius
+    kk, jj = np.nonzero((distances.dist_m < reach) & moving)
     if kk.size:
         speed = np.vecdot(distances.pair_normals(kk, jj), obstacles.velocity_m_s[jj])
         radius[kk, jj] = _speed_to_radius(speed, params)

@@ -195,3 +195,30 @@ def test_choice_matches_brute_force_most_activated_pair(m):
             np.testing.assert_allclose(
                 result.velocity_m_s, a_v[k, j] * params.v_rep_m_s * dist.normal[k, j]
             )
+
+
+def test_cloud_influence_radius_matches_the_formula_where_it_can_matter():
+    """A cloud: every pair its true radius clip(r_0 + T max(0, n·v), r_0, r_max) makes
+    active gets that radius, and no other pair becomes active."""
+    from tasks.geometry import region_distances
+    from tasks.repulsion import RepulsionParams, influence_radius
+
+    rng = np.random.default_rng(3)
+    a = rng.uniform(-0.3, 0.3, (7, 3))
+    b = a + rng.uniform(-0.2, 0.2, (7, 3))
+    pts = rng.uniform(-0.6, 0.6, (400, 3))
+    vel = np.zeros((400, 3))
+    vel[::7] = rng.normal(0.0, 0.5, (len(vel[::7]), 3))  # a few moving points
+    cloud = ObstacleSet(pts, vel, np.zeros(400))
+    params = RepulsionParams()
+    d = region_distances(a, b, np.full(7, 0.05), cloud)
+    r = influence_radius(d, cloud, params)
+    speed = np.einsum("kmi,mi->km", d.normal, vel)
+    expected = np.clip(
+        params.r_0_m + params.T_react_s * np.maximum(speed, 0.0), params.r_0_m, params.r_max_m
+    )
+    active = d.dist_m < expected
+    assert active.sum() > 10
+    np.testing.assert_allclose(r[active], expected[active], atol=1e-12)
+    np.testing.assert_array_equal(d.dist_m < r, active)
+    assert np.all(r >= params.r_0_m) and np.all(r <= params.r_max_m)
