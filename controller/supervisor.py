@@ -108,6 +108,10 @@ class Supervisor:
         self.q_max = np.asarray(q_max_rad, dtype=float)
         self.dq_max = np.asarray(dq_max_rad_s, dtype=float)
         self.ddq_max = np.asarray(ddq_max_rad_s2, dtype=float)
+        self._q_min_l = self.q_min.tolist()
+        self._q_max_l = self.q_max.tolist()
+        self._v_max_l = self.dq_max.tolist()
+        self._a_max_l = self.ddq_max.tolist()
         self.d_safe_m = d_safe_m
         self.obstacle_timeout_s = obstacle_timeout_s
         self.slack_tolerance = slack_tolerance
@@ -124,50 +128,65 @@ class Supervisor:
         """Scale ``dq`` uniformly into the speed, acceleration and position limits."""
         return self._limit(dq, dq_prev, q, dt_s)[0]
 
-    def _speed_scaled(self, dq: np.ndarray) -> tuple[np.ndarray, bool]:
-        ratio = float((np.abs(dq) / self.dq_max).max())
-        if ratio <= 1.0:
-            return dq, False
-        return dq * (1.0 / ratio), True
-
     def _limit(
-        self, dq: np.ndarray, dq_prev: np.ndarray, q: np.ndarray, dt_s: float
+        self, dq_arr: np.ndarray, dq_prev_arr: np.ndarray, q_arr: np.ndarray, dt_s: float
     ) -> tuple[np.ndarray, bool]:
+        # Plain floats: for a handful of joints Python arithmetic is several times cheaper
+        # than numpy's per-call overhead, and this runs every tick.
+        dq = dq_arr.tolist()
+        dq_prev = dq_prev_arr.tolist()
+        q = q_arr.tolist()
+        q_min, q_max, v_max, a_max = self._q_min_l, self._q_max_l, self._v_max_l, self._a_max_l
+        n = len(dq)
+        scaled = False
         # Room to each joint's limit in its direction of motion (0 at or past the limit).
-        room = np.where(dq > 0.0, self.q_max - q, q - self.q_min)
-        np.maximum(room, 0.0, out=room)
+        room = [
+            max(q_max[i] - q[i], 0.0) if dq[i] > 0.0 else max(q[i] - q_min[i], 0.0)
+            for i in range(n)
+        ]
         # A rounding-level push into a limit the joint already rests on (a solver's
         # tolerance, well below a nanometre per tick) is dropped, not obeyed by stopping
         # every other joint: it carries no direction worth keeping.
-        creep = (room <= POSITION_TOL_RAD) & (np.abs(dq) * dt_s <= POSITION_TOL_RAD)
-        if creep.any():
-            dq = np.where(creep, 0.0, dq)
-        dq, scaled = self._speed_scaled(dq)
-        # Braking: never faster towards a limit than a stop within q̈_max allows,
-        # |q̇| ≤ √(a²dt² + 2a·room) − a·dt (the discrete-time braking distance).
-        a_dt = self.ddq_max * dt_s
-        brake = np.sqrt(a_dt * a_dt + 2.0 * self.ddq_max * room) - a_dt
-        ratio = float((np.abs(dq) / np.maximum(brake, 1e-300)).max())
+        for i in range(n):
+            if room[i] <= POSITION_TOL_RAD and abs(dq[i]) * dt_s <= POSITION_TOL_RAD:
+                dq[i] = 0.0
+        # Speed limit, then braking: never faster towards a limit than a stop within
+        # q̈_max allows, |q̇| ≤ √(a²dt² + 2a·room) − a·dt (the discrete braking distance).
+        ratio = 0.0
+        for i in range(n):
+            speed = abs(dq[i])
+            if speed > 0.0:
+                a_dt = a_max[i] * dt_s
+                brake = math.sqrt(a_dt * a_dt + 2.0 * a_max[i] * room[i]) - a_dt
+                cap = min(v_max[i], brake)
+                ratio = max(ratio, speed / cap if cap > 0.0 else math.inf)
         if ratio > 1.0:
-            dq = dq * (1.0 / ratio)
+            scale = 1.0 / ratio
+            dq = [v * scale for v in dq]
             scaled = True
-        delta = dq - dq_prev
-        ratio = float((np.abs(delta) / self.ddq_max).max()) / dt_s
+        # Acceleration limit on the change, direction of the change kept.
+        ratio = max(abs(dq[i] - dq_prev[i]) / (a_max[i] * dt_s) for i in range(n))
         if ratio > 1.0:
-            dq = dq_prev + delta * (1.0 / ratio)
+            scale = 1.0 / ratio
+            dq = [dq_prev[i] + (dq[i] - dq_prev[i]) * scale for i in range(n)]
             # Only a previous command beyond the speed limit can leave this one beyond
             # it; the speed limit wins over the acceleration limit then.
-            dq = self._speed_scaled(dq)[0]
+            speed_ratio = max(abs(dq[i]) / v_max[i] for i in range(n))
+            if speed_ratio > 1.0:
+                dq = [v / speed_ratio for v in dq]
             scaled = True
         # Never step past a position limit within this tick.
-        q_next = q + dq * dt_s
-        over = (q_next > self.q_max + POSITION_TOL_RAD) | (q_next < self.q_min - POSITION_TOL_RAD)
-        if over.any():
-            room = np.where(dq > 0.0, self.q_max - q, self.q_min - q)
-            ratios = np.clip(room[over] / (dq[over] * dt_s), 0.0, 1.0)
-            dq = dq * float(np.min(ratios))
+        factor = 1.0
+        for i in range(n):
+            q_next = q[i] + dq[i] * dt_s
+            if q_next > q_max[i] + POSITION_TOL_RAD:
+                factor = min(factor, max(q_max[i] - q[i], 0.0) / (dq[i] * dt_s))
+            elif q_next < q_min[i] - POSITION_TOL_RAD:
+                factor = min(factor, max(q[i] - q_min[i], 0.0) / (-dq[i] * dt_s))
+        if factor < 1.0:
+            dq = [v * factor for v in dq]
             scaled = True
-        return dq, scaled
+        return np.array(dq), scaled
 
     def check(
         self,
