@@ -26,6 +26,7 @@ never returned.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -99,17 +100,13 @@ class JointLimits:
             ("ddq_max_rad_s2", a_max),
         ):
             object.__setattr__(self, name, value)
-        # Rows [upper side; lower side] so that one pass serves both directions.
-        a_dt = a_max * self.dt_s
-        pre = {
-            "_limit": np.stack((q_max, -q_min)),
-            "_sign": np.array([[1.0], [-1.0]]),
-            "_v_max": np.stack((v_max, v_max)),
-            "_a_dt": np.stack((a_dt, a_dt)),
-            "_a_dt_sq": np.stack((a_dt * a_dt, a_dt * a_dt)),
-            "_two_a": np.stack((2.0 * a_max, 2.0 * a_max)),
-        }
-        for name, value in pre.items():
+        # Plain-float copies for the per-tick loop.
+        for name, value in (
+            ("_q_min_l", q_min.tolist()),
+            ("_q_max_l", q_max.tolist()),
+            ("_v_max_l", v_max.tolist()),
+            ("_a_max_l", a_max.tolist()),
+        ):
             object.__setattr__(self, name, value)
 
     @property
@@ -129,25 +126,34 @@ class JointLimits:
                 f"JointLimits.velocity_bounds: q and dq_prev must have shape ({n},), "
                 f"got {q.shape}, {dq_prev.shape}"
             )
-        room = self._limit - self._sign * q  # [q_max - q; q - q_min]
-        np.maximum(room, 0.0, out=room)  # outside the range: no further out
-        reach = room * (self.gamma / self.dt_s)
-        if self.braking:
-            room *= self._two_a
-            room += self._a_dt_sq
-            np.sqrt(room, out=room)
-            room -= self._a_dt
-            np.minimum(reach, room, out=reach)
-        np.minimum(reach, self._v_max, out=reach)  # [upper; -lower], upper >= 0 >= lower
-        window = self._sign * dq_prev
-        window += self._a_dt  # [dq_prev + a dt; -(dq_prev - a dt)]
-        # Intersection, or the point of [lower, upper] closest to the window when they miss:
-        # upper' = min(upper, max(acc_upper, lower)), lower' = max(lower, min(acc_lower, upper)).
-        np.maximum(window, -reach[::-1], out=window)
-        np.minimum(window, reach, out=window)
-        if np.isnan(window).any():
-            raise ValueError("JointLimits.velocity_bounds: q or dq_prev holds NaN")
-        return Bounds(-window[1], window[0])
+        # Plain floats: for a handful of joints Python arithmetic beats numpy's per-call
+        # overhead several times over, and this runs every tick.
+        q_l, dq_l = q.tolist(), dq_prev.tolist()
+        q_min, q_max = self._q_min_l, self._q_max_l
+        v_max, a_max = self._v_max_l, self._a_max_l
+        k = self.gamma / self.dt_s
+        dt = self.dt_s
+        lower = [0.0] * n
+        upper = [0.0] * n
+        for i in range(n):
+            qi, prev = q_l[i], dq_l[i]
+            if qi != qi or prev != prev:
+                raise ValueError("JointLimits.velocity_bounds: q or dq_prev holds NaN")
+            hi = max(q_max[i] - qi, 0.0)  # outside the range: no further out
+            lo = max(qi - q_min[i], 0.0)
+            reach_hi, reach_lo = hi * k, lo * k
+            if self.braking:
+                a_dt = a_max[i] * dt
+                reach_hi = min(reach_hi, math.sqrt(a_dt * a_dt + 2.0 * a_max[i] * hi) - a_dt)
+                reach_lo = min(reach_lo, math.sqrt(a_dt * a_dt + 2.0 * a_max[i] * lo) - a_dt)
+            up = min(reach_hi, v_max[i])  # upper >= 0 >= -down
+            down = min(reach_lo, v_max[i])
+            a_dt = a_max[i] * dt
+            # Intersection with the acceleration window, or the point of [-down, up]
+            # closest to the window when they miss.
+            upper[i] = min(up, max(prev + a_dt, -down))
+            lower[i] = max(-down, min(prev - a_dt, up))
+        return Bounds(np.array(lower), np.array(upper))
 
 
 def joint_velocity_bounds(
