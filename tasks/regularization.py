@@ -162,7 +162,7 @@ def null_space_posture_objective(
 
     ``N = I - J⁺J`` projects onto the null space of the task Jacobian ``J``, so the
     posture cannot pull the task away from its target however large ``w`` is; on a
-    non-redundant arm N ≈ 0 and the term vanishes.
+    non-redundant arm (J square or tall) the term is zero.
 
     Args:
         J: (m, n) task Jacobian, m ≤ n (the tool Jacobian: its null space is the arm's
@@ -181,11 +181,14 @@ def null_space_posture_objective(
         raise ValueError(
             f"null_space_posture_objective: k_p and weight must be >= 0, got {k_p}, {weight}"
         )
+    if m >= n:  # no redundant direction (a full-rank square J): N = 0
+        return Objective(np.zeros((n, n)), np.zeros(n))
     A = J @ J.T
     A.flat[:: m + 1] += _PROJECTOR_DAMPING
     N = -(eigenpy.LLT(A).solve(J).T @ J)
     N.flat[:: n + 1] += 1.0
-    NtN = N.T @ N
-    NtN *= 2.0 * weight * weight
+    H = N.T @ N
+    H *= 2.0 * weight * weight
     target = (q_home - q) * k_p
-    return Objective(NtN, -(NtN @ target), float(weight * weight * target @ (N.T @ N) @ target))
+    c = H @ target
+    return Objective(H, -c, 0.5 * float(target @ c))
