@@ -227,19 +227,11 @@ def closest_repulsion(
     # a_v is a decreasing function of s = (d - d_crit) / (r_eff - d_crit): the most activated
     # pair has the smallest s; every pair with s <= 0 has a_v = 1 and the closest of them is
     # the overall closest pair.
-    if dist.size <= _DENSE_PAIRS:  # few pairs: whole arrays beat gathering
-        kk = jj = None
-        d_c = dist.ravel()
-        r_c = influence_radius(distances, obstacles, params) if r_eff_m is None else r_eff_m
-        r_c = r_c.ravel()
-    else:  # a cloud: only pairs closer than r_max can be active
-        kk, jj = np.nonzero(dist < params.r_max_m)
-        d_c = dist[kk, jj]
-        if r_eff_m is None:
-            r_c = np.vecdot(distances.pair_normals(kk, jj), obstacles.velocity_m_s[jj])
-            _speed_to_radius(r_c, params)
-        else:
-            r_c = r_eff_m[kk, jj]
+    # Whole arrays (a cloud's radii are cheap: influence_radius only works on the pairs of
+    # moving obstacles that could become active).
+    d_c = dist.ravel()
+    r_c = influence_radius(distances, obstacles, params) if r_eff_m is None else r_eff_m
+    r_c = r_c.ravel()
     s_c = d_c - params.d_crit_m
     s_c /= r_c - params.d_crit_m
     best = int(np.argmin(s_c))
@@ -252,10 +244,7 @@ def closest_repulsion(
     else:
         a_v = 0.5 * (1.0 + math.cos(math.pi * s_best))
     r_best = float(r_c[best])
-    if kk is None:
-        k, j = divmod(best, m_count)
-    else:
-        k, j = int(kk[best]), int(jj[best])
+    k, j = divmod(best, m_count)
     t = float(distances.t[k, j])
     kj = (np.array([k]), np.array([j]))
     normal = np.array(distances.pair_normals(*kj)[0])
