@@ -56,6 +56,10 @@ class ProxQPSolver(QPSolver):
       is feasible.
     - ``max_iter = 1000``: a well-posed tick converges in a handful of iterations; an infeasible
       one should fail fast rather than spin ProxQP's default 10 000.
+    - ``max_iter_in = 100`` (ProxQP's default 1500 inner steps per outer one): measured in
+      benchmarks/tick_latency.py, hqp on the iiwa with 1,000 points had single ticks of
+      5.5 s; the cap bounds a pathological tick, which then fails (a supervised stop)
+      instead of holding the control loop.
     - no printing.
     """
 
@@ -65,6 +69,7 @@ class ProxQPSolver(QPSolver):
         "eps_rel": 0.0,
         "eps_primal_inf": 1e-6,
         "max_iter": 1000,
+        "max_iter_in": 100,
         "verbose": False,
     }
 
