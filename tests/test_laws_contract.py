@@ -52,7 +52,8 @@ pytestmark = [
 # Known defects D1-D6 are marked where they bite, with strict xfails (their reasons say what
 # was measured). D2: hqp with the proxqp backend on the 7-DOF iiwa: level 3 (posture inside
 # the tracked rows' ±1e-5 slab) is declared primal infeasible or hits max_iter (1-15 s per
-# tick) on problems DAQP solves; closed loops with it are skipped (they would take minutes).
+# tick) on problems DAQP solves. Since ProxQP's inner iterations are capped the closed loops
+# run in seconds: they are expected to fail (not required to: some pass).
 _D2 = "D2: hqp/proxqp fails level 3 on the 7-DOF iiwa (see test_hqp_proxqp_level3_on_iiwa)"
 
 
@@ -75,7 +76,7 @@ def _cases(
         for robot, tool in ROBOTS:
             marks = []
             if closed_loop and (law, solver, robot) == ("hqp", "proxqp", "iiwa14"):
-                marks.append(pytest.mark.skip(reason=_D2))
+                marks.append(pytest.mark.xfail(strict=False, reason=_D2))
             reason = (xfail or {}).get((law, solver, robot))
             if reason:
                 # D1 (OSQP on the iiwa) comes and goes with the test order, as the solver's
