@@ -12,7 +12,7 @@ from controller.errors import ConfigError
 from controller.laws import Law, TickState, make_law
 from controller.motions import ScriptedObstacle, Static, obstacles_at
 from controller.params import Mode, check_mode
-from controller.reference import ReferenceSample
+from controller.reference import Plan, ReferenceSample
 from controller.scenario import Scenario
 from controller.supervisor import EventLog, Supervisor
 from robots import RobotModel, load_robot
@@ -68,7 +68,7 @@ class RunResult:
     region_names: tuple[str, ...]
 
 
-def build_reference(scenario: Scenario, robot: RobotModel):
+def build_reference(scenario: Scenario, robot: RobotModel) -> tuple[Plan, np.ndarray]:
     """Plan the tool path of ``scenario`` off-line from the start pose (DESIGN §4).
 
     Returns:

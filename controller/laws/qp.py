@@ -29,6 +29,7 @@ from controller.laws.dls import variable_damping
 from controller.params import ControlParams, Mode
 from controller.solvers import DEFAULT_SOLVER, QPSolver, SolverError, make_solver
 from robots import RobotModel
+from tasks.base import Constraint
 from tasks.ee_tracking import ee_tracking
 from tasks.joint_limits import JointLimits
 from tasks.orientation_lock import orientation_lock
@@ -184,8 +185,6 @@ def _task_damping(J: np.ndarray, params: ControlParams) -> float:
 
 
 def _empty_damper(n: int, rows: int) -> DamperRows:
-    from tasks.base import Constraint
-
     return DamperRows(
         constraint=Constraint(np.zeros((rows, n)), np.ones(rows)),
         pairs=np.zeros((0, 2), dtype=int),
