@@ -452,15 +452,7 @@ class _Loop:
         state = TickState(t, DT_S, q, dq_prev, robot, ref, obs, distances, self.mode)
         out = self.law.compute(state)
         t3 = time.perf_counter_ns()
-        cmd = self.sup.check(
-            out.dq,
-            status=out.status,
-            slack=out.slack,
-            dq_prev=dq_prev,
-            q=q,
-            dt_s=DT_S,
-            min_dist_m=min_dist,
-        )
+        cmd = self.sup.check_law(out, dq_prev=dq_prev, q=q, dt_s=DT_S, min_dist_m=min_dist)
         t4 = time.perf_counter_ns()
         # ---- end of timed block
         c4 = time.thread_time_ns()

@@ -198,15 +198,7 @@ def run_scenario(
             t, dt, q, dq_prev, robot, ref, obs, distances, scenario.mode, scenario.q_start_rad
         )
         out = controller.compute(state)
-        cmd = sup.check(
-            out.dq,
-            status=out.status,
-            slack=out.slack,
-            dq_prev=dq_prev,
-            q=q,
-            dt_s=dt,
-            min_dist_m=min_dist,
-        )
+        cmd = sup.check_law(out, dq_prev=dq_prev, q=q, dt_s=dt, min_dist_m=min_dist)
         log_tick[i] = (time.perf_counter_ns() - t0) * 1e-3
         T = robot.T_world_tool()
         log_q[i], log_dq[i] = q, cmd.dq

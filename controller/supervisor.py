@@ -7,6 +7,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from controller.laws.base import LawOutput
+
 STALE_OBSTACLES = "STALE_OBSTACLES"
 LAW_FAILURE = "LAW_FAILURE"
 NON_FINITE = "NON_FINITE"
@@ -223,3 +225,25 @@ class Supervisor:
         if scaled:
             events[LIMIT_SCALED] = "command scaled into joint limits"
         return SupervisedCommand(dq, events, False)
+
+    def check_law(
+        self,
+        out: LawOutput,
+        *,
+        dq_prev: np.ndarray,
+        q: np.ndarray,
+        dt_s: float,
+        min_dist_m: float,
+        obstacle_age_s: float = 0.0,
+    ) -> SupervisedCommand:
+        """:meth:`check` a law's whole output (its velocity, status and slack)."""
+        return self.check(
+            out.dq,
+            status=out.status,
+            slack=out.slack,
+            dq_prev=dq_prev,
+            q=q,
+            dt_s=dt_s,
+            min_dist_m=min_dist_m,
+            obstacle_age_s=obstacle_age_s,
+        )

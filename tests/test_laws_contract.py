@@ -201,15 +201,7 @@ def _closed_loop(
         obs = obstacles(t)
         state = _state(robot, q.copy(), dq_prev.copy(), reference(t), obs, mode, t)
         out = law.compute(state)
-        cmd = sup.check(
-            out.dq,
-            status=out.status,
-            slack=out.slack,
-            dq_prev=dq_prev,
-            q=q,
-            dt_s=DT,
-            min_dist_m=dists[-1],
-        )
+        cmd = sup.check_law(out, dq_prev=dq_prev, q=q, dt_s=DT, min_dist_m=dists[-1])
         laws.append(np.array(out.dq, dtype=float))
         cmds.append(cmd.dq.copy())
         prevs.append(dq_prev.copy())
