@@ -43,6 +43,12 @@ def variable_damping(sigma_min: float, epsilon: float, lambda_max: float) -> flo
     return (1.0 - ratio * ratio) * lambda_max * lambda_max
 
 
+def smallest_singular_value(JJt: np.ndarray) -> float:
+    """σ_min of ``J`` from its (m, m) Gram matrix ``JJᵀ`` (Eigen's symmetric eigensolver)."""
+    lowest = float(eigenpy.SelfAdjointEigenSolver(JJt, _EIGENVALUES_ONLY).eigenvalues()[0])
+    return math.sqrt(lowest) if lowest > 0.0 else 0.0
+
+
 def damped_inverse(J: np.ndarray, epsilon: float, lambda_max: float) -> DampedInverse:
     """Damped inverse ``J* = Jᵀ(JJᵀ + λ²I)⁻¹`` of a wide or square ``J`` with variable damping.
 
@@ -64,8 +70,7 @@ def damped_inverse(J: np.ndarray, epsilon: float, lambda_max: float) -> DampedIn
     if m > n:
         raise ValueError(f"damped_inverse: J must have m <= n rows, got shape {J.shape}")
     A = J @ J.T
-    lowest = float(eigenpy.SelfAdjointEigenSolver(A, _EIGENVALUES_ONLY).eigenvalues()[0])
-    sigma_min = math.sqrt(lowest) if lowest > 0.0 else 0.0
+    sigma_min = smallest_singular_value(A)
     lambda_sq = variable_damping(sigma_min, epsilon, lambda_max)
     if lambda_sq > 0.0:
         A.flat[:: m + 1] += lambda_sq

@@ -17,16 +17,14 @@ solver from :mod:`controller.solvers`, kept alive and warm-started between ticks
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
-import eigenpy
 import numpy as np
 import qpsolvers
 
 from controller.laws.base import Law, LawOutput, TickState
-from controller.laws.dls import variable_damping
-from controller.params import ControlParams, Mode
+from controller.laws.dls import smallest_singular_value, variable_damping
+from controller.params import ControlParams
 from controller.solvers import DEFAULT_SOLVER, QPSolver, SolverError, make_solver
 from robots import RobotModel
 from tasks.base import Constraint
@@ -37,7 +35,6 @@ from tasks.regularization import null_space_posture_objective, regularization_ob
 from tasks.repulsion import closest_repulsion, influence_radius
 from tasks.velocity_damper import DamperParams, DamperRows, velocity_damper
 
-_EIGENVALUES_ONLY = eigenpy.DecompositionOptions.EigenvaluesOnly
 #: Largest slack the problem may use, m/s (a finite box keeps every backend happy).
 SLACK_MAX_M_S = 10.0
 #: Tolerance with which a lower HQP level keeps the optimum of the levels above.
@@ -179,8 +176,7 @@ def _task_damping(J: np.ndarray, params: ControlParams) -> float:
     The QP's counterpart of DLS damping: added to the small constant ``qp.damping``, so the
     QP tracks exactly like DLS away from singularities and is damped like DLS near one.
     """
-    lowest = float(eigenpy.SelfAdjointEigenSolver(J @ J.T, _EIGENVALUES_ONLY).eigenvalues()[0])
-    sigma_min = math.sqrt(lowest) if lowest > 0.0 else 0.0
+    sigma_min = smallest_singular_value(J @ J.T)
     return variable_damping(sigma_min, params.dls.epsilon, params.dls.lambda_max)
 
 
@@ -301,6 +297,7 @@ class _QpLawBase(Law):
         self._limits: JointLimits | None = None
         self._limits_dt = 0.0
         self._damper_params = damper_params_of(params)
+        self._posture_weight = float(np.sqrt(params.qp.posture))
         # Fail early on an unknown name, listing the installed solvers.
         self._solvers: list[QPSolver] = [make_solver(self._solver_name)]
 
@@ -334,11 +331,8 @@ class _QpLawBase(Law):
             self.params,
             self.limits(state.dt_s),
             self._damper_params,
-            posture_weight=self._posture_weight(state.mode),
+            posture_weight=self._posture_weight,
         )
-
-    def _posture_weight(self, mode: Mode) -> float:
-        return float(np.sqrt(self.params.qp.posture))
 
     def _failed(self, exc: SolverError, solve_time: float) -> LawOutput:
         n = self.robot.nq
