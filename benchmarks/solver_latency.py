@@ -1,7 +1,7 @@
 """Latency of the persistent QP backends on a slowly varying, tick-sized problem.
 
-The problem imitates one tick of the weighted QP law (DESIGN.md §6): 7 joint velocities plus one
-damper slack; cost ‖J q̇ − ẋ_c‖² + λ²‖q̇‖² + w_s s²; 30 velocity-damper rows
+The problem imitates one tick of the weighted QP law (docs/architecture.md §6): 7 joint velocities
+plus one damper slack; cost ‖J q̇ − ẋ_c‖² + λ²‖q̇‖² + w_s s²; 30 velocity-damper rows
 ``−n̂ᵀ J_p q̇ − s ≤ h``; joint-velocity bounds and ``s ≥ 0``; optionally one equality row (an
 orientation-lock component). Everything (J, the damper normals and Jacobians, the bounds of the
 dampers, the task velocity) moves slowly with time at a 2 ms tick, so consecutive problems have

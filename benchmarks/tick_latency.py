@@ -1,19 +1,14 @@
 """Latency of one whole control tick, per robot × law × solver × obstacle scene, mink beside ours.
 
-A tick is exactly the timed block of :func:`controller.sim.run_scenario`::
-
-    robot.update(q); a, b = robot.region_segments()
-    distances = region_distances(a, b, robot.region_radius_m, obstacles); distances.closest()
-    out = law.compute(TickState(...)); cmd = supervisor.check(out.dq, ...)
-
-run in closed loop: the robot starts at its home pose, the reference is a
-:class:`~controller.reference.LinearReference` along a 0.3 m line (world +y) at 0.1 m/s from
-the tool's home position, the obstacles move slowly, and ``q += cmd.dq · dt`` (dt = 2 ms) with
-the supervisor's output. The reference sample, the obstacle set and the integration happen
-outside the timed block, as in ``sim.py``. Three extra clock reads inside the block split it
-into kinematics (update + segments), distances (+ closest), law and supervisor (each read costs
-well under 1 µs); the thread's CPU time over the block is recorded too, so that time the process
-spent descheduled on a shared machine can be told apart from work.
+A tick is one call of :meth:`controller.tick.Controller.tick` (kinematic update, distances and
+the closest pair, law, supervisor), the same tick the offline run and the service run,
+in closed loop: the robot starts at its home pose, the reference is a
+:class:`~controller.planning.reference.LinearReference` along a 0.3 m line (world +y) at 0.1 m/s
+from the tool's home position, the obstacles move slowly, and ``q += cmd.dq · dt`` (dt = 2 ms)
+with the supervisor's output. The reference sample, the obstacle set and the integration happen
+outside the tick (the sample is handed in). The phases are the tick's own
+:class:`~controller.tick.TickTimings`; the thread's CPU time over the call is recorded too, so
+that time the process spent descheduled on a shared machine can be told apart from work.
 
 Scenes, per robot, placed around the arm as it sweeps along the reference in an obstacle-free
 ``dls`` run (sampled every 0.1 s), so that no obstacle sits on the arm's way:
@@ -66,11 +61,11 @@ from pathlib import Path
 
 import numpy as np
 
-from controller.laws import LAW_NAMES, Law, LawOutput, TickState, make_law
+from controller.laws import LAW_NAMES, LawStatus
 from controller.params import MODES, ControlParams, Mode
-from controller.reference import LinearReference
+from controller.planning.reference import LinearReference
 from controller.solvers import available_solvers
-from controller.supervisor import SupervisedCommand, Supervisor
+from controller.tick import Controller, ControllerConfig, PreparedConfig, TickInput, TickOutput
 from robots import RobotModel, load_robot
 from tasks.geometry import region_distances
 from tasks.obstacles import ObstacleSet
@@ -203,29 +198,19 @@ class Sweep:
 def make_sweep(robot: RobotModel, params: ControlParams) -> Sweep:
     """Run the ``dls`` law without obstacles along the reference; sample every SWEEP_PERIOD_S."""
     reference = make_reference(robot)
-    law = make_law("dls", robot, params)
-    sup = Supervisor(
-        robot.q_min_rad, robot.q_max_rad, robot.dq_max_rad_s, robot.ddq_max_rad_s2, 0.0
-    )
+    controller = Controller(robot, ControllerConfig(law="dls", params=params), dt_s=DT_S)
     q = robot.q_home_rad.copy()
-    dq_prev = np.zeros(robot.nq)
     empty = ObstacleSet.empty()
     a_all, b_all = [], []
     every = round(SWEEP_PERIOD_S / DT_S)
     for i in range(round((reference.duration_s + 0.2) / DT_S) + 1):
         t = i * DT_S
-        robot.update(q)
+        out = controller.tick(TickInput(t, q, reference.sample(t), empty))
         if i % every == 0:
-            a, b = robot.region_segments()
+            a, b = robot.region_segments()  # the robot is at q after the tick
             a_all.append(np.array(a))
             b_all.append(np.array(b))
-        ref = reference.sample(t)
-        out = law.compute(TickState(t, DT_S, q, dq_prev, robot, ref, empty, None, "full"))
-        cmd = sup.check(
-            out.dq, status=out.status, slack=0.0, dq_prev=dq_prev, q=q, dt_s=DT_S, min_dist_m=1.0
-        )
-        q = q + cmd.dq * DT_S
-        dq_prev = cmd.dq
+        q = q + out.command.dq * DT_S
     robot.update(robot.q_home_rad)
     samples = len(a_all)
     radius = np.tile(np.asarray(robot.region_radius_m), samples)
@@ -397,84 +382,79 @@ class CaseResult:
     note: str = ""
 
 
-def make_controller(name: str, robot: RobotModel, params: ControlParams, solver, scene: Scene):
-    """The law, with mink's MuJoCo model sized to the scene up front (no rebuild mid-run)."""
-    if name == "mink":
-        from controller.laws.mink_law import MinkLaw
+def make_controller(
+    name: str,
+    robot: RobotModel,
+    params: ControlParams,
+    solver: str | None,
+    scene: Scene,
+    mode: Mode,
+) -> tuple[Controller, str | None]:
+    """The controller for one case, mink's MuJoCo model sized to the scene up front (no
+    rebuild mid-run: a rebuild inside a timed tick would be a one-off of a few ms).
 
-        return MinkLaw(robot, params, solver=solver, n_obstacles=scene.count)
-    return make_law(name, robot, params, solver=solver)
+    Returns:
+        The controller, and why the case cannot run at all (None when it can).
+    """
+    config = ControllerConfig(mode=mode, law=name, solver=solver, params=params)
+    controller = Controller(robot, config, dt_s=DT_S)
+    if name != "mink":
+        return controller, None
+    from controller.laws.mink_law import MinkLaw
+
+    law = MinkLaw(robot, params, solver=config.solver, n_obstacles=scene.count)
+    controller.submit(PreparedConfig(config, law, controller.supervisor))
+    if config.solver == "proxqp":
+        rows = law.collision_pairs + 4 * robot.nq
+        if rows > PROXQP_MAX_ROWS:
+            return (
+                controller,
+                f"skipped: mink hands proxqp {rows} rows (> {PROXQP_MAX_ROWS} aborts it)",
+            )
+    return controller, None
 
 
 class _Loop:
-    """The closed loop of one case: state, reference, scene, law, supervisor."""
+    """The closed loop of one case: state, reference, scene and the controller."""
 
-    def __init__(
-        self, robot: RobotModel, law: Law, scene: Scene, params: ControlParams, mode: Mode
-    ) -> None:
-        self.robot, self.law, self.scene, self.params, self.mode = robot, law, scene, params, mode
-        self.reference = make_reference(robot)
-        self.sup = Supervisor(
-            robot.q_min_rad,
-            robot.q_max_rad,
-            robot.dq_max_rad_s,
-            robot.ddq_max_rad_s2,
-            params.d_safe_m,
-        )
-        self.q = robot.q_home_rad.copy()
-        self.dq_prev = np.zeros(robot.nq)
+    def __init__(self, controller: Controller, scene: Scene, params: ControlParams) -> None:
+        self.controller, self.scene, self.params = controller, scene, params
+        self.robot = controller.robot
+        self.reference = make_reference(self.robot)
+        self.q = self.robot.q_home_rad.copy()
         self.i = 0
         self.profiler: cProfile.Profile | None = None
 
-    def tick(self, stamps: np.ndarray) -> tuple[LawOutput, SupervisedCommand, float, float]:
-        """One tick; fills ``stamps`` (6,): perf_counter_ns at the 5 phase boundaries, CPU ns.
+    def tick(self, phases: np.ndarray) -> tuple[TickOutput, float]:
+        """One tick; fills ``phases`` (5,): kinematics, distances, law, supervisor wall µs and
+        the thread's CPU µs over the call.
 
         Returns:
-            The law's output, the supervisor's command, the least region-obstacle distance
-            (m) and the number of pairs with d < r0.
+            The tick's output and the number of pairs with d < r0.
         """
-        robot, q, dq_prev = self.robot, self.q, self.dq_prev
         t = self.i * DT_S
         obs = self.scene.at(t)
-        ref = self.reference.sample(t)
+        inp = TickInput(t, self.q, self.reference.sample(t), obs)
         if self.profiler is not None:
             self.profiler.enable()
         c0 = time.thread_time_ns()
-        # ---- timed block, as in controller/sim.py
-        t0 = time.perf_counter_ns()
-        robot.update(q)
-        a, b = robot.region_segments()
-        t1 = time.perf_counter_ns()
-        distances = region_distances(a, b, robot.region_radius_m, obs)
-        k, j = distances.closest()
-        min_dist = float(distances.dist_m[k, j])
-        t2 = time.perf_counter_ns()
-        state = TickState(t, DT_S, q, dq_prev, robot, ref, obs, distances, self.mode)
-        out = self.law.compute(state)
-        t3 = time.perf_counter_ns()
-        cmd = self.sup.check_law(out, dq_prev=dq_prev, q=q, dt_s=DT_S, min_dist_m=min_dist)
-        t4 = time.perf_counter_ns()
-        # ---- end of timed block
-        c4 = time.thread_time_ns()
+        out = self.controller.tick(inp)
+        c1 = time.thread_time_ns()
         if self.profiler is not None:
             self.profiler.disable()
-        stamps[:] = (t0, t1, t2, t3, t4, c4 - c0)
-        self.q = q + cmd.dq * DT_S
-        self.dq_prev = cmd.dq
+        tt = out.timings
+        phases[:] = (
+            tt.kinematics_us,
+            tt.distances_us,
+            tt.law_us,
+            tt.supervisor_us,
+            (c1 - c0) * 1e-3,
+        )
+        self.q = self.q + out.command.dq * DT_S
         self.i += 1
-        pairs = float(np.count_nonzero(distances.dist_m < self.params.r0_m))
-        return out, cmd, min_dist, pairs
-
-
-def _skip_reason(law: Law) -> str | None:
-    """Why a case cannot run at all, or None."""
-    from controller.laws.mink_law import MinkLaw
-
-    if isinstance(law, MinkLaw) and law.solver_name == "proxqp":
-        rows = law.collision_pairs + 4 * law.robot.nq
-        if rows > PROXQP_MAX_ROWS:
-            return f"skipped: mink hands proxqp {rows} rows (> {PROXQP_MAX_ROWS} aborts it)"
-    return None
+        d = out.distances
+        pairs = 0.0 if d is None else float(np.count_nonzero(d.dist_m < self.params.r0_m))
+        return out, pairs
 
 
 def run_case(
@@ -494,12 +474,11 @@ def run_case(
     The warm-up stops early after a fifth of the budget; the timed ticks stop once the
     budget is spent and ``MIN_TICKS`` were timed, or at three budgets whatever the count.
     """
-    law = make_controller(law_name, robot, params, solver, scene)
-    reason = _skip_reason(law)
+    controller, reason = make_controller(law_name, robot, params, solver, scene, mode)
     if reason is not None:
         return CaseResult(robot.name, law_name, solver, scene.count, scene.points, note=reason)
-    loop = _Loop(robot, law, scene, params, mode)
-    stamps = np.zeros(6, dtype=np.int64)
+    loop = _Loop(controller, scene, params)
+    stamps = np.zeros(5)
     gc.collect()
     start = time.perf_counter()
     for _ in range(warmup):
@@ -514,13 +493,13 @@ def run_case(
     min_dist = np.inf
     n = 0
     while n < ticks:
-        out, cmd, dist, pairs[n] = loop.tick(stamps)
-        phases[n] = np.diff(stamps[:5]) * 1e-3
-        cpu[n] = stamps[5] * 1e-3
-        solve[n] = out.solve_time_s * 1e6
-        failures += out.status != "ok"
-        stops += cmd.stopping
-        min_dist = min(min_dist, dist)
+        out, pairs[n] = loop.tick(stamps)
+        phases[n] = stamps[:4]
+        cpu[n] = stamps[4]
+        solve[n] = out.timings.solve_us
+        failures += out.law_output.status is not LawStatus.OK
+        stops += out.command.stopping
+        min_dist = min(min_dist, out.min_dist_m)
         n += 1
         elapsed = time.perf_counter() - start
         if (elapsed > budget_s and n >= MIN_TICKS) or elapsed > 3.0 * budget_s:
@@ -693,23 +672,24 @@ def profile(args: argparse.Namespace, params: ControlParams) -> None:
     ticks = args.ticks or (300 if args.quick else 2000)
     robot = load_robot(robot_name)
     scene = make_scene(robot, make_sweep(robot, params), count, points)
-    law = make_controller(law_name, robot, params, solver, scene)
-    loop = _Loop(robot, law, scene, params, args.mode)
-    stamps = np.zeros(6, dtype=np.int64)
+    controller, reason = make_controller(law_name, robot, params, solver, scene, args.mode)
+    if reason is not None:
+        raise SystemExit(reason)
+    loop = _Loop(controller, scene, params)
+    stamps = np.zeros(5)
     for _ in range(args.warmup):
         loop.tick(stamps)
     phases = np.zeros((ticks, 4))
     solve = np.zeros(ticks)
     for i in range(ticks):
         out = loop.tick(stamps)[0]
-        phases[i] = np.diff(stamps[:5]) * 1e-3
-        solve[i] = out.solve_time_s * 1e6
+        phases[i] = stamps[:4]
+        solve[i] = out.timings.solve_us
     prof = cProfile.Profile()
     loop.profiler = prof  # on for the timed block only
     profiled = np.zeros(ticks)
     for i in range(ticks):
-        loop.tick(stamps)
-        profiled[i] = (stamps[4] - stamps[0]) * 1e-3
+        profiled[i] = loop.tick(stamps)[0].timings.total_us
     kin, dist, law_t, sup = phases.mean(axis=0)
     print(
         f"# profile: {robot_name} / {law_name} / {solver or '-'} / {scene.label}, mode "

@@ -62,7 +62,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _cmd_list() -> int:
-    from controller.scenario import load_scenario, scenario_names
+    from controller.sim.scenario import load_scenario, scenario_names
 
     for name in scenario_names():
         sc = load_scenario(name)
@@ -71,10 +71,10 @@ def _cmd_list() -> int:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from controller.metrics import compute_metrics, write_trajectory_csv
-    from controller.plots import plot_run
-    from controller.scenario import load_scenario
-    from controller.sim import run_scenario
+    from controller.report.metrics import compute_metrics, write_trajectory_csv
+    from controller.report.plots import plot_run
+    from controller.sim.run import run_scenario
+    from controller.sim.scenario import load_scenario
 
     sc = load_scenario(args.name)
     out = args.out or Path("out") / sc.name
@@ -109,14 +109,13 @@ def summary_line(m: dict) -> str:
 
 
 def _cmd_plan(args: argparse.Namespace) -> int:
-    from controller.planner_plot import plot_plan
-    from controller.scenario import load_scenario
-    from controller.sim import build_reference
+    from controller.report.planner_plot import plot_plan
+    from controller.sim.scenario import load_scenario, plan_scenario
     from robots import load_robot
 
     sc = load_scenario(args.name)
     robot = load_robot(sc.robot, tool=sc.tool)
-    plan_result, _ = build_reference(sc, robot)
+    plan_result, _ = plan_scenario(sc, robot)
     out = args.out or Path("out") / f"{sc.name}-plan"
     out.mkdir(parents=True, exist_ok=True)
     png = out / "plan.png"
@@ -132,7 +131,7 @@ def _cmd_plan(args: argparse.Namespace) -> int:
 
 
 def _cmd_compare(args: argparse.Namespace) -> int:
-    from controller.compare import run_compare
+    from controller.report.compare import run_compare
 
     return run_compare(args.scenarios, args.laws, args.solvers, args.out)
 

@@ -6,9 +6,9 @@ from typing import Any
 
 import numpy as np
 
+from robots.errors import InputError, VeerError
 
-class VeerError(Exception):
-    """Base class of every error veer raises on purpose."""
+__all__ = ["ConfigError", "InputError", "PlanningError", "VeerError"]
 
 
 class ConfigError(VeerError, ValueError):

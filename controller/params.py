@@ -18,7 +18,7 @@ MODES: tuple[str, ...] = ("full", "reduced")
 
 @dataclass(frozen=True)
 class DlsParams:
-    """Variable damping of the damped least-squares inverse (DESIGN §5).
+    """Variable damping of the damped least-squares inverse (docs/architecture.md §5).
 
     Attributes:
         epsilon: Smallest singular value below which damping starts (same units
@@ -32,7 +32,7 @@ class DlsParams:
 
 @dataclass(frozen=True)
 class QpWeights:
-    """Weights of the QP laws' soft tasks (DESIGN §6).
+    """Weights of the QP laws' soft tasks (docs/architecture.md §6).
 
     Attributes:
         position: Weight on the EE linear rows, 1/(m/s).
@@ -115,9 +115,9 @@ class ControlParams:
         """The repulsion task's parameters drawn from these gains."""
         return RepulsionParams(
             v_rep_m_s=self.v_rep_m_s,
-            r_0_m=self.r0_m,
+            r0_m=self.r0_m,
             r_max_m=self.r_max_m,
-            T_react_s=self.t_react_s,
+            t_react_s=self.t_react_s,
             d_crit_m=self.d_crit_m,
         )
 

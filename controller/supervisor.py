@@ -1,4 +1,4 @@
-"""The safety supervisor between every law and the wire (DESIGN §7)."""
+"""The safety supervisor between every law and the wire (docs/architecture.md §7)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from controller.laws.base import LawOutput
+from controller.laws.base import LawOutput, LawStatus
 
 STALE_OBSTACLES = "STALE_OBSTACLES"
 LAW_FAILURE = "LAW_FAILURE"
@@ -17,14 +17,6 @@ LIMIT_SCALED = "LIMIT_SCALED"
 SLACK_ACTIVE = "SLACK_ACTIVE"
 #: Position error below which a joint counts as on its limit, rad.
 POSITION_TOL_RAD = 1e-9
-EVENT_KINDS: tuple[str, ...] = (
-    STALE_OBSTACLES,
-    LAW_FAILURE,
-    NON_FINITE,
-    PROTECTIVE_STOP,
-    LIMIT_SCALED,
-    SLACK_ACTIVE,
-)
 
 
 @dataclass
@@ -194,19 +186,20 @@ class Supervisor:
         self,
         dq_law: np.ndarray,
         *,
-        status: str,
+        status: LawStatus,
         slack: float,
         dq_prev: np.ndarray,
         q: np.ndarray,
         dt_s: float,
         min_dist_m: float,
         obstacle_age_s: float = 0.0,
+        detail: str = "",
     ) -> SupervisedCommand:
         """Turn a law's proposal into a command that is safe to send."""
         events: dict[str, str] = {}
         reason = None
-        if status != "ok":
-            events[LAW_FAILURE] = status
+        if status is not LawStatus.OK:
+            events[LAW_FAILURE] = detail or status.value
             reason = LAW_FAILURE
         elif not math.isfinite(float(dq_law.sum())):
             events[NON_FINITE] = "law returned a non-finite joint velocity"
@@ -240,6 +233,7 @@ class Supervisor:
         return self.check(
             out.dq,
             status=out.status,
+            detail=out.detail,
             slack=out.slack,
             dq_prev=dq_prev,
             q=q,

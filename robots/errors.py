@@ -1,4 +1,10 @@
-"""The robots package's domain error."""
+"""veer's error root and the robots package's domain error.
+
+Every error veer raises on purpose derives from :class:`VeerError`, so a caller (the CLI, a
+node runner) catches veer's own errors and nothing else. It lives in the lowest layer
+(``robots``) so that every package, ``transport`` included, can derive from it without
+importing the kinematics.
+"""
 
 from __future__ import annotations
 
@@ -6,7 +12,16 @@ from collections.abc import Iterable
 from pathlib import Path
 
 
-class RobotConfigError(ValueError):
+class VeerError(Exception):
+    """Base class of every error veer raises on purpose."""
+
+
+class InputError(VeerError, ValueError):
+    """A value handed to a function does not fit; the message names the argument and what
+    would have been accepted."""
+
+
+class RobotConfigError(VeerError, ValueError):
     """A robot name, tool, frame, joint or ``robot.toml`` entry that does not fit the robot.
 
     Attributes:

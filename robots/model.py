@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
-from robots.errors import RobotConfigError, join_names
+from robots.errors import InputError, RobotConfigError, join_names
 
 TOOL = "tool"
 """Region endpoint placeholder: the tool point (the flange when no tool is selected)."""
@@ -56,12 +56,12 @@ class ToolSpec:
     def __post_init__(self) -> None:
         T = np.array(self.T_flange_tool, dtype=float)
         if T.shape != (4, 4) or not np.isfinite(T).all():
-            raise ValueError(f"T_flange_tool of tool {self.name!r} must be a finite (4, 4) array")
+            raise InputError(f"T_flange_tool of tool {self.name!r} must be a finite (4, 4) array")
         R = T[:3, :3]
         if not np.allclose(R @ R.T, np.eye(3), atol=1e-9) or not np.allclose(
             T[3], [0.0, 0.0, 0.0, 1.0]
         ):
-            raise ValueError(f"T_flange_tool of tool {self.name!r} must be a rigid transform")
+            raise InputError(f"T_flange_tool of tool {self.name!r} must be a rigid transform")
         T.setflags(write=False)
         object.__setattr__(self, "T_flange_tool", T)
 
@@ -93,18 +93,18 @@ class RegionSpec:
             value = getattr(self, label)
             if isinstance(value, str):
                 if value != TOOL:
-                    raise ValueError(
+                    raise InputError(
                         f"region {self.name!r}: {label} must be 3 numbers or {TOOL!r}, "
                         f"got {value!r}"
                     )
                 continue
             point = tuple(float(x) for x in value)
             if len(point) != 3 or not all(math.isfinite(x) for x in point):
-                raise ValueError(f"region {self.name!r}: {label} must be 3 finite numbers")
+                raise InputError(f"region {self.name!r}: {label} must be 3 finite numbers")
             object.__setattr__(self, label, point)
         radius = float(self.radius_m)
         if not math.isfinite(radius) or radius < 0.0:
-            raise ValueError(f"region {self.name!r}: radius_m must be finite and >= 0")
+            raise InputError(f"region {self.name!r}: radius_m must be finite and >= 0")
         object.__setattr__(self, "radius_m", radius)
 
     @property
@@ -502,14 +502,14 @@ class RobotModel:
             q: (n,) joint positions, rad, finite.
 
         Raises:
-            ValueError: ``q`` has the wrong shape or is not finite.
+            InputError: ``q`` has the wrong shape or is not finite.
         """
         if type(q) is not np.ndarray or q.dtype != np.float64:
             q = np.asarray(q, dtype=np.float64)
         if q.shape != self._q_shape:
-            raise ValueError(f"q must have shape ({self.nq},), got {q.shape}")
+            raise InputError(f"q must have shape ({self.nq},), got {q.shape}")
         if not all(map(_isfinite, q.tolist())):
-            raise ValueError(f"q must be finite, got {q}")
+            raise InputError(f"q must be finite, got {q}")
         pin.computeJointJacobians(self._model, self._data, q)
         pin.updateFramePlacements(self._model, self._data)
         self._segments = None
@@ -571,7 +571,7 @@ class RobotModel:
         fid = self._frame_id(frame_name)
         p = np.asarray(p_world_m, dtype=float)
         if p.shape != (3,) or not np.isfinite(p).all():
-            raise ValueError(f"p_world_m must be a finite (3,) array, got {p_world_m!r}")
+            raise InputError(f"p_world_m must be a finite (3,) array, got {p_world_m!r}")
         J = pin.getFrameJacobian(self._model, self._data, fid, _LWA)
         dx, dy, dz = p - self._data.oMf[fid].translation
         skew = np.array([[0.0, -dz, dy], [dz, 0.0, -dx], [-dy, dx, 0.0]])
@@ -647,10 +647,10 @@ class RobotModel:
         """
         k = operator.index(k)
         if not 0 <= k < self._n_regions:
-            raise ValueError(f"k must be in [0, {self._n_regions}), got {k}")
+            raise InputError(f"k must be in [0, {self._n_regions}), got {k}")
         t = float(t)
         if not 0.0 <= t <= 1.0:
-            raise ValueError(f"t must be in [0, 1], got {t}")
+            raise InputError(f"t must be in [0, 1], got {t}")
         e_a = self._ia_list[k]
         e_b = self._ib_list[k]
         Ja = self._endpoint_jacobian(e_a)
@@ -671,17 +671,17 @@ class RobotModel:
         k = np.asarray(k)
         t = np.asarray(t, dtype=np.float64)
         if k.ndim != 1 or t.shape != k.shape:
-            raise ValueError(f"k and t must be 1-D of equal length, got {k.shape} and {t.shape}")
+            raise InputError(f"k and t must be 1-D of equal length, got {k.shape} and {t.shape}")
         if k.size == 0:
             return np.zeros((0, 3, self.nq))
         if k.dtype.kind not in "iu":
-            raise ValueError(f"k must hold integers, got dtype {k.dtype}")
+            raise InputError(f"k must hold integers, got dtype {k.dtype}")
         if k.min() < 0 or k.max() >= self._n_regions:
-            raise ValueError(
+            raise InputError(
                 f"k must be in [0, {self._n_regions}), got values {k.min()}..{k.max()}"
             )
         if not (t.min() >= 0.0 and t.max() <= 1.0):
-            raise ValueError("t must be finite and in [0, 1]")
+            raise InputError("t must be finite and in [0, 1]")
         stack = self._endpoint_jacobians()
         Ja = stack.take(self._ia.take(k), axis=0)
         if self._all_spheres:

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from robots.errors import RobotConfigError, join_names
+from robots.errors import InputError, RobotConfigError, join_names
 from robots.model import RobotModel
 
 __all__ = [
@@ -97,16 +97,16 @@ class MujocoRobot:
             radius_m: (P,) sphere radii, m, >= 0.
 
         Raises:
-            ValueError: More obstacles than slots, or mismatched shapes.
+            InputError: More obstacles than slots, or mismatched shapes.
         """
         n = len(position_m)
         if n > self.n_obstacles:
-            raise ValueError(
+            raise InputError(
                 f"position_m: {n} obstacles but the model has {self.n_obstacles} slots; "
                 "build the model with more (build_mujoco_model(robot, n_obstacles=...))"
             )
         if np.shape(position_m) != (n, 3) or np.shape(radius_m) != (n,):
-            raise ValueError(
+            raise InputError(
                 f"position_m must be (P, 3) and radius_m (P,), got {np.shape(position_m)} "
                 f"and {np.shape(radius_m)}"
             )
@@ -132,10 +132,10 @@ def build_mujoco_model(robot: RobotModel, n_obstacles: int) -> MujocoRobot:
 
     Raises:
         RobotConfigError: No URDF, or the URDF's joints differ from the robot's.
-        ValueError: ``n_obstacles`` is negative.
+        InputError: ``n_obstacles`` is negative.
     """
     if n_obstacles < 0:
-        raise ValueError(f"n_obstacles must be >= 0, got {n_obstacles}")
+        raise InputError(f"n_obstacles must be >= 0, got {n_obstacles}")
     if robot.urdf_path is None:
         raise RobotConfigError(
             f"robot {robot.name!r} has no URDF file; the MuJoCo model is compiled from it",

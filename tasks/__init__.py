@@ -1,11 +1,12 @@
 """What we want from the robot: each objective or constraint as linear pieces of dq."""
 
 from tasks.base import Bounds, Constraint, Equality, LeastSquares, Objective, sum_objectives
-from tasks.ee_tracking import EETracking, ReferenceLike, ee_tracking, pose_error
+from tasks.ee_tracking import EETracking, ee_tracking, pose_error
 from tasks.geometry import RegionDistances, region_distances, segment_point_closest
 from tasks.joint_limits import JointLimits, joint_velocity_bounds, scale_to_limits
 from tasks.obstacles import ObstacleSet
 from tasks.orientation_lock import orientation_lock
+from tasks.reference_sample import ReferenceSample
 from tasks.regularization import (
     damping_objective,
     posture_objective,
@@ -33,7 +34,7 @@ __all__ = [
     "LeastSquares",
     "Objective",
     "ObstacleSet",
-    "ReferenceLike",
+    "ReferenceSample",
     "RegionDistances",
     "Repulsion",
     "RepulsionParams",

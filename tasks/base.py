@@ -22,17 +22,19 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from robots.errors import InputError
+
 __all__ = ["Bounds", "Constraint", "Equality", "LeastSquares", "Objective", "sum_objectives"]
 
 
 def _check_matrix(owner: str, name: str, value: np.ndarray) -> None:
     if not isinstance(value, np.ndarray) or value.ndim != 2:
-        raise ValueError(f"{owner}.{name}: expected a 2-D numpy array, got {np.shape(value)}")
+        raise InputError(f"{owner}.{name}: expected a 2-D numpy array, got {np.shape(value)}")
 
 
 def _check_vector(owner: str, name: str, value: np.ndarray, length: int) -> None:
     if not isinstance(value, np.ndarray) or value.shape != (length,):
-        raise ValueError(f"{owner}.{name}: expected shape ({length},), got {np.shape(value)}")
+        raise InputError(f"{owner}.{name}: expected shape ({length},), got {np.shape(value)}")
 
 
 @dataclass(frozen=True)
@@ -54,7 +56,7 @@ class Objective:
         _check_matrix("Objective", "H", self.H)
         n = self.H.shape[0]
         if self.H.shape != (n, n):
-            raise ValueError(f"Objective.H: expected a square matrix, got {self.H.shape}")
+            raise InputError(f"Objective.H: expected a square matrix, got {self.H.shape}")
         _check_vector("Objective", "c", self.c, n)
 
     @property
@@ -74,7 +76,7 @@ class Objective:
         if not isinstance(other, Objective):
             return NotImplemented
         if other.n != self.n:
-            raise ValueError(f"Objective: cannot add sizes {self.n} and {other.n}")
+            raise InputError(f"Objective: cannot add sizes {self.n} and {other.n}")
         return Objective(self.H + other.H, self.c + other.c, self.const + other.const)
 
 
@@ -162,7 +164,7 @@ class Bounds:
         upper: (n,) upper bounds, ``>= lower`` element-wise.
 
     Raises:
-        ValueError: on a shape mismatch, a NaN, or ``lower > upper`` anywhere.
+        InputError: on a shape mismatch, a NaN, or ``lower > upper`` anywhere.
     """
 
     lower: np.ndarray
@@ -170,11 +172,11 @@ class Bounds:
 
     def __post_init__(self) -> None:
         if not isinstance(self.lower, np.ndarray) or self.lower.ndim != 1:
-            raise ValueError(f"Bounds.lower: expected shape (n,), got {np.shape(self.lower)}")
+            raise InputError(f"Bounds.lower: expected shape (n,), got {np.shape(self.lower)}")
         _check_vector("Bounds", "upper", self.upper, self.lower.shape[0])
         if not (self.lower <= self.upper).all():  # also catches NaN
             bad = np.flatnonzero(~(self.lower <= self.upper)).tolist()
-            raise ValueError(f"Bounds: lower > upper (or NaN) at indices {bad}")
+            raise InputError(f"Bounds: lower > upper (or NaN) at indices {bad}")
 
     @property
     def n(self) -> int:
@@ -190,17 +192,17 @@ def sum_objectives(*objectives: Objective) -> Objective:
     """Sum of objectives of the same size.
 
     Raises:
-        ValueError: when none is given or their sizes differ.
+        InputError: when none is given or their sizes differ.
     """
     if not objectives:
-        raise ValueError("sum_objectives: need at least one Objective")
+        raise InputError("sum_objectives: need at least one Objective")
     n = objectives[0].n
     H = objectives[0].H.copy()
     c = objectives[0].c.copy()
     const = objectives[0].const
     for index, objective in enumerate(objectives[1:], start=1):
         if objective.n != n:
-            raise ValueError(
+            raise InputError(
                 f"sum_objectives: objective {index} has size {objective.n}, expected {n}"
             )
         H += objective.H

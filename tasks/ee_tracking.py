@@ -1,6 +1,6 @@
 """End-effector (tool) tracking: pose error and commanded task velocity.
 
-Pose error, world axes (DESIGN §5):
+Pose error, world axes (docs/architecture.md §5):
 
     e = [p_d - p ; log3(R_d R^T)]          (6,)  metres, radians
 
@@ -13,24 +13,16 @@ tool Jacobian in world axes at the tool origin, rows [linear; angular].
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Protocol
 
 import numpy as np
 import pinocchio as pin
 from numpy.typing import ArrayLike
 
+from robots.errors import InputError
 from tasks.base import LeastSquares, Objective
+from tasks.reference_sample import ReferenceSample
 
-__all__ = ["EETracking", "ReferenceLike", "ee_tracking", "pose_error"]
-
-
-class ReferenceLike(Protocol):
-    """What ``ee_tracking`` reads from a reference sample (controller.reference.ReferenceSample)."""
-
-    p_m: np.ndarray  # (3,) desired tool position, world
-    R: np.ndarray  # (3, 3) desired tool orientation, world
-    v_m_s: np.ndarray  # (3,) desired linear velocity, world
-    w_rad_s: np.ndarray  # (3,) desired angular velocity, world axes
+__all__ = ["EETracking", "ee_tracking", "pose_error"]
 
 
 def pose_error(T_world_tool: np.ndarray, p_d: np.ndarray, R_d: np.ndarray) -> np.ndarray:
@@ -62,7 +54,7 @@ def _row_weights(weights_pos: ArrayLike, weights_rot: ArrayLike) -> np.ndarray:
         ):
             array = np.asarray(value, dtype=np.float64)
             if array.shape not in ((), (3,)):
-                raise ValueError(
+                raise InputError(
                     f"EETracking: {name} must be a scalar or shape (3,), got {array.shape}"
                 )
             rows[:] = array
@@ -85,15 +77,15 @@ class EETracking:
 
     def __post_init__(self) -> None:
         if self.jacobian.ndim != 2 or self.jacobian.shape[0] != 6:
-            raise ValueError(
+            raise InputError(
                 f"EETracking.jacobian: expected shape (6, n), got {self.jacobian.shape}"
             )
         if self.target_velocity.shape != (6,):
-            raise ValueError(
+            raise InputError(
                 f"EETracking.target_velocity: expected shape (6,), got {self.target_velocity.shape}"
             )
         if self.error.shape != (6,):
-            raise ValueError(f"EETracking.error: expected shape (6,), got {self.error.shape}")
+            raise InputError(f"EETracking.error: expected shape (6,), got {self.error.shape}")
 
     def least_squares(
         self, weights_pos: ArrayLike = 1.0, weights_rot: ArrayLike = 1.0
@@ -124,7 +116,7 @@ class EETracking:
 
 
 def ee_tracking(
-    J: np.ndarray, T_world_tool: np.ndarray, ref: ReferenceLike, k_e: float
+    J: np.ndarray, T_world_tool: np.ndarray, ref: ReferenceSample, k_e: float
 ) -> EETracking:
     """Build the tracking task of one tick.
 
@@ -138,7 +130,7 @@ def ee_tracking(
         EETracking with ``x_c = [v_d; w_d] + k_e e``.
     """
     if not k_e >= 0.0:
-        raise ValueError(f"ee_tracking: k_e must be >= 0 (1/s), got {k_e}")
+        raise InputError(f"ee_tracking: k_e must be >= 0 (1/s), got {k_e}")
     error = pose_error(T_world_tool, ref.p_m, ref.R)
     target = error * k_e
     target[:3] += ref.v_m_s

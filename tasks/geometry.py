@@ -16,6 +16,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike
 
+from robots.errors import InputError
 from tasks.obstacles import ObstacleSet
 
 __all__ = ["RegionDistances", "region_distances", "segment_point_closest"]
@@ -63,20 +64,20 @@ class RegionDistances:
     ) -> None:
         shape = dist_m.shape
         if len(shape) != 2:
-            raise ValueError(f"RegionDistances.dist_m: expected shape (K, M), got {shape}")
+            raise InputError(f"RegionDistances.dist_m: expected shape (K, M), got {shape}")
         if t.shape != shape:
-            raise ValueError(f"RegionDistances.t: expected shape {shape}, got {t.shape}")
+            raise InputError(f"RegionDistances.t: expected shape {shape}, got {t.shape}")
         shape3 = (*shape, 3)
         if p_robot_m is not None and p_robot_m.shape != shape3:
-            raise ValueError(
+            raise InputError(
                 f"RegionDistances.p_robot_m: expected shape {shape3}, got {p_robot_m.shape}"
             )
         if normal is not None and normal.shape != shape3:
-            raise ValueError(f"RegionDistances.normal: expected shape {shape3}, got {normal.shape}")
+            raise InputError(f"RegionDistances.normal: expected shape {shape3}, got {normal.shape}")
         if (p_robot_m is None or normal is None) and (
             seg_a_m is None or seg_ab_m is None or obstacle_m is None
         ):
-            raise ValueError(
+            raise InputError(
                 "RegionDistances: without p_robot_m and normal, seg_a_m, seg_ab_m and "
                 "obstacle_m are needed to compute them"
             )
@@ -135,10 +136,10 @@ class RegionDistances:
         """(k, j) of the pair with the smallest surface distance.
 
         Raises:
-            ValueError: when there is no pair (M == 0 or K == 0).
+            InputError: when there is no pair (M == 0 or K == 0).
         """
         if self.dist_m.size == 0:
-            raise ValueError(
+            raise InputError(
                 f"RegionDistances.closest: no (region, obstacle) pair, shape {self.dist_m.shape}"
             )
         k, j = divmod(int(np.argmin(self.dist_m)), self.dist_m.shape[1])
@@ -223,20 +224,20 @@ def region_distances(
         RegionDistances with (K, M) arrays; M == 0 gives empty (K, 0) arrays.
 
     Raises:
-        ValueError: naming the argument when a shape is wrong.
+        InputError: naming the argument when a shape is wrong.
     """
     a = np.asarray(seg_a_m, dtype=np.float64)
     b = np.asarray(seg_b_m, dtype=np.float64)
     if a.ndim != 2 or a.shape[1] != 3:
-        raise ValueError(f"region_distances: seg_a_m must have shape (K, 3), got {a.shape}")
+        raise InputError(f"region_distances: seg_a_m must have shape (K, 3), got {a.shape}")
     if b.shape != a.shape:
-        raise ValueError(f"region_distances: seg_b_m must have shape {a.shape}, got {b.shape}")
+        raise InputError(f"region_distances: seg_b_m must have shape {a.shape}, got {b.shape}")
     k_count = a.shape[0]
     radius = np.asarray(region_radius_m, dtype=np.float64)
     if radius.ndim == 0:
         radius = np.full(k_count, float(radius))
     elif radius.shape != (k_count,):
-        raise ValueError(
+        raise InputError(
             f"region_distances: region_radius_m must be a scalar or shape ({k_count},), "
             f"got {radius.shape}"
         )

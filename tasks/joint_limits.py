@@ -1,4 +1,4 @@
-"""Joint velocity bounds from velocity, position and acceleration limits (DESIGN §6).
+"""Joint velocity bounds from velocity, position and acceleration limits (docs/architecture.md §6).
 
 For each joint i, with ``D_hi = q_max - q >= 0`` and ``D_lo = q - q_min >= 0`` the room left:
 
@@ -10,7 +10,7 @@ For each joint i, with ``D_hi = q_max - q >= 0`` and ``D_lo = q - q_min >= 0`` t
 The braking bound (optional, on by default) is the discrete-time viability bound: from a
 velocity inside it the joint can still stop before its limit while decelerating at most at
 ``a``; it is what keeps the position and acceleration bounds compatible on the next tick. With
-``braking=False`` the set is exactly DESIGN §6's.
+``braking=False`` the set is exactly docs/architecture.md §6's.
 
 A joint already outside its range (``D < 0``) is only forbidden to go further out (its room is
 taken as 0): the bounds never demand a jump back that the acceleration limit cannot give.
@@ -32,6 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
+from robots.errors import InputError
 from tasks.base import Bounds
 
 __all__ = ["JointLimits", "joint_velocity_bounds", "scale_to_limits"]
@@ -42,7 +43,7 @@ def _limit_vector(name: str, value: ArrayLike, n: int) -> np.ndarray:
     if array.ndim == 0:
         return np.full(n, float(array))
     if array.shape != (n,):
-        raise ValueError(
+        raise InputError(
             f"JointLimits.{name}: expected a scalar or shape ({n},), got {array.shape}"
         )
     return array
@@ -61,7 +62,7 @@ class JointLimits:
         braking: add the discrete-time braking bound (see the module docstring). Default True.
 
     Raises:
-        ValueError: naming the field, for a bad shape or value.
+        InputError: naming the field, for a bad shape or value.
     """
 
     q_min_rad: np.ndarray
@@ -75,24 +76,24 @@ class JointLimits:
     def __post_init__(self) -> None:
         q_min = np.asarray(self.q_min_rad, dtype=np.float64)
         if q_min.ndim != 1:
-            raise ValueError(f"JointLimits.q_min_rad: expected shape (n,), got {q_min.shape}")
+            raise InputError(f"JointLimits.q_min_rad: expected shape (n,), got {q_min.shape}")
         n = q_min.shape[0]
         q_max = _limit_vector("q_max_rad", self.q_max_rad, n)
         v_max = _limit_vector("dq_max_rad_s", self.dq_max_rad_s, n)
         a_max = _limit_vector("ddq_max_rad_s2", self.ddq_max_rad_s2, n)
         if not (q_min <= q_max).all():
             bad = np.flatnonzero(~(q_min <= q_max)).tolist()
-            raise ValueError(f"JointLimits.q_min_rad: q_min > q_max (or NaN) at indices {bad}")
+            raise InputError(f"JointLimits.q_min_rad: q_min > q_max (or NaN) at indices {bad}")
         if not (np.isfinite(q_min).all() and np.isfinite(q_max).all()):
-            raise ValueError("JointLimits.q_min_rad/q_max_rad: must be finite")
+            raise InputError("JointLimits.q_min_rad/q_max_rad: must be finite")
         if not ((v_max > 0.0).all() and np.isfinite(v_max).all()):
-            raise ValueError(f"JointLimits.dq_max_rad_s: must be finite and > 0, got {v_max}")
+            raise InputError(f"JointLimits.dq_max_rad_s: must be finite and > 0, got {v_max}")
         if not ((a_max > 0.0).all() and np.isfinite(a_max).all()):
-            raise ValueError(f"JointLimits.ddq_max_rad_s2: must be finite and > 0, got {a_max}")
+            raise InputError(f"JointLimits.ddq_max_rad_s2: must be finite and > 0, got {a_max}")
         if not (self.dt_s > 0.0 and np.isfinite(self.dt_s)):
-            raise ValueError(f"JointLimits.dt_s: must be > 0 s, got {self.dt_s}")
+            raise InputError(f"JointLimits.dt_s: must be > 0 s, got {self.dt_s}")
         if not 0.0 < self.gamma <= 1.0:
-            raise ValueError(f"JointLimits.gamma: must be in (0, 1], got {self.gamma}")
+            raise InputError(f"JointLimits.gamma: must be in (0, 1], got {self.gamma}")
         for name, value in (
             ("q_min_rad", q_min),
             ("q_max_rad", q_max),
@@ -118,11 +119,11 @@ class JointLimits:
         """Bounds on dq at joint positions ``q`` (n,) after the command ``dq_prev`` (n,).
 
         Raises:
-            ValueError: when q or dq_prev has the wrong shape or holds NaN.
+            InputError: when q or dq_prev has the wrong shape or holds NaN.
         """
         n = self.q_min_rad.shape[0]
         if q.shape != (n,) or dq_prev.shape != (n,):
-            raise ValueError(
+            raise InputError(
                 f"JointLimits.velocity_bounds: q and dq_prev must have shape ({n},), "
                 f"got {q.shape}, {dq_prev.shape}"
             )
@@ -138,7 +139,7 @@ class JointLimits:
         for i in range(n):
             qi, prev = q_l[i], dq_l[i]
             if qi != qi or prev != prev:
-                raise ValueError("JointLimits.velocity_bounds: q or dq_prev holds NaN")
+                raise InputError("JointLimits.velocity_bounds: q or dq_prev holds NaN")
             hi = max(q_max[i] - qi, 0.0)  # outside the range: no further out
             lo = max(qi - q_min[i], 0.0)
             reach_hi, reach_lo = hi * k, lo * k
@@ -188,7 +189,7 @@ def joint_velocity_bounds(
         intersection is resolved).
 
     Raises:
-        ValueError: for dt <= 0, gamma outside (0, 1], non-positive limits, q_min > q_max,
+        InputError: for dt <= 0, gamma outside (0, 1], non-positive limits, q_min > q_max,
             mismatched shapes, or NaN in q / dq_prev.
     """
     limits = JointLimits(q_min, q_max, dq_max, ddq_max, dt, gamma, braking)
@@ -207,13 +208,13 @@ def scale_to_limits(dq: np.ndarray, dq_max: ArrayLike) -> tuple[np.ndarray, floa
         ``dq_scaled = scale * dq``.
 
     Raises:
-        ValueError: when dq is not finite or a limit is not > 0.
+        InputError: when dq is not finite or a limit is not > 0.
     """
     v_max = np.asarray(dq_max, dtype=np.float64)
     if not (v_max > 0.0).all():
-        raise ValueError(f"scale_to_limits: dq_max must be > 0, got {v_max}")
+        raise InputError(f"scale_to_limits: dq_max must be > 0, got {v_max}")
     if not np.isfinite(dq).all():
-        raise ValueError(f"scale_to_limits: dq must be finite, got {dq}")
+        raise InputError(f"scale_to_limits: dq must be finite, got {dq}")
     ratio = float(np.max(np.abs(dq) / v_max))
     if ratio <= 1.0:
         return dq.copy(), 1.0

@@ -8,6 +8,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike
 
+from robots.errors import InputError
+
 __all__ = ["ObstacleSet"]
 
 
@@ -15,7 +17,7 @@ def _as_float_array(name: str, value: ArrayLike) -> np.ndarray:
     try:
         array = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError) as error:
-        raise ValueError(
+        raise InputError(
             f"ObstacleSet.{name}: cannot convert to a float64 array ({error})"
         ) from None
     return array
@@ -35,7 +37,7 @@ class ObstacleSet:
     treat them as read-only once handed over.
 
     Raises:
-        ValueError: naming the field, when a shape is wrong, a value is not finite, a radius
+        InputError: naming the field, when a shape is wrong, a value is not finite, a radius
             is negative, or ``ids`` has neither 0 nor M entries.
     """
 
@@ -49,25 +51,25 @@ class ObstacleSet:
         velocity = _as_float_array("velocity_m_s", self.velocity_m_s)
         radius = _as_float_array("radius_m", self.radius_m)
         if position.ndim != 2 or position.shape[1] != 3:
-            raise ValueError(f"ObstacleSet.position_m: expected shape (M, 3), got {position.shape}")
+            raise InputError(f"ObstacleSet.position_m: expected shape (M, 3), got {position.shape}")
         m = position.shape[0]
         if velocity.shape != (m, 3):
-            raise ValueError(
+            raise InputError(
                 f"ObstacleSet.velocity_m_s: expected shape ({m}, 3) like position_m, "
                 f"got {velocity.shape}"
             )
         if radius.shape != (m,):
-            raise ValueError(f"ObstacleSet.radius_m: expected shape ({m},), got {radius.shape}")
+            raise InputError(f"ObstacleSet.radius_m: expected shape ({m},), got {radius.shape}")
         for name, array in (("position_m", position), ("velocity_m_s", velocity)):
             if not np.isfinite(array).all():
-                raise ValueError(f"ObstacleSet.{name}: contains non-finite values")
+                raise InputError(f"ObstacleSet.{name}: contains non-finite values")
         if not (radius >= 0.0).all():  # also rejects NaN
-            raise ValueError("ObstacleSet.radius_m: radii must be finite and >= 0")
+            raise InputError("ObstacleSet.radius_m: radii must be finite and >= 0")
         if not np.isfinite(radius).all():
-            raise ValueError("ObstacleSet.radius_m: contains non-finite values")
+            raise InputError("ObstacleSet.radius_m: contains non-finite values")
         ids = tuple(self.ids)
         if len(ids) not in (0, m):
-            raise ValueError(f"ObstacleSet.ids: expected 0 or {m} labels, got {len(ids)}")
+            raise InputError(f"ObstacleSet.ids: expected 0 or {m} labels, got {len(ids)}")
         object.__setattr__(self, "position_m", position)
         object.__setattr__(self, "velocity_m_s", velocity)
         object.__setattr__(self, "radius_m", radius)
@@ -98,7 +100,7 @@ class ObstacleSet:
         if position.ndim == 1:
             position = position.reshape(1, -1)
         if position.ndim != 2 or position.shape[1] != 3:
-            raise ValueError(
+            raise InputError(
                 f"ObstacleSet.position_m: expected shape (M, 3) or (3,), got {position.shape}"
             )
         m = position.shape[0]

@@ -13,6 +13,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
+from robots.errors import InputError
 from tasks.base import Equality
 
 __all__ = ["orientation_lock"]
@@ -34,9 +35,9 @@ def orientation_lock(
         Equality with A = J_o (3, n) and b (3,) in rad/s.
     """
     if J_o.ndim != 2 or J_o.shape[0] != 3:
-        raise ValueError(f"orientation_lock: J_o must have shape (3, n), got {J_o.shape}")
+        raise InputError(f"orientation_lock: J_o must have shape (3, n), got {J_o.shape}")
     if not k_o >= 0.0:
-        raise ValueError(f"orientation_lock: k_o must be >= 0 (1/s), got {k_o}")
+        raise InputError(f"orientation_lock: k_o must be >= 0 (1/s), got {k_o}")
     b = pin.log3(R_d @ R_world_tool.T)
     b *= k_o
     b += w_d

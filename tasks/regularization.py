@@ -15,6 +15,7 @@ import eigenpy
 import numpy as np
 from numpy.typing import ArrayLike
 
+from robots.errors import InputError
 from tasks.base import Objective, sum_objectives
 
 __all__ = [
@@ -31,15 +32,15 @@ def _weights_sq(function: str, weight: ArrayLike, n: int) -> np.ndarray | float:
     """Squared weight: a float for a scalar weight, else an (n,) array."""
     if isinstance(weight, (float, int)):
         if not weight >= 0.0:
-            raise ValueError(f"{function}: weight must be >= 0, got {weight}")
+            raise InputError(f"{function}: weight must be >= 0, got {weight}")
         return float(weight) * float(weight)
     w = np.asarray(weight, dtype=np.float64)
     if w.ndim == 0:
         return _weights_sq(function, float(w), n)
     if w.shape != (n,):
-        raise ValueError(f"{function}: weight must be a scalar or shape ({n},), got {w.shape}")
+        raise InputError(f"{function}: weight must be a scalar or shape ({n},), got {w.shape}")
     if not (w >= 0.0).all():
-        raise ValueError(f"{function}: weight must be >= 0, got {w}")
+        raise InputError(f"{function}: weight must be >= 0, got {w}")
     return w * w
 
 
@@ -62,7 +63,7 @@ def damping_objective(n: int, lam: float) -> Objective:
         lam: damping, >= 0 (unit 1/(rad/s) so that the cost is dimensionless).
     """
     if not lam >= 0.0:
-        raise ValueError(f"damping_objective: lam must be >= 0, got {lam}")
+        raise InputError(f"damping_objective: lam must be >= 0, got {lam}")
     H = np.zeros((n, n))
     H.flat[:: n + 1] = 2.0 * lam * lam
     return Objective(H, np.zeros(n))
@@ -80,12 +81,12 @@ def posture_objective(
         weight: scalar or (n,) residual weight, >= 0.
     """
     if q.shape != q_home.shape or q.ndim != 1:
-        raise ValueError(
+        raise InputError(
             f"posture_objective: q and q_home must both have shape (n,), got {q.shape}, "
             f"{q_home.shape}"
         )
     if not k_p >= 0.0:
-        raise ValueError(f"posture_objective: k_p must be >= 0 (1/s), got {k_p}")
+        raise InputError(f"posture_objective: k_p must be >= 0 (1/s), got {k_p}")
     w_sq = _weights_sq("posture_objective", weight, q.shape[0])
     return _diagonal_target(w_sq, k_p * (q_home - q))
 
@@ -98,7 +99,7 @@ def smoothness_objective(dq_prev: np.ndarray, weight: ArrayLike = 1.0) -> Object
         weight: scalar or (n,) residual weight, >= 0.
     """
     if dq_prev.ndim != 1:
-        raise ValueError(f"smoothness_objective: dq_prev must have shape (n,), got {dq_prev.shape}")
+        raise InputError(f"smoothness_objective: dq_prev must have shape (n,), got {dq_prev.shape}")
     w_sq = _weights_sq("smoothness_objective", weight, dq_prev.shape[0])
     return _diagonal_target(w_sq, dq_prev)
 
@@ -128,12 +129,12 @@ def regularization_objective(
     """
     n = q.shape[0]
     if q.ndim != 1 or q_home.shape != (n,) or dq_prev.shape != (n,):
-        raise ValueError(
+        raise InputError(
             f"regularization_objective: q, q_home, dq_prev must have shape (n,), got "
             f"{q.shape}, {q_home.shape}, {dq_prev.shape}"
         )
     if not (lam >= 0.0 and k_p >= 0.0):
-        raise ValueError(f"regularization_objective: lam and k_p must be >= 0, got {lam}, {k_p}")
+        raise InputError(f"regularization_objective: lam and k_p must be >= 0, got {lam}, {k_p}")
     w_post = _weights_sq("regularization_objective", posture_weight, n)
     w_smooth = _weights_sq("regularization_objective", smoothness_weight, n)
     posture_target = (q_home - q) * k_p
@@ -173,12 +174,12 @@ def null_space_posture_objective(
     """
     m, n = J.shape
     if q.shape != (n,) or q_home.shape != (n,):
-        raise ValueError(
+        raise InputError(
             f"null_space_posture_objective: q and q_home must have shape ({n},), got "
             f"{q.shape}, {q_home.shape}"
         )
     if not (k_p >= 0.0 and weight >= 0.0):
-        raise ValueError(
+        raise InputError(
             f"null_space_posture_objective: k_p and weight must be >= 0, got {k_p}, {weight}"
         )
     if m >= n:  # no redundant direction (a full-rank square J): N = 0

@@ -1,4 +1,4 @@
-"""Repulsion of the closest control point (paper §3.3, DESIGN §5).
+"""Repulsion of the closest control point (paper §3.3, docs/architecture.md §5).
 
 Conventions (all distances are surface distances from ``tasks.geometry``: the gap between the
 region's surface and the obstacle sphere's surface, metres):
@@ -29,6 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
+from robots.errors import InputError
 from tasks.base import LeastSquares, Objective
 from tasks.geometry import RegionDistances
 from tasks.obstacles import ObstacleSet
@@ -52,35 +53,35 @@ class RepulsionParams:
 
     Attributes:
         v_rep_m_s: repulsive speed at full activation, m/s (>= 0). Default 0.6.
-        r_0_m: influence radius of a still obstacle, m (> d_crit_m). Default 0.15.
-        r_max_m: largest influence radius, m (>= r_0_m). Default 0.30.
-        T_react_s: reaction time: r_eff grows by ``T_react_s`` times the approach speed, s
+        r0_m: influence radius of a still obstacle, m (> d_crit_m). Default 0.15.
+        r_max_m: largest influence radius, m (>= r0_m). Default 0.30.
+        t_react_s: reaction time: r_eff grows by ``t_react_s`` times the approach speed, s
             (>= 0). Default 0.3.
         d_crit_m: critical distance at and below which the activation is 1, m (>= 0).
             Default 0.06.
     """
 
     v_rep_m_s: float = 0.6
-    r_0_m: float = 0.15
+    r0_m: float = 0.15
     r_max_m: float = 0.30
-    T_react_s: float = 0.3
+    t_react_s: float = 0.3
     d_crit_m: float = 0.06
 
     def __post_init__(self) -> None:
         if not self.v_rep_m_s >= 0.0:
-            raise ValueError(f"RepulsionParams.v_rep_m_s: must be >= 0, got {self.v_rep_m_s}")
+            raise InputError(f"RepulsionParams.v_rep_m_s: must be >= 0, got {self.v_rep_m_s}")
         if not self.d_crit_m >= 0.0:
-            raise ValueError(f"RepulsionParams.d_crit_m: must be >= 0, got {self.d_crit_m}")
-        if not self.r_0_m > self.d_crit_m:
-            raise ValueError(
-                f"RepulsionParams.r_0_m: must be > d_crit_m = {self.d_crit_m}, got {self.r_0_m}"
+            raise InputError(f"RepulsionParams.d_crit_m: must be >= 0, got {self.d_crit_m}")
+        if not self.r0_m > self.d_crit_m:
+            raise InputError(
+                f"RepulsionParams.r0_m: must be > d_crit_m = {self.d_crit_m}, got {self.r0_m}"
             )
-        if not self.r_max_m >= self.r_0_m:
-            raise ValueError(
-                f"RepulsionParams.r_max_m: must be >= r_0_m = {self.r_0_m}, got {self.r_max_m}"
+        if not self.r_max_m >= self.r0_m:
+            raise InputError(
+                f"RepulsionParams.r_max_m: must be >= r0_m = {self.r0_m}, got {self.r_max_m}"
             )
-        if not self.T_react_s >= 0.0:
-            raise ValueError(f"RepulsionParams.T_react_s: must be >= 0, got {self.T_react_s}")
+        if not self.t_react_s >= 0.0:
+            raise InputError(f"RepulsionParams.t_react_s: must be >= 0, got {self.t_react_s}")
 
 
 def approach_speed(distances: RegionDistances, obstacles: ObstacleSet) -> np.ndarray:
@@ -105,14 +106,14 @@ def influence_radius(
     """
     if distances.dist_m.size <= _DENSE_PAIRS:
         return _speed_to_radius(approach_speed(distances, obstacles), params)
-    radius = np.full(distances.dist_m.shape, params.r_0_m)
+    radius = np.full(distances.dist_m.shape, params.r0_m)
     # A still obstacle (a depth camera's points) keeps r_0; a moving one can reach at most
     # r_0 + T_react |v|, so only pairs closer than that need their approach speed.
     reach = np.linalg.norm(obstacles.velocity_m_s, axis=1)
-    reach *= params.T_react_s
-    reach += params.r_0_m
+    reach *= params.t_react_s
+    reach += params.r0_m
     np.minimum(reach, params.r_max_m, out=reach)
-    moving = reach > params.r_0_m
+    moving = reach > params.r0_m
     if not moving.any():
         return radius
     kk, jj = np.nonzero((distances.dist_m < reach) & moving)
@@ -125,8 +126,8 @@ def influence_radius(
 def _speed_to_radius(speed: np.ndarray, params: RepulsionParams) -> np.ndarray:
     """In place: approach speed (m/s) -> ``clip(r_0 + T_react max(0, speed), r_0, r_max)``."""
     np.maximum(speed, 0.0, out=speed)
-    speed *= params.T_react_s
-    speed += params.r_0_m
+    speed *= params.t_react_s
+    speed += params.r0_m
     np.minimum(speed, params.r_max_m, out=speed)
     return speed
 
@@ -145,7 +146,7 @@ def activation(dist_m: ArrayLike, d_crit_m: float, r_eff_m: ArrayLike) -> np.nda
     d = np.asarray(dist_m, dtype=np.float64)
     r_eff = np.asarray(r_eff_m, dtype=np.float64)
     if not (r_eff > d_crit_m).all():
-        raise ValueError(f"activation: r_eff_m must be > d_crit_m = {d_crit_m}, got {r_eff}")
+        raise InputError(f"activation: r_eff_m must be > d_crit_m = {d_crit_m}, got {r_eff}")
     s = np.asarray((d - d_crit_m) / (r_eff - d_crit_m))  # 0-d array for scalar input
     np.clip(s, 0.0, 1.0, out=s)
     s *= np.pi
@@ -184,7 +185,7 @@ class Repulsion:
     velocity_m_s: np.ndarray
 
     def least_squares(self, weight: float = 1.0) -> LeastSquares:
-        """Residual ``w (J_0p dq - x0_dot)`` (DESIGN §6, paper-faithful soft repulsion)."""
+        """Residual ``w (J_0p dq - x0_dot)`` (docs/architecture.md §6, soft repulsion)."""
         return LeastSquares(self.jacobian * weight, self.velocity_m_s * weight)
 
     def objective(self, weight: float = 1.0) -> Objective:
@@ -219,7 +220,7 @@ def closest_repulsion(
     dist = distances.dist_m
     m_count = dist.shape[1]
     if len(obstacles) != m_count:
-        raise ValueError(
+        raise InputError(
             f"closest_repulsion: {len(obstacles)} obstacles but distances has {m_count} columns"
         )
     if dist.size == 0 or dist.min() >= params.r_max_m:

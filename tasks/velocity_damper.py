@@ -31,6 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from robots.errors import InputError
 from tasks.base import Constraint
 from tasks.geometry import RegionDistances
 from tasks.obstacles import ObstacleSet
@@ -46,31 +47,33 @@ class DamperParams:
 
     Attributes:
         xi_m_s: damper gain: the allowed approach speed at ``d = r_eff``, m/s (> 0). Default 0.5.
-        d_s_m: safety distance the robot must never cross, m (>= 0). Default 0.03.
+        d_safe_m: safety distance the robot must never cross, m (>= 0). Default 0.03.
         r_eff_m: influence distance, scalar or (K, M) per pair (e.g. from
-            ``tasks.repulsion.influence_radius``), m (> d_s_m). Default 0.15.
+            ``tasks.repulsion.influence_radius``), m (> d_safe_m). Default 0.15.
         max_rows: keep at most this many rows (the closest pairs); None = no cap.
         pad: pad the constraint to exactly ``max_rows`` rows with inactive ``0 dq <= 1`` rows
             (requires ``max_rows``). Default False.
     """
 
     xi_m_s: float = 0.5
-    d_s_m: float = 0.03
+    d_safe_m: float = 0.03
     r_eff_m: float | np.ndarray = 0.15
     max_rows: int | None = None
     pad: bool = False
 
     def __post_init__(self) -> None:
         if not self.xi_m_s > 0.0:
-            raise ValueError(f"DamperParams.xi_m_s: must be > 0, got {self.xi_m_s}")
-        if not self.d_s_m >= 0.0:
-            raise ValueError(f"DamperParams.d_s_m: must be >= 0, got {self.d_s_m}")
-        if not (np.asarray(self.r_eff_m) > self.d_s_m).all():
-            raise ValueError(f"DamperParams.r_eff_m: must be > d_s_m = {self.d_s_m} everywhere")
+            raise InputError(f"DamperParams.xi_m_s: must be > 0, got {self.xi_m_s}")
+        if not self.d_safe_m >= 0.0:
+            raise InputError(f"DamperParams.d_safe_m: must be >= 0, got {self.d_safe_m}")
+        if not (np.asarray(self.r_eff_m) > self.d_safe_m).all():
+            raise InputError(
+                f"DamperParams.r_eff_m: must be > d_safe_m = {self.d_safe_m} everywhere"
+            )
         if self.max_rows is not None and self.max_rows < 0:
-            raise ValueError(f"DamperParams.max_rows: must be None or >= 0, got {self.max_rows}")
+            raise InputError(f"DamperParams.max_rows: must be None or >= 0, got {self.max_rows}")
         if self.pad and self.max_rows is None:
-            raise ValueError("DamperParams.pad: padding needs max_rows (got None)")
+            raise InputError("DamperParams.pad: padding needs max_rows (got None)")
 
 
 @dataclass(frozen=True)
@@ -116,7 +119,7 @@ def velocity_damper(
         nq: number of joints n; needed only to shape an empty constraint. When None and no
             pair is close, ``jacobians_fn`` is called with empty arrays to learn n.
         r_eff_m: (K, M) influence distances of this tick, overriding ``params.r_eff_m``
-            (so one ``DamperParams`` serves every tick); must be > ``params.d_s_m``.
+            (so one ``DamperParams`` serves every tick); must be > ``params.d_safe_m``.
 
     Returns:
         DamperRows; the constraint has P rows (or ``max_rows`` with ``pad``).
@@ -124,13 +127,13 @@ def velocity_damper(
     dist = distances.dist_m
     m_count = dist.shape[1]
     if len(obstacles) != m_count:
-        raise ValueError(
+        raise InputError(
             f"velocity_damper: {len(obstacles)} obstacles but distances has {m_count} columns"
         )
     r_eff_all = params.r_eff_m if r_eff_m is None else r_eff_m
     per_pair = isinstance(r_eff_all, np.ndarray) and r_eff_all.ndim > 0
     if per_pair and r_eff_all.shape != dist.shape:
-        raise ValueError(
+        raise InputError(
             f"velocity_damper: r_eff_m must be a scalar or shape {dist.shape}, "
             f"got {r_eff_all.shape}"
         )
@@ -161,8 +164,8 @@ def velocity_damper(
         # -n^T J_p, batched: (P, 1, 3) @ (P, 3, n) -> (P, 1, n)
         g_rows = np.matmul(normal[:, None, :], jac)[:, 0, :]
         np.negative(g_rows, out=g_rows)
-        h_rows = d_rows - params.d_s_m
-        h_rows *= params.xi_m_s / (r_rows - params.d_s_m)
+        h_rows = d_rows - params.d_safe_m
+        h_rows *= params.xi_m_s / (r_rows - params.d_safe_m)
         h_rows -= np.vecdot(normal, obstacles.velocity_m_s.take(jj, axis=0))
         if n_rows == p:
             G, h = g_rows, h_rows

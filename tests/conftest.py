@@ -8,9 +8,9 @@ from typing import Any
 
 import pytest
 
-from controller.metrics import compute_metrics
-from controller.scenario import load_scenario
-from controller.sim import RunResult, run_scenario
+from controller.report.metrics import compute_metrics
+from controller.sim.run import RunResult, run_scenario
+from controller.sim.scenario import load_scenario
 from robots import RobotModel, load_robot
 
 

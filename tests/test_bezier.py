@@ -8,7 +8,9 @@ import math
 import numpy as np
 import pytest
 
-from controller.bezier import (
+from controller.errors import ConfigError, PlanningError
+from controller.planning.apf import StaticObstacle, plan_apf
+from controller.planning.bezier import (
     CubicBezier,
     PiecewiseBezier,
     chord_length_parameters,
@@ -16,8 +18,6 @@ from controller.bezier import (
     fit_cubic_bezier,
     smooth_path,
 )
-from controller.errors import ConfigError, PlanningError
-from controller.planner import StaticObstacle, plan_apf
 
 RNG = np.random.default_rng(7)
 START = np.array([0.4, -0.45, 0.3])

@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 
 from controller.cli import main
-from controller.metrics import METRIC_KEYS
-from controller.scenario import load_scenario, scenario_names
+from controller.report.metrics import METRIC_KEYS
+from controller.sim.scenario import load_scenario, scenario_names
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 

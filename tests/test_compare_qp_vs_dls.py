@@ -2,7 +2,7 @@
 
 ``qp`` and ``hqp`` (with the default solver) spend no time inside the safety distance, never
 exceed a joint limit, and track the tool no worse than ``dls`` while no obstacle is near,
-compared on the ticks that are free in every run (``controller.compare``).
+compared on the ticks that are free in every run (``controller.report.compare``).
 """
 
 from __future__ import annotations
@@ -10,8 +10,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from controller.compare import _add_common_free_error
-from controller.scenario import scenario_names
+from controller.report.compare import _add_common_free_error
+from controller.sim.scenario import scenario_names
 
 PAPER = [n for n in scenario_names() if n.startswith("paper-")]
 QP_LAWS = ("qp", "hqp")

@@ -1,9 +1,10 @@
 """One contract for every law × solver: what any of them must do, whatever its maths.
 
 Laws ``qp`` and ``hqp`` run with every installed QP backend, ``dls`` alone and ``mink`` with
-its qpsolvers backends. States are built by hand (robot updated at q, a reference sample,
-obstacles, region distances, mode); closed loops integrate ``q += dq·dt`` through the
-:class:`~controller.supervisor.Supervisor`, as ``controller/sim.py`` does.
+its qpsolvers backends. Every tick goes through the one control tick
+(:class:`controller.tick.Controller`), as the offline run and the service do; closed loops
+integrate ``q += dq·dt`` of its supervised command. The build steps (``law.pieces``) are
+re-solved by qpsolvers from the tick's state.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ import pinocchio as pin
 import pytest
 import qpsolvers
 
-from controller.laws import Law, TickState, make_law
+from controller.laws import Law, LawStatus, TickState, make_law
 from controller.laws.mink_law import MINK_SOLVERS
 from controller.laws.qp import (
     build_hqp_level1,
@@ -25,12 +26,13 @@ from controller.laws.qp import (
     build_qp,
 )
 from controller.params import ControlParams
-from controller.reference import ReferenceSample, so3_exp
 from controller.solvers import available_solvers
 from controller.supervisor import LAW_FAILURE, PROTECTIVE_STOP, SLACK_ACTIVE, Supervisor
+from controller.tick import Controller, ControllerConfig, TickInput, TickOutput
 from robots import RobotModel
 from tasks.geometry import region_distances
 from tasks.obstacles import ObstacleSet
+from tasks.reference_sample import ReferenceSample
 
 DT = 0.002
 ROBOTS = (("ur5", "gripper_210mm"), ("iiwa14", None))
@@ -53,8 +55,10 @@ pytestmark = [
 # was measured). D2: hqp with the proxqp backend on the 7-DOF iiwa: level 3 (posture inside
 # the tracked rows' ±1e-5 slab) is declared primal infeasible or hits max_iter (1-15 s per
 # tick) on problems DAQP solves. Since ProxQP's inner iterations are capped the closed loops
-# run in seconds: they are expected to fail (not required to: some pass).
+# run in seconds. Each xfail below is pinned on the exact case that fails (every case was run
+# alone and in the suite, with the same outcome); the cases that pass carry no mark.
 _D2 = "D2: hqp/proxqp fails level 3 on the 7-DOF iiwa (see test_hqp_proxqp_level3_on_iiwa)"
+_D2_IIWA = {("hqp", "proxqp", "iiwa14"): _D2}
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -67,22 +71,16 @@ def _id(law: str, solver: str | None) -> str:
 def _cases(
     laws: tuple[tuple[str, str | None], ...],
     *,
-    closed_loop: bool = True,
     xfail: dict[tuple[str, str | None, str], str] | None = None,
 ) -> list:
-    """pytest params ``(law, solver, robot, tool)`` with the known-defect marks."""
+    """pytest params ``(law, solver, robot, tool)``, strict xfails on the known-defect cases."""
     params = []
     for law, solver in laws:
         for robot, tool in ROBOTS:
             marks = []
-            if closed_loop and (law, solver, robot) == ("hqp", "proxqp", "iiwa14"):
-                marks.append(pytest.mark.xfail(strict=False, reason=_D2))
             reason = (xfail or {}).get((law, solver, robot))
             if reason:
-                # D1 (OSQP on the iiwa) comes and goes with the test order, as the solver's
-                # iterations depend on the warm start: expected to fail, not required to.
-                strict = not reason.startswith("D1")
-                marks.append(pytest.mark.xfail(strict=strict, reason=reason))
+                marks.append(pytest.mark.xfail(strict=True, reason=reason))
             params.append(
                 pytest.param(
                     law, solver, robot, tool, marks=marks, id=f"{_id(law, solver)}-{robot}"
@@ -107,27 +105,21 @@ def _no_obstacles(t: float) -> ObstacleSet:
     return ObstacleSet.empty()
 
 
-def _state(
-    robot: RobotModel,
+def _controller(
+    robot: RobotModel, law: str, solver: str | None, params: ControlParams, mode: str = "full"
+) -> Controller:
+    config = ControllerConfig(mode=mode, law=law, solver=solver, params=params)
+    return Controller(robot, config, dt_s=DT)
+
+
+def _tick(
+    controller: Controller,
     q: np.ndarray,
-    dq_prev: np.ndarray,
     ref: ReferenceSample,
     obstacles: ObstacleSet,
-    mode: str,
     t_s: float = 0.0,
-) -> TickState:
-    robot.update(q)
-    distances = None
-    if len(obstacles):
-        a, b = robot.region_segments()
-        distances = region_distances(a, b, robot.region_radius_m, obstacles)
-    return TickState(t_s, DT, q, dq_prev, robot, ref, obstacles, distances, mode)
-
-
-def _supervisor(robot: RobotModel, params: ControlParams) -> Supervisor:
-    return Supervisor(
-        robot.q_min_rad, robot.q_max_rad, robot.dq_max_rad_s, robot.ddq_max_rad_s2, params.d_safe_m
-    )
+) -> TickOutput:
+    return controller.tick(TickInput(t_s, q.copy(), ref, obstacles))
 
 
 def _min_distance(robot: RobotModel, obstacles: ObstacleSet) -> float:
@@ -171,18 +163,13 @@ class Loop:
 
 def _closed_loop(
     robot: RobotModel,
-    law: Law,
-    params: ControlParams,
+    controller: Controller,
     reference: Callable[[float], ReferenceSample],
     obstacles: Callable[[float], ObstacleSet],
-    mode: str,
     n_ticks: int,
     q0: np.ndarray,
 ) -> Loop:
-    sup = _supervisor(robot, params)
-    n = robot.nq
     q = q0.copy()
-    dq_prev = np.zeros(n)
     qs, laws, cmds, prevs, dists, errs, tools, slacks = [], [], [], [], [], [], [], []
     status, events = [], []
 
@@ -198,18 +185,15 @@ def _closed_loop(
     for i in range(n_ticks):
         t = i * DT
         observe(t)
-        obs = obstacles(t)
-        state = _state(robot, q.copy(), dq_prev.copy(), reference(t), obs, mode, t)
-        out = law.compute(state)
-        cmd = sup.check_law(out, dq_prev=dq_prev, q=q, dt_s=DT, min_dist_m=dists[-1])
-        laws.append(np.array(out.dq, dtype=float))
+        prevs.append(controller.dq_prev)
+        out = _tick(controller, q, reference(t), obstacles(t), t)
+        cmd = out.command
+        laws.append(np.array(out.law_output.dq, dtype=float))
         cmds.append(cmd.dq.copy())
-        prevs.append(dq_prev.copy())
-        slacks.append(out.slack)
-        status.append(out.status)
+        slacks.append(out.law_output.slack)
+        status.append(out.law_output.status)
         events.append(frozenset(cmd.events))
         q = q + cmd.dq * DT
-        dq_prev = cmd.dq.copy()
     observe(n_ticks * DT)
     return Loop(
         np.array(qs),
@@ -230,7 +214,7 @@ def _closed_loop(
 
 @pytest.mark.parametrize("mode", ["full", "reduced"])
 @pytest.mark.parametrize(
-    ("law_name", "solver", "robot_name", "tool"), _cases(ALL_LAWS, closed_loop=False)
+    ("law_name", "solver", "robot_name", "tool"), _cases(ALL_LAWS)
 )
 def test_satisfied_task_gives_zero_velocity(
     robot_factory, law_name, solver, robot_name, tool, mode
@@ -238,17 +222,17 @@ def test_satisfied_task_gives_zero_velocity(
     """At the home pose with the reference on the tool, no twist, no obstacle: nothing moves."""
     robot = robot_factory(robot_name, tool)
     params = ControlParams()
-    law = make_law(law_name, robot, params, solver=solver)
+    controller = _controller(robot, law_name, solver, params, mode)
     q0 = robot.q_home_rad.copy()
     here = _hold(robot, q0)
-    out = law.compute(_state(robot, q0.copy(), np.zeros(robot.nq), here, ObstacleSet.empty(), mode))
-    assert out.status == "ok"
+    out = _tick(controller, q0, here, ObstacleSet.empty()).law_output
+    assert out.status is LawStatus.OK
     assert out.slack <= 1e-9
     np.testing.assert_allclose(out.dq, 0.0, atol=1e-9)
     # And it stays put over a short closed loop.
-    loop = _closed_loop(robot, law, params, lambda t: here, _no_obstacles, mode, 20, q0)
+    loop = _closed_loop(robot, controller, lambda t: here, _no_obstacles, 20, q0)
     np.testing.assert_allclose(loop.q, np.broadcast_to(q0, loop.q.shape), atol=1e-9)
-    assert all(s == "ok" for s in loop.status)
+    assert all(s is LawStatus.OK for s in loop.status)
 
 
 # ----------------------------------------------------------------------------- limits
@@ -278,14 +262,14 @@ def _drive_past_joint_1_limit(robot_factory, law_name, solver, robot_name, tool)
     motion of joint 1, needs it to go further, at k_e = 20 /s."""
     robot = robot_factory(robot_name, tool)
     params = ControlParams(k_e=20.0)
-    law = make_law(law_name, robot, params, solver=solver)
+    controller = _controller(robot, law_name, solver, params)
     q0 = robot.q_home_rad.copy()
     q0[0] = robot.q_max_rad[0] - 0.08
     start = _hold(robot, q0)
     J1 = robot.tool_jacobian()[:3, 0]
     p_far = start.p_m + 0.6 * J1 / np.linalg.norm(J1)
     far = ReferenceSample(p_far, start.R, np.zeros(3), np.zeros(3))
-    loop = _closed_loop(robot, law, params, lambda t: far, _no_obstacles, "full", 300, q0)
+    loop = _closed_loop(robot, controller, lambda t: far, _no_obstacles, 300, q0)
     # Not vacuous: joint 1 was driven onto its limit.
     assert robot.q_max_rad[0] - loop.q[:, 0].max() < 1e-3
     return robot, loop
@@ -320,7 +304,7 @@ BOUND_TOL = {"daqp": TOL, "proxqp": TOL, "osqp": 2e-6}
 
 @pytest.mark.parametrize(
     ("law_name", "solver", "robot_name", "tool"),
-    _cases(QP_LAWS, xfail={("hqp", "osqp", "iiwa14"): _D1}),
+    _cases(QP_LAWS, xfail=_D2_IIWA),
 )
 def test_qp_laws_respect_speed_acceleration_and_position_limits_themselves(
     robot_factory, law_name, solver, robot_name, tool
@@ -328,7 +312,7 @@ def test_qp_laws_respect_speed_acceleration_and_position_limits_themselves(
     """The QP laws' own output, before the supervisor (position to a solver tolerance)."""
     robot, loop = _drive_past_joint_1_limit(robot_factory, law_name, solver, robot_name, tool)
     tol = BOUND_TOL[solver]
-    assert all(s == "ok" for s in loop.status)
+    assert all(s is LawStatus.OK for s in loop.status)
     assert _speed_excess(robot, loop.dq_law) <= tol
     assert _accel_excess(robot, loop, loop.dq_law) <= tol
     assert _position_excess(robot, loop, loop.dq_law) <= tol * DT
@@ -347,7 +331,7 @@ def test_mink_respects_its_speed_and_position_limits(
 ):
     """mink has a velocity and a configuration limit (no acceleration limit)."""
     robot, loop = _drive_past_joint_1_limit(robot_factory, law_name, solver, robot_name, tool)
-    assert all(s == "ok" for s in loop.status)
+    assert all(s is LawStatus.OK for s in loop.status)
     assert _speed_excess(robot, loop.dq_law) <= TOL
     assert _position_excess(robot, loop, loop.dq_law) <= TOL
     assert _speed_excess(robot, loop.dq_law) > -0.01  # the speed limit was reached
@@ -358,7 +342,7 @@ def test_mink_respects_its_speed_and_position_limits(
     _cases(
         ALL_LAWS,
         xfail={
-            ("hqp", "osqp", "iiwa14"): _D1,
+            **_D2_IIWA,
             ("dls", None, "iiwa14"): _D4_AT_SPEED,
             **{("mink", s, r): _D4_AT_SPEED for s in MINK_BACKENDS for r, _ in ROBOTS},
         },
@@ -387,7 +371,9 @@ def test_supervisor_keeps_the_acceleration_limit_when_one_joint_rests_on_its_lim
     q = np.array([1.0, 0.0, 0.0])
     dq_prev = np.array([0.0, 0.5, -0.3])
     dq = np.array([1e-13, 0.5, -0.3])
-    cmd = sup.check(dq, status="ok", slack=0.0, dq_prev=dq_prev, q=q, dt_s=DT, min_dist_m=1.0)
+    cmd = sup.check(
+        dq, status=LawStatus.OK, slack=0.0, dq_prev=dq_prev, q=q, dt_s=DT, min_dist_m=1.0
+    )
     assert np.all(q + cmd.dq * DT <= q_max)
     assert np.all(np.abs(cmd.dq - dq_prev) <= 4.0 * DT + TOL)
 
@@ -414,7 +400,10 @@ def _through_an_obstacle(robot: RobotModel, q0: np.ndarray):
     ("law_name", "solver", "robot_name", "tool"),
     _cases(
         (*QP_LAWS, *(("mink", s) for s in MINK_BACKENDS)),
-        xfail={("mink", s, r): _MINK_SUPERVISED for s in MINK_BACKENDS for r, _ in ROBOTS},
+        xfail={
+            **_D2_IIWA,
+            **{("mink", s, r): _MINK_SUPERVISED for s in MINK_BACKENDS for r, _ in ROBOTS},
+        },
     ),
 )
 @pytest.mark.parametrize("mode", ["full", "reduced"])
@@ -424,10 +413,10 @@ def test_static_obstacle_on_the_straight_path_is_not_crossed(
     """The reference runs at 0.3 m/s straight through a sphere 25 cm ahead of the tool."""
     robot = robot_factory(robot_name, tool)
     params = ControlParams()
-    law = make_law(law_name, robot, params, solver=solver)
+    controller = _controller(robot, law_name, solver, params, mode)
     q0 = robot.q_home_rad.copy()
     reference, obstacles = _through_an_obstacle(robot, q0)
-    loop = _closed_loop(robot, law, params, reference, obstacles, mode, 400, q0)
+    loop = _closed_loop(robot, controller, reference, obstacles, 400, q0)
     d_min = float(loop.min_dist_m.min())
     print(f"\n{_id(law_name, solver)} {robot_name} {mode}: min distance {d_min * 1e3:.2f} mm")
     margin = 2e-3 if law_name == "mink" else 1e-3
@@ -456,10 +445,10 @@ def test_dls_repulsion_holds_d_s_while_the_tracking_pull_is_weaker(
     """
     robot = robot_factory(robot_name, tool)
     params = ControlParams(k_e=2.0)
-    law = make_law("dls", robot, params)
+    controller = _controller(robot, "dls", None, params, mode)
     q0 = robot.q_home_rad.copy()
     reference, obstacles = _through_an_obstacle(robot, q0)
-    loop = _closed_loop(robot, law, params, reference, obstacles, mode, 500, q0)
+    loop = _closed_loop(robot, controller, reference, obstacles, 500, q0)
     assert loop.min_dist_m.min() >= params.d_safe_m - 1e-3
     assert loop.min_dist_m.min() < params.r0_m  # the repulsion was active
     assert PROTECTIVE_STOP not in loop.event_kinds
@@ -474,10 +463,10 @@ def test_dls_at_default_gains_is_stopped_by_the_supervisor_before_contact(
     protective stop is the backstop, on every tick inside d_s, before any contact."""
     robot = robot_factory(robot_name, tool)
     params = ControlParams()
-    law = make_law("dls", robot, params)
+    controller = _controller(robot, "dls", None, params, mode)
     q0 = robot.q_home_rad.copy()
     reference, obstacles = _through_an_obstacle(robot, q0)
-    loop = _closed_loop(robot, law, params, reference, obstacles, mode, 400, q0)
+    loop = _closed_loop(robot, controller, reference, obstacles, 400, q0)
     inside = loop.min_dist_m[:-1] < params.d_safe_m
     assert inside.any()  # documents the limitation: DLS alone crosses d_s here
     assert all(PROTECTIVE_STOP in loop.events[i] for i in np.flatnonzero(inside))
@@ -508,16 +497,18 @@ def _inside(robot: RobotModel, q0: np.ndarray) -> Callable[[float], ObstacleSet]
 @pytest.mark.parametrize("case", ["fast", "inside"])
 @pytest.mark.parametrize(("law_name", "solver", "robot_name", "tool"), _cases(ALL_LAWS))
 def test_an_obstacle_too_fast_to_flee_degrades_instead_of_failing(
-    robot_factory, law_name, solver, robot_name, tool, case
+    robot_factory, request, law_name, solver, robot_name, tool, case
 ):
+    if (law_name, solver, robot_name, case) == ("hqp", "proxqp", "iiwa14", "inside"):
+        request.applymarker(pytest.mark.xfail(strict=True, reason=_D2))
     robot = robot_factory(robot_name, tool)
     params = ControlParams()
-    law = make_law(law_name, robot, params, solver=solver)
+    controller = _controller(robot, law_name, solver, params)
     q0 = robot.q_home_rad.copy()
     obstacles = (_fast if case == "fast" else _inside)(robot, q0)
     here = _hold(robot, q0)
     n_ticks = 150 if case == "fast" else 60
-    loop = _closed_loop(robot, law, params, lambda t: here, obstacles, "full", n_ticks, q0)
+    loop = _closed_loop(robot, controller, lambda t: here, obstacles, n_ticks, q0)
     if case == "inside":
         assert loop.min_dist_m[0] < params.d_safe_m
     assert np.all(np.isfinite(loop.dq_cmd))
@@ -539,7 +530,7 @@ def test_reduced_mode_holds_the_tool_orientation_while_dodging(
     stays there; the reference holds the start pose."""
     robot = robot_factory(robot_name, tool)
     params = ControlParams()
-    law = make_law(law_name, robot, params, solver=solver)
+    controller = _controller(robot, law_name, solver, params, "reduced")
     q0 = robot.q_home_rad.copy()
     here = _hold(robot, q0)
     rho, v, travel = 0.04, 0.25, 0.20
@@ -554,7 +545,7 @@ def test_reduced_mode_holds_the_tool_orientation_while_dodging(
             radius_m=rho,
         )
 
-    loop = _closed_loop(robot, law, params, lambda t: here, push, "reduced", 450, q0)
+    loop = _closed_loop(robot, controller, lambda t: here, push, 450, q0)
     moved = float(np.linalg.norm(loop.tool_m - here.p_m, axis=1).max())
     print(
         f"\n{_id(law_name, solver)} {robot_name}: orientation error max "
@@ -571,58 +562,53 @@ def test_reduced_mode_holds_the_tool_orientation_while_dodging(
 # ----------------------------------------------------------------------------- failed solve
 
 
-def _infeasible_for_qp(robot: RobotModel) -> TickState:
+def _infeasible_for_qp(robot: RobotModel) -> tuple[np.ndarray, np.ndarray, ReferenceSample, str]:
     """Reduced mode, previous command 3× the speed limit: the acceleration window misses the
     speed bounds, so the box collapses to a point, which the orientation lock (a 0.05 rad
-    error to correct) cannot meet."""
+    error to correct) cannot meet. Returns ``(q, dq_prev, reference, mode)``."""
     q = robot.q_home_rad.copy()
     here = _hold(robot, q)
     ref = ReferenceSample(
-        here.p_m, so3_exp(np.array([0.05, 0.0, 0.0])) @ here.R, np.zeros(3), np.zeros(3)
+        here.p_m, pin.exp3(np.array([0.05, 0.0, 0.0])) @ here.R, np.zeros(3), np.zeros(3)
     )
-    return _state(robot, q, 3.0 * robot.dq_max_rad_s, ref, ObstacleSet.empty(), "reduced")
+    return q, 3.0 * robot.dq_max_rad_s, ref, "reduced"
 
 
-def _infeasible_for_mink(robot: RobotModel) -> TickState:
+def _infeasible_for_mink(robot: RobotModel) -> tuple[np.ndarray, np.ndarray, ReferenceSample, str]:
     """Joint 2 half a radian beyond its upper limit: mink's configuration limit cannot be met."""
     q = robot.q_home_rad.copy()
     here = _hold(robot, q)
     q[1] = robot.q_max_rad[1] + 0.5
-    return _state(robot, q, np.zeros(robot.nq), here, ObstacleSet.empty(), "full")
+    return q, np.zeros(robot.nq), here, "full"
 
 
 @pytest.mark.parametrize(
     ("law_name", "solver", "robot_name", "tool"),
-    _cases((*QP_LAWS, *(("mink", s) for s in MINK_BACKENDS)), closed_loop=False),
+    _cases((*QP_LAWS, *(("mink", s) for s in MINK_BACKENDS))),
 )
 def test_a_failed_solve_never_reaches_the_command(
     robot_factory, law_name, solver, robot_name, tool
 ):
     robot = robot_factory(robot_name, tool)
     params = ControlParams()
-    law = make_law(law_name, robot, params, solver=solver)
-    state = (_infeasible_for_mink if law_name == "mink" else _infeasible_for_qp)(robot)
+    q, dq_prev, ref, mode = (_infeasible_for_mink if law_name == "mink" else _infeasible_for_qp)(
+        robot
+    )
+    controller = _controller(robot, law_name, solver, params, mode)
+    controller.reset(dq_prev)
+    tick = _tick(controller, q, ref, ObstacleSet.empty())
     if law_name != "mink":
         # The problem itself is infeasible, not just hard for this backend.
-        problem = build_qp(law.pieces(state), params)
+        problem = build_qp(controller.law.pieces(tick.state), params)
         assert not qpsolvers.solve_problem(problem, solver="daqp").found
-    out = law.compute(state)
-    assert out.status != "ok"
+    out, cmd = tick.law_output, tick.command
+    assert out.status is LawStatus.SOLVER_FAILED
     assert not np.any(np.isfinite(out.dq))
-    cmd = _supervisor(robot, params).check(
-        out.dq,
-        status=out.status,
-        slack=out.slack,
-        dq_prev=state.dq_prev,
-        q=state.q,
-        dt_s=DT,
-        min_dist_m=float("inf"),
-    )
     assert LAW_FAILURE in cmd.events and cmd.stopping
     assert np.all(np.isfinite(cmd.dq))
     # A decelerating stop: slower on every joint, within the acceleration limit.
-    assert np.all(np.abs(cmd.dq) <= np.abs(state.dq_prev) + TOL)
-    assert np.all(np.abs(cmd.dq - state.dq_prev) <= robot.ddq_max_rad_s2 * DT + TOL)
+    assert np.all(np.abs(cmd.dq) <= np.abs(dq_prev) + TOL)
+    assert np.all(np.abs(cmd.dq - dq_prev) <= robot.ddq_max_rad_s2 * DT + TOL)
 
 
 # ----------------------------------------------------------------------------- vs qpsolvers
@@ -656,7 +642,7 @@ def _reference_dq(law: Law, state: TickState, params: ControlParams) -> tuple[np
     ("law_name", "solver", "robot_name", "tool"),
     _cases(
         QP_LAWS,
-        xfail={("hqp", "osqp", "iiwa14"): _D1},
+        xfail={("hqp", "osqp", "iiwa14"): _D1, **_D2_IIWA},
     ),
 )
 def test_warm_started_solver_agrees_with_a_qpsolvers_reference(
@@ -665,29 +651,22 @@ def test_warm_started_solver_agrees_with_a_qpsolvers_reference(
     """Along a closed loop towards an obstacle (damper rows active), every 10th tick."""
     robot = robot_factory(robot_name, tool)
     params = ControlParams()
-    law = make_law(law_name, robot, params, solver=solver)
-    sup = _supervisor(robot, params)
+    controller = _controller(robot, law_name, solver, params, mode)
     q = robot.q_home_rad.copy()
     start = _hold(robot, q)
     obstacle = ObstacleSet.from_points([start.p_m + 0.22 * SIDE], radius_m=0.05)
     reference = _line(start, 0.3 * SIDE)
-    dq_prev = np.zeros(robot.nq)
     errors, active = [], 0
     for i in range(150):
         t = i * DT
-        state = _state(robot, q.copy(), dq_prev.copy(), reference(t), obstacle, mode, t)
-        out = law.compute(state)
-        assert out.status == "ok", f"tick {i}: {out.status}"
+        tick = _tick(controller, q, reference(t), obstacle, t)
+        out = tick.law_output
+        assert out.status is LawStatus.OK, f"tick {i}: {out.detail}"
         if i % 10 == 0:
-            dq_ref, rows = _reference_dq(law, state, params)
+            dq_ref, rows = _reference_dq(controller.law, tick.state, params)
             errors.append(float(np.abs(out.dq - dq_ref).max()))
             active += rows > 0
-        d = float(state.distances.dist_m.min())
-        cmd = sup.check(
-            out.dq, status=out.status, slack=out.slack, dq_prev=dq_prev, q=q, dt_s=DT, min_dist_m=d
-        )
-        q = q + cmd.dq * DT
-        dq_prev = cmd.dq
+        q = q + tick.command.dq * DT
     print(f"\n{_id(law_name, solver)} {robot_name} {mode}: max |dq - reference| {max(errors):.2e}")
     assert active >= 3  # the damper rows took part
     assert max(errors) <= 1e-5
@@ -707,20 +686,16 @@ def test_hqp_proxqp_level3_on_iiwa(robot_factory):
     """No obstacle: a 0.3 m/s line from the home pose; states from an hqp/daqp loop."""
     robot = robot_factory("iiwa14", None)
     params = ControlParams()
-    driver = make_law("hqp", robot, params, solver="daqp")
+    driver = _controller(robot, "hqp", "daqp", params)
     law = make_law("hqp", robot, params, solver="proxqp")
     q = robot.q_home_rad.copy()
     reference = _line(_hold(robot, q), 0.3 * SIDE)
-    dq_prev = np.zeros(robot.nq)
     failed = []
     for i in range(25):
-        state = _state(
-            robot, q.copy(), dq_prev.copy(), reference(i * DT), ObstacleSet.empty(), "full"
-        )
-        out = driver.compute(state)
-        assert out.status == "ok"
-        if law.compute(state).status != "ok":
+        tick = _tick(driver, q, reference(i * DT), ObstacleSet.empty(), i * DT)
+        assert tick.law_output.status is LawStatus.OK
+        # The proxqp law alone on the driver's state: a law unit check, not a tick.
+        if law.compute(tick.state).status is not LawStatus.OK:
             failed.append(i)
-        q = q + out.dq * DT
-        dq_prev = out.dq
+        q = q + tick.command.dq * DT
     assert failed == []

@@ -1,4 +1,4 @@
-"""The paper's DLS laws against their closed forms (DESIGN §5)."""
+"""The paper's DLS laws against their closed forms (docs/architecture.md §5)."""
 
 from __future__ import annotations
 

@@ -11,16 +11,16 @@ import numpy as np
 import pytest
 
 from controller.errors import ConfigError
-from controller.laws import make_law
+from controller.laws import LawStatus, make_law
 from controller.laws.base import TickState
 from controller.laws.mink_law import MinkLaw
 from controller.params import ControlParams
-from controller.reference import ReferenceSample
 from robots import RobotModel, load_robot
 from robots.mujoco_model import build_mujoco_model
 from tasks.ee_tracking import ee_tracking, pose_error
 from tasks.geometry import region_distances
 from tasks.obstacles import ObstacleSet
+from tasks.reference_sample import ReferenceSample
 
 DT = 0.002
 ROBOTS = [("iiwa14", None), ("ur5", "gripper_210mm")]
@@ -141,7 +141,11 @@ def _state(
 ) -> TickState:
     robot.update(q)
     obstacles = ObstacleSet.empty() if obstacles is None else obstacles
-    return TickState(t_s, DT, q, np.zeros(robot.nq), robot, ref, obstacles, None, mode)
+    distances = None
+    if len(obstacles):
+        a, b = robot.region_segments()
+        distances = region_distances(a, b, robot.region_radius_m, obstacles)
+    return TickState(t_s, DT, q, np.zeros(robot.nq), robot, ref, obstacles, distances, mode)
 
 
 def _hold(robot: RobotModel, q: np.ndarray) -> ReferenceSample:
@@ -295,7 +299,8 @@ def test_infeasible_problem_returns_nan_and_a_status() -> None:
     ref = _hold(robot, q)
     q[1] = robot.q_max_rad[1] + 0.5  # far outside: the joint limit cannot be met in one tick
     out = law.compute(_state(robot, q, ref))
-    assert out.status == "mink: no solution (daqp)"
+    assert out.status is LawStatus.SOLVER_FAILED
+    assert out.detail == "mink: no solution (daqp)"
     assert out.dq.shape == (robot.nq,)
     assert np.all(np.isnan(out.dq))
 

@@ -10,15 +10,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from controller.metrics import (
+from controller.report.metrics import (
     FREE_SETTLE_S,
     GOAL_TOLERANCE_M,
     METRIC_KEYS,
     compute_metrics,
     write_trajectory_csv,
 )
-from controller.scenario import scenario_from_dict
-from controller.sim import RunResult
+from controller.sim.run import RunResult
+from controller.sim.scenario import scenario_from_dict
 from controller.supervisor import EventLog
 
 DT = 0.002

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from controller.errors import ConfigError
-from controller.motions import ScriptedObstacle, motion_from_dict, obstacles_at
+from controller.sim.motions import ScriptedObstacle, motion_from_dict, obstacles_at
 
 
 @pytest.mark.parametrize(

@@ -9,15 +9,15 @@ import numpy as np
 import pytest
 
 from controller.errors import ConfigError, PlanningError
-from controller.planner import (
+from controller.planning.apf import (
     ApfParams,
     StaticObstacle,
     apf_velocity_m_s,
     plan_apf,
     static_obstacles,
 )
-from controller.planner_plot import plot_plan
-from controller.reference import plan
+from controller.planning.reference import plan
+from controller.report.planner_plot import plot_plan
 
 START = np.array([0.4, -0.45, 0.3])
 GOAL = np.array([0.4, 0.45, 0.3])

@@ -6,19 +6,18 @@ import itertools
 import math
 
 import numpy as np
+import pinocchio as pin
 import pytest
 
-from controller.bezier import CubicBezier, PiecewiseBezier
 from controller.errors import ConfigError
-from controller.planner import StaticObstacle
-from controller.reference import (
+from controller.planning.apf import StaticObstacle
+from controller.planning.bezier import CubicBezier, PiecewiseBezier
+from controller.planning.reference import (
     ConstantPoseReference,
     LinearReference,
     PathReference,
     TimeLaw,
     plan,
-    so3_exp,
-    so3_log,
 )
 
 START = np.array([0.4, -0.45, 0.3])
@@ -27,7 +26,7 @@ FIG4 = (
     StaticObstacle(np.array([0.42, -0.15, 0.3]), 0.12),
     StaticObstacle(np.array([0.37, 0.15, 0.32]), 0.12),
 )
-R_GOAL = so3_exp(np.array([0.3, -0.5, 0.9]))
+R_GOAL = pin.exp3(np.array([0.3, -0.5, 0.9]))
 
 
 def _positions(ref, h: float) -> tuple[np.ndarray, np.ndarray]:
@@ -43,19 +42,6 @@ def _check_limits(ref, v_max: float, a_max: float, h: float = 2e-3) -> tuple[flo
     assert v_fd.max() <= v_max * (1 + 1e-6)
     assert a_fd.max() <= a_max * (1 + 1e-6)
     return float(v_fd.max()), float(a_fd.max())
-
-
-def test_so3_exp_log_round_trip_including_near_pi():
-    rng = np.random.default_rng(3)
-    for _ in range(20):
-        phi = rng.normal(size=3)
-        phi *= rng.uniform(0.0, math.pi - 1e-3) / np.linalg.norm(phi)
-        R = so3_exp(phi)
-        np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-14)
-        np.testing.assert_allclose(so3_log(R), phi, atol=1e-10)
-    axis = np.array([1.0, 2.0, -2.0]) / 3.0
-    for angle in (math.pi - 1e-6, math.pi - 1e-5):
-        np.testing.assert_allclose(so3_log(so3_exp(angle * axis)), angle * axis, atol=1e-6)
 
 
 def test_time_law_closed_forms():
@@ -114,7 +100,7 @@ def test_plan_reference_velocity_is_the_derivative_of_position(fig4_plan):
         fd = (ref.sample(t + h).p_m - ref.sample(t - h).p_m) / (2 * h)
         np.testing.assert_allclose(s.v_m_s, fd, atol=1e-7)
         R_fd = ref.sample(t + h).R @ ref.sample(t - h).R.T
-        np.testing.assert_allclose(s.w_rad_s, so3_log(R_fd) / (2 * h), atol=1e-7)
+        np.testing.assert_allclose(s.w_rad_s, pin.log3(R_fd) / (2 * h), atol=1e-7)
 
 
 def _arc_of_time(ref, n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -138,7 +124,7 @@ def test_plan_reference_limits_start_and_end(fig4_plan):
     # Orientation moves about one fixed axis with the same timing as the path.
     t = 0.37 * ref.duration_s
     sigma = ref.time_law(t)[0]
-    np.testing.assert_allclose(so3_log(ref.sample(t).R), sigma * so3_log(R_GOAL), atol=1e-12)
+    np.testing.assert_allclose(pin.log3(ref.sample(t).R), sigma * pin.log3(R_GOAL), atol=1e-12)
     np.testing.assert_allclose(
         fig4_plan.curve.arc_length_m(fig4_plan.curve.param_at_arc_length(sigma * ref.length_m)),
         sigma * ref.length_m,
@@ -160,12 +146,12 @@ def test_tight_bend_lowers_the_speed_to_respect_total_acceleration():
 def test_pure_rotation_respects_angular_limits():
     p = np.array([0.3, 0.0, 0.4])
     ref = LinearReference(p, p, 0.25, 0.5, np.eye(3), R_GOAL, w_max_rad_s=0.5, dw_max_rad_s2=1.0)
-    angle = np.linalg.norm(so3_log(R_GOAL))
+    angle = np.linalg.norm(pin.log3(R_GOAL))
     assert ref.duration_s == pytest.approx(TimeLaw.fit(0.5 / angle, 1.0 / angle).duration_s)
     h = 1e-3
     t = np.arange(0.0, ref.duration_s, h)
     R = [ref.sample(x).R for x in t]
-    w_fd = np.array([np.linalg.norm(so3_log(b @ a.T)) / h for a, b in itertools.pairwise(R)])
+    w_fd = np.array([np.linalg.norm(pin.log3(b @ a.T)) / h for a, b in itertools.pairwise(R)])
     assert w_fd.max() <= 0.5 * (1 + 1e-6)
     np.testing.assert_array_equal(ref.sample(t[len(t) // 2]).p_m, p)
     np.testing.assert_array_equal(ref.sample(t[len(t) // 2]).v_m_s, np.zeros(3))
@@ -173,7 +159,7 @@ def test_pure_rotation_respects_angular_limits():
 
 
 def test_constant_pose_and_validation():
-    R = so3_exp(np.array([0.1, 0.2, 0.3]))
+    R = pin.exp3(np.array([0.1, 0.2, 0.3]))
     hold = ConstantPoseReference(np.array([0.1, 0.2, 0.3]), R)
     s = hold.sample(12.0)
     np.testing.assert_array_equal(s.p_m, [0.1, 0.2, 0.3])

@@ -11,13 +11,13 @@ import pytest
 
 from controller.errors import ConfigError
 from controller.params import MODES
-from controller.scenario import (
+from controller.sim.run import run_scenario
+from controller.sim.scenario import (
     Scenario,
     load_scenario,
     scenario_from_dict,
     scenario_names,
 )
-from controller.sim import run_scenario
 
 MINIMAL = """
 name = "tiny"
@@ -55,7 +55,7 @@ def test_every_shipped_scenario_loads(name: str) -> None:
 
 
 def test_shipped_names_are_the_toml_files() -> None:
-    root = resources.files("controller.scenarios")
+    root = resources.files("controller.sim.scenarios")
     files = sorted(p.name[:-5] for p in root.iterdir() if p.name.endswith(".toml"))
     assert list(scenario_names()) == files
     assert len(files) >= 9

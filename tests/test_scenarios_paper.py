@@ -8,8 +8,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from controller.scenario import load_scenario, scenario_names
-from controller.sim import RunResult
+from controller.sim.run import RunResult
+from controller.sim.scenario import load_scenario, scenario_names
 from tasks.geometry import region_distances
 from tasks.obstacles import ObstacleSet
 

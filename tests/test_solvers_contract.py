@@ -154,7 +154,7 @@ def drifting_sequence(
 
 
 def tick_like_sequence(rng: np.random.Generator, steps: int) -> list[qpsolvers.Problem]:
-    """The QP law's structure (DESIGN.md §6): 7 joint velocities + 1 damper slack.
+    """The QP law's structure (docs/architecture.md §6): 7 joint velocities + 1 damper slack.
 
     Cost ‖J q̇ − ẋ_c‖² + 1e-2 ‖q̇‖² + 1e3 s² with J (6, 7), i.e. a rank-deficient Hessian block
     next to a heavy slack weight (badly conditioned on purpose); 30 damper rows

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from controller.laws import LawStatus
 from controller.supervisor import (
     LAW_FAILURE,
     LIMIT_SCALED,
@@ -31,7 +32,9 @@ def _sup() -> Supervisor:
 
 
 def _check(sup: Supervisor, dq, dq_prev, q=None, **kw):
-    args = dict(status="ok", slack=0.0, dq_prev=np.asarray(dq_prev, float), dt_s=DT, min_dist_m=1.0)
+    args = dict(
+        status=LawStatus.OK, slack=0.0, dq_prev=np.asarray(dq_prev, float), dt_s=DT, min_dist_m=1.0
+    )
     args.update(kw)
     return sup.check(np.asarray(dq, float), q=np.zeros(N) if q is None else q, **args)
 
@@ -82,7 +85,7 @@ def test_non_finite_proposal_becomes_a_decelerating_stop(bad: float) -> None:
 def test_law_failure_stale_data_and_intrusion_stop_the_robot() -> None:
     sup = _sup()
     prev = np.array([0.01, 0.0, 0.0])
-    assert LAW_FAILURE in _check(sup, [0.1, 0, 0], prev, status="infeasible").events
+    assert LAW_FAILURE in _check(sup, [0.1, 0, 0], prev, status=LawStatus.SOLVER_FAILED).events
     res = _check(sup, [0.1, 0, 0], prev, obstacle_age_s=0.2)
     assert STALE_OBSTACLES in res.events and res.stopping
     res = _check(sup, [0.1, 0, 0], prev, min_dist_m=0.01)

@@ -191,7 +191,7 @@ def test_damper_rows_predict_the_finite_difference_distance_rate():
         rng, arm, obstacles = _scene(seed)
         q = rng.normal(size=N) * 0.3
         dist = region_distances(*arm.segments(q), arm.radius, obstacles)
-        params = DamperParams(xi_m_s=0.4, d_s_m=0.02, r_eff_m=10.0)  # every pair gets a row
+        params = DamperParams(xi_m_s=0.4, d_safe_m=0.02, r_eff_m=10.0)  # every pair gets a row
         rows = velocity_damper(dist, obstacles, arm.jacobians, params)
         G, h = rows.constraint.G, rows.constraint.h
         assert rows.n_active == dist.dist_m.size
@@ -221,7 +221,7 @@ def test_damper_sign_an_approaching_robot_point_is_limited():
         return J
 
     rows = velocity_damper(
-        dist, obstacles, jacobians, DamperParams(xi_m_s=1.0, d_s_m=0.0, r_eff_m=0.4)
+        dist, obstacles, jacobians, DamperParams(xi_m_s=1.0, d_safe_m=0.0, r_eff_m=0.4)
     )
     G, h = rows.constraint.G, rows.constraint.h
     # normal points from the obstacle to the robot: -x; moving towards it (+x) shrinks d
@@ -231,7 +231,7 @@ def test_damper_sign_an_approaching_robot_point_is_limited():
     # an obstacle approaching at 0.3 m/s uses up that allowance
     moving = ObstacleSet.from_points([[0.2, 0.0, 0.0]], velocity_m_s=[-0.3, 0.0, 0.0])
     rows = velocity_damper(
-        dist, moving, jacobians, DamperParams(xi_m_s=1.0, d_s_m=0.0, r_eff_m=0.4)
+        dist, moving, jacobians, DamperParams(xi_m_s=1.0, d_safe_m=0.0, r_eff_m=0.4)
     )
     np.testing.assert_allclose(rows.constraint.h, [0.2])
 
@@ -291,7 +291,7 @@ def test_damper_params_validation():
     with pytest.raises(ValueError, match="pad"):
         DamperParams(pad=True)
     with pytest.raises(ValueError, match="r_eff_m"):
-        DamperParams(d_s_m=0.3, r_eff_m=0.2)
+        DamperParams(d_safe_m=0.3, r_eff_m=0.2)
     with pytest.raises(ValueError, match="xi_m_s"):
         DamperParams(xi_m_s=0.0)
     with pytest.raises(ValueError, match="max_rows"):
@@ -322,7 +322,7 @@ def test_damper_rows_on_a_real_robot_match_finite_differences(name):
             centres, velocity_m_s=rng.normal(size=a.shape) * 0.2, radius_m=0.02
         )
         dist = region_distances(a, b, robot.region_radius_m, obstacles)
-        params = DamperParams(xi_m_s=0.5, d_s_m=0.03, r_eff_m=2.0)
+        params = DamperParams(xi_m_s=0.5, d_safe_m=0.03, r_eff_m=2.0)
         rows = velocity_damper(dist, obstacles, robot.region_point_jacobians, params)
         assert rows.n_active > 0
         G, h = rows.constraint.G, rows.constraint.h

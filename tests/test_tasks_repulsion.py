@@ -69,7 +69,7 @@ def test_approach_speed_is_positive_when_the_distance_shrinks():
 
 
 def test_influence_radius_grows_with_approach_speed_only():
-    params = RepulsionParams(r_0_m=0.2, r_max_m=0.45, T_react_s=0.5)
+    params = RepulsionParams(r0_m=0.2, r_max_m=0.45, t_react_s=0.5)
     still = _one_region_scene([0.0, 0.0, 0.0])
     approaching = _one_region_scene([0.0, 0.0, -0.3])  # towards the axis: along +n
     receding = _one_region_scene([0.0, 0.0, 0.3])
@@ -107,7 +107,7 @@ def _two_region_scene(obstacle_positions, velocities=None):
 
 def test_closest_repulsion_picks_the_closest_pair_and_pushes_along_the_normal():
     obstacles, dist = _two_region_scene([[0.25, 0.0, 1.2], [0.3, 0.0, 0.5], [2.0, 2.0, 2.0]])
-    params = RepulsionParams(v_rep_m_s=0.4, r_0_m=0.3, r_max_m=0.3, d_crit_m=0.05)
+    params = RepulsionParams(v_rep_m_s=0.4, r0_m=0.3, r_max_m=0.3, d_crit_m=0.05)
     jac = _JacobianRecorder()
     rep = closest_repulsion(dist, obstacles, jac, params)
     assert rep is not None
@@ -133,7 +133,7 @@ def test_closest_repulsion_picks_the_closest_pair_and_pushes_along_the_normal():
 
 
 def test_full_activation_inside_the_critical_distance_and_none_outside():
-    params = RepulsionParams(r_0_m=0.3, r_max_m=0.3, d_crit_m=0.05)
+    params = RepulsionParams(r0_m=0.3, r_max_m=0.3, d_crit_m=0.05)
     obstacles, dist = _two_region_scene([[0.25, 0.0, 1.06]])
     rep = closest_repulsion(dist, obstacles, _JacobianRecorder(), params)
     assert rep.activation == 1.0
@@ -145,7 +145,7 @@ def test_full_activation_inside_the_critical_distance_and_none_outside():
 
 
 def test_a_fast_obstacle_with_a_larger_radius_can_outrank_a_closer_slow_one():
-    params = RepulsionParams(r_0_m=0.2, r_max_m=0.6, T_react_s=1.0, d_crit_m=0.05)
+    params = RepulsionParams(r0_m=0.2, r_max_m=0.6, t_react_s=1.0, d_crit_m=0.05)
     # obstacle 0: slow, at surface distance 0.19 (barely inside r_0 = 0.2)
     # obstacle 1: approaching at 0.4 m/s, at 0.3 (inside its r_eff = 0.6)
     obstacles, dist = _two_region_scene(
@@ -158,20 +158,20 @@ def test_a_fast_obstacle_with_a_larger_radius_can_outrank_a_closer_slow_one():
 
 
 def test_params_validation():
-    with pytest.raises(ValueError, match="r_0_m"):
-        RepulsionParams(r_0_m=0.04, d_crit_m=0.05)
+    with pytest.raises(ValueError, match="r0_m"):
+        RepulsionParams(r0_m=0.04, d_crit_m=0.05)
     with pytest.raises(ValueError, match="r_max_m"):
-        RepulsionParams(r_0_m=0.3, r_max_m=0.2)
+        RepulsionParams(r0_m=0.3, r_max_m=0.2)
     with pytest.raises(ValueError, match="v_rep_m_s"):
         RepulsionParams(v_rep_m_s=-1.0)
-    with pytest.raises(ValueError, match="T_react_s"):
-        RepulsionParams(T_react_s=-1.0)
+    with pytest.raises(ValueError, match="t_react_s"):
+        RepulsionParams(t_react_s=-1.0)
 
 
 @pytest.mark.parametrize("m", [3, 100])  # whole-array path and gathering path (> 1024 pairs)
 def test_choice_matches_brute_force_most_activated_pair(m):
     rng = np.random.default_rng(m)
-    params = RepulsionParams(r_0_m=0.15, r_max_m=0.5, T_react_s=0.8, d_crit_m=0.03)
+    params = RepulsionParams(r0_m=0.15, r_max_m=0.5, t_react_s=0.8, d_crit_m=0.03)
     for _ in range(30):
         a = rng.uniform(-0.5, 0.5, (14, 3))
         b = a + rng.uniform(-0.2, 0.2, (14, 3))
@@ -215,10 +215,10 @@ def test_cloud_influence_radius_matches_the_formula_where_it_can_matter():
     r = influence_radius(d, cloud, params)
     speed = np.einsum("kmi,mi->km", d.normal, vel)
     expected = np.clip(
-        params.r_0_m + params.T_react_s * np.maximum(speed, 0.0), params.r_0_m, params.r_max_m
+        params.r0_m + params.t_react_s * np.maximum(speed, 0.0), params.r0_m, params.r_max_m
     )
     active = d.dist_m < expected
     assert active.sum() > 10
     np.testing.assert_allclose(r[active], expected[active], atol=1e-12)
     np.testing.assert_array_equal(d.dist_m < r, active)
-    assert np.all(r >= params.r_0_m) and np.all(r <= params.r_max_m)
+    assert np.all(r >= params.r0_m) and np.all(r <= params.r_max_m)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
+from enum import StrEnum
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -11,10 +12,10 @@ import numpy as np
 from controller.params import ControlParams, Mode
 
 if TYPE_CHECKING:
-    from controller.reference import ReferenceSample
     from robots import RobotModel
     from tasks.geometry import RegionDistances
     from tasks.obstacles import ObstacleSet
+    from tasks.reference_sample import ReferenceSample
 
 
 @dataclass(frozen=True)
@@ -50,6 +51,16 @@ class TickState:
     q_posture: np.ndarray | None = None
 
 
+class LawStatus(StrEnum):
+    """How a law's tick ended. Anything but ``OK`` means ``dq`` must not be sent."""
+
+    OK = "ok"
+    #: The QP solver failed (infeasible, iteration limit, ...); ``detail`` names it.
+    SOLVER_FAILED = "solver_failed"
+    #: The law produced a non-finite velocity.
+    NON_FINITE = "non_finite"
+
+
 @dataclass(frozen=True)
 class LawOutput:
     """A law's proposal for this tick, before the supervisor.
@@ -59,14 +70,16 @@ class LawOutput:
             supervisor never lets that through.
         slack: Largest constraint slack in use (0 when every hard constraint holds).
         solve_time_s: Time spent in the solver (0 for closed-form laws).
-        status: ``"ok"`` or the reason the law could not produce a command.
+        status: :attr:`LawStatus.OK`, or why the law could not produce a command.
+        detail: Human-readable reason when ``status`` is not OK (solver and its status).
         info: Law-specific diagnostics (active constraints, closest region, ...).
     """
 
     dq: np.ndarray
     slack: float = 0.0
     solve_time_s: float = 0.0
-    status: str = "ok"
+    status: LawStatus = LawStatus.OK
+    detail: str = ""
     info: dict[str, Any] = field(default_factory=dict)
 
 

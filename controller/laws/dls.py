@@ -1,4 +1,4 @@
-"""The paper's damped-least-squares laws (DESIGN §5), kept as the baseline.
+"""The paper's damped-least-squares laws (docs/architecture.md §5), kept as the baseline.
 
 Notation: ``J`` the (6, n) tool Jacobian (rows linear; angular, world axes),
 ``x_c = ẋ_e + K e`` the corrected tool twist, ``J_0p`` the (3, n) linear Jacobian
@@ -14,6 +14,7 @@ import eigenpy
 import numpy as np
 
 from controller.laws.base import Law, LawOutput, TickState
+from robots.errors import InputError
 from tasks.ee_tracking import ee_tracking
 from tasks.repulsion import closest_repulsion
 
@@ -36,7 +37,7 @@ class DampedInverse:
 
 
 def variable_damping(sigma_min: float, epsilon: float, lambda_max: float) -> float:
-    """λ² = (1 − (σ_min/ε)²)·λ_max² when σ_min < ε, else 0 (DESIGN §5)."""
+    """λ² = (1 − (σ_min/ε)²)·λ_max² when σ_min < ε, else 0 (docs/architecture.md §5)."""
     if sigma_min >= epsilon:
         return 0.0
     ratio = sigma_min / epsilon
@@ -64,11 +65,11 @@ def damped_inverse(J: np.ndarray, epsilon: float, lambda_max: float) -> DampedIn
         lambda_max: Damping factor at σ_min = 0 (> 0).
 
     Raises:
-        ValueError: When ``J`` is taller than wide.
+        InputError: When ``J`` is taller than wide.
     """
     m, n = J.shape
     if m > n:
-        raise ValueError(f"damped_inverse: J must have m <= n rows, got shape {J.shape}")
+        raise InputError(f"damped_inverse: J must have m <= n rows, got shape {J.shape}")
     A = J @ J.T
     sigma_min = smallest_singular_value(A)
     lambda_sq = variable_damping(sigma_min, epsilon, lambda_max)

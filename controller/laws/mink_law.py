@@ -29,7 +29,7 @@ rows of a ``FrameTask`` on the same site) with gain ``min(1, k_o dt)`` and its o
 ``exp([w τ_o]×) R_d``; the ``FrameTask`` then has ``orientation_cost = 0`` (position only).
 A ``FrameTask`` itself cannot be the constraint: ``constraints=`` ignores task costs, so it
 would pin all six rows and leave the arm no freedom to dodge. This is the same hard lock as
-veer's QP laws (DESIGN §6).
+veer's QP laws (docs/architecture.md §6).
 
 Parameters taken from :class:`ControlParams` (the same numbers as veer's QP laws):
 ``FrameTask`` position/orientation cost = ``qp.position`` / ``qp.orientation``; the
@@ -57,7 +57,7 @@ import numpy as np
 import qpsolvers
 
 from controller.errors import ConfigError
-from controller.laws.base import Law, LawOutput, TickState
+from controller.laws.base import Law, LawOutput, LawStatus, TickState
 from controller.params import ControlParams
 from robots import RobotModel
 from robots.mujoco_model import build_mujoco_model
@@ -68,7 +68,7 @@ MINK_SOLVERS: tuple[str, ...] = ("daqp", "osqp", "proxqp")
 """qpsolvers backends the peer accepts (those that are installed)."""
 
 DEFAULT_MINK_SOLVER = "daqp"
-"""Fastest backend for mink's problems (FACTS: p50 ≈ 72 µs against 210 / 600 µs)."""
+"""Fastest backend for mink's problems (benchmarks/README.md: daqp beats proxqp, osqp)."""
 
 LM_DAMPING = 1.0
 """``FrameTask.lm_damping``: the value mink's arm examples use."""
@@ -282,9 +282,17 @@ class MinkLaw(Law):
             return LawOutput(
                 dq=np.full(self.robot.nq, np.nan),
                 solve_time_s=solve_time,
-                status=f"mink: no solution ({self._solver})",
+                status=LawStatus.SOLVER_FAILED,
+                detail=f"mink: no solution ({self._solver})",
                 info={"error": type(exc).__name__, "task_gain": gain},
             )
         solve_time = time.perf_counter() - start
-        status = "ok" if np.all(np.isfinite(v)) else f"mink: non-finite velocity ({self._solver})"
-        return LawOutput(dq=v, solve_time_s=solve_time, status=status, info={"task_gain": gain})
+        if not np.all(np.isfinite(v)):
+            return LawOutput(
+                dq=v,
+                solve_time_s=solve_time,
+                status=LawStatus.NON_FINITE,
+                detail=f"mink: non-finite velocity ({self._solver})",
+                info={"task_gain": gain},
+            )
+        return LawOutput(dq=v, solve_time_s=solve_time, info={"task_gain": gain})

@@ -1,4 +1,4 @@
-"""The QP laws (DESIGN §6): weighted ``qp`` and lexicographic ``hqp``.
+"""The QP laws (docs/architecture.md §6): weighted ``qp`` and lexicographic ``hqp``.
 
 Decision variable ``x = [q̇ (n); s]`` with one slack ``s ≥ 0`` shared by the
 velocity-damper rows: ``−n̂ᵀJ_p q̇ − s ≤ ξ(d − d_s)/(r_eff − d_s) − n̂ᵀv_obs``.
@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 import qpsolvers
 
-from controller.laws.base import Law, LawOutput, TickState
+from controller.laws.base import Law, LawOutput, LawStatus, TickState
 from controller.laws.dls import smallest_singular_value, variable_damping
 from controller.params import ControlParams
 from controller.solvers import DEFAULT_SOLVER, QPSolver, SolverError, make_solver
@@ -76,7 +76,7 @@ def damper_params_of(params: ControlParams) -> DamperParams:
     """The velocity damper's fixed parameters (rows padded to ``max_damper_rows``)."""
     return DamperParams(
         xi_m_s=params.xi_m_s,
-        d_s_m=params.d_safe_m,
+        d_safe_m=params.d_safe_m,
         r_eff_m=params.r0_m,
         max_rows=params.max_damper_rows,
         pad=True,
@@ -339,7 +339,8 @@ class _QpLawBase(Law):
         return LawOutput(
             np.full(n, np.nan),
             solve_time_s=solve_time,
-            status=f"{self.name}/{self._solver_name}: {exc.status}",
+            status=LawStatus.SOLVER_FAILED,
+            detail=f"{self.name}/{self._solver_name}: {exc.status}",
         )
 
 

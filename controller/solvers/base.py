@@ -32,6 +32,7 @@ import qpsolvers
 import scipy.sparse as spa
 
 from controller.solvers.errors import SolverError
+from robots.errors import InputError
 
 
 class SolveStatus(StrEnum):
@@ -111,7 +112,7 @@ class DenseQP(NamedTuple):
         """Validate ``problem`` and convert it to dense float64 arrays.
 
         Raises:
-            ValueError: A block has the wrong shape, or a matrix comes without its vector (or
+            InputError: A block has the wrong shape, or a matrix comes without its vector (or
                 the reverse).
             SolverError: Non-finite data (NaN anywhere; inf outside the directions that mean
                 "no constraint": ``h = +inf``, ``lb = -inf``, ``ub = +inf``), status
@@ -119,7 +120,7 @@ class DenseQP(NamedTuple):
         """
         P = _as_matrix(problem.P)
         if P.ndim != 2 or P.shape[0] != P.shape[1] or P.shape[0] == 0:
-            raise ValueError(f"P must be a non-empty square (n, n) matrix, got shape {P.shape}")
+            raise InputError(f"P must be a non-empty square (n, n) matrix, got shape {P.shape}")
         n = P.shape[0]
         q = _as_vector(problem.q, "q", n)
         G, h = _as_block(problem.G, problem.h, "G", "h", n)
@@ -186,7 +187,7 @@ class QPSolver(ABC):
     def __init__(self, *, warm_start: bool = True, **settings: Any) -> None:
         unknown = sorted(set(settings) - set(self.valid_settings()))
         if unknown:
-            raise ValueError(
+            raise InputError(
                 f"Unknown {self.name} settings {unknown}; valid settings: "
                 f"{', '.join(sorted(self.valid_settings()))}"
             )
@@ -219,7 +220,7 @@ class QPSolver(ABC):
                 A warm-started solve declared infeasible is retried once from a fresh
                 workspace before this is raised; after a failure the workspace is discarded,
                 so the next solve starts cold.
-            ValueError: The problem is malformed (shapes).
+            InputError: The problem is malformed (shapes).
         """
         start = time.perf_counter()
         qp = DenseQP.from_problem(problem, self.name)
@@ -322,7 +323,7 @@ def _as_vector(v: Any, name: str, size: int) -> np.ndarray:
         return v
     out = np.asarray(v, dtype=np.float64).reshape(-1)
     if out.shape[0] != size:
-        raise ValueError(f"{name} must have shape ({size},), got {np.shape(v)}")
+        raise InputError(f"{name} must have shape ({size},), got {np.shape(v)}")
     return out
 
 
@@ -342,9 +343,9 @@ def _as_block(M: Any, v: Any, m_name: str, v_name: str, n: int) -> tuple[np.ndar
         return _empty_block(n)
     if M is None or v is None:
         missing = m_name if M is None else v_name
-        raise ValueError(f"{m_name} and {v_name} must be given together; {missing} is None")
+        raise InputError(f"{m_name} and {v_name} must be given together; {missing} is None")
     mat = _as_matrix(M)
     if mat.ndim != 2 or mat.shape[1] != n:
-        raise ValueError(f"{m_name} must have shape (m, {n}), got {mat.shape}")
+        raise InputError(f"{m_name} must have shape (m, {n}), got {mat.shape}")
     vec = _as_vector(v, v_name, mat.shape[0])
     return mat, vec

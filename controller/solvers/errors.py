@@ -12,8 +12,10 @@ from collections.abc import Iterable
 
 import qpsolvers
 
+from robots.errors import VeerError
 
-class SolverError(RuntimeError):
+
+class SolverError(VeerError, RuntimeError):
     """A QP solve did not produce a usable solution.
 
     Attributes:
@@ -41,7 +43,7 @@ class SolverError(RuntimeError):
         super().__init__(message)
 
 
-class UnknownSolverError(ValueError):
+class UnknownSolverError(VeerError, ValueError):
     """The requested solver name is not an installed backend.
 
     Attributes:

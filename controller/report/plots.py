@@ -11,7 +11,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from controller.sim import RunResult
+from controller.sim.run import RunResult
 
 
 def plot_joints(result: RunResult, path: Path) -> None:

@@ -1,4 +1,4 @@
-"""Cubic Bézier smoothing of a planned path (paper eqs. 5–11, DESIGN §4).
+"""Cubic Bézier smoothing of a planned path (paper eqs. 5–11, docs/architecture.md §4).
 
 A cubic is ``B(s) = C0(1−s)³ + 3C1 s(1−s)² + 3C2 s²(1−s) + C3 s³``, s ∈ [0, 1]. With C0 and
 C3 fixed to the path's ends the least-squares inner points are
@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from controller.errors import ConfigError, PlanningError
-from controller.planner import StaticObstacle
+from controller.planning.apf import StaticObstacle
 
 _GL_X, _GL_W = np.polynomial.legendre.leggauss(8)
 _ARC_INTERVALS_PER_PIECE = 32
@@ -562,7 +562,7 @@ def smooth_path(
     magnitudes free, so joints share position and tangent direction.
 
     Args:
-        path_m: Raw path, (N, 3), N >= 2, e.g. from :func:`controller.planner.plan_apf`.
+        path_m: Raw path, (N, 3), N >= 2, e.g. from :func:`controller.planning.apf.plan_apf`.
         obstacles: Static obstacles.
         clearance_m: Required surface clearance, m, scalar or per obstacle (M,).
         max_depth: Splitting depth limit (at most 2**max_depth pieces).

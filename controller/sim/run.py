@@ -2,24 +2,19 @@
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import numpy as np
 
 from controller.errors import ConfigError
-from controller.laws import Law, TickState, make_law
-from controller.motions import ScriptedObstacle, Static, obstacles_at
 from controller.params import Mode, check_mode
-from controller.reference import Plan, ReferenceSample
-from controller.scenario import Scenario
-from controller.supervisor import EventLog, Supervisor
-from robots import RobotModel, load_robot
-from robots.plant import KinematicPlant
-from tasks.geometry import region_distances
-
-PLAN_MARGIN_M = 0.02
+from controller.sim.motions import ScriptedObstacle, Static, obstacles_at
+from controller.sim.plant import KinematicPlant
+from controller.sim.scenario import Scenario, plan_scenario
+from controller.supervisor import EventLog
+from controller.tick import Controller, ControllerConfig, TickInput
+from robots import load_robot
 
 
 @dataclass(frozen=True)
@@ -68,45 +63,6 @@ class RunResult:
     region_names: tuple[str, ...]
 
 
-def build_reference(scenario: Scenario, robot: RobotModel) -> tuple[Plan, np.ndarray]:
-    """Plan the tool path of ``scenario`` off-line from the start pose (DESIGN §4).
-
-    Returns:
-        ``(plan, goal_m)``: the planner's :class:`~controller.reference.Plan` and the goal.
-    """
-    from controller.planner import ApfParams, StaticObstacle
-    from controller.reference import plan
-
-    robot.update(scenario.q_start_rad)
-    T0 = robot.T_world_tool()
-    p0 = T0[:3, 3].copy()
-    goal = (
-        scenario.goal_position_m
-        if scenario.goal_position_m is not None
-        else p0 + scenario.goal_offset_m
-    )
-    statics = [
-        StaticObstacle(
-            center_m=s.center_m, influence_radius_m=s.influence_radius_m, radius_m=s.radius_m
-        )
-        for s in scenario.static_obstacles
-    ]
-    # The planner plans for the tool point; the tool's own safety region (the last one, at
-    # the tool) must keep d_s plus a margin from every static obstacle's surface.
-    clearance_m = float(robot.region_radius_m[-1]) + scenario.params.d_safe_m + PLAN_MARGIN_M
-    result = plan(
-        p0,
-        goal,
-        statics,
-        apf=ApfParams(),
-        clearance_m=clearance_m,
-        v_max_m_s=scenario.v_max_m_s,
-        a_max_m_s2=scenario.a_max_m_s2,
-        R_start=T0[:3, :3].copy(),
-    )
-    return result, goal
-
-
 def _all_obstacles(scenario: Scenario) -> tuple[ScriptedObstacle, ...]:
     statics = tuple(
         ScriptedObstacle(f"static{i}", s.radius_m, Static(s.center_m))
@@ -123,36 +79,41 @@ def run_scenario(
     mode: Mode | None = None,
     progress: Callable[[float], None] | None = None,
 ) -> RunResult:
-    """Run ``scenario`` in closed loop with a kinematic plant.
+    """Run ``scenario`` in closed loop with a kinematic plant, through the one tick
+    (:class:`controller.tick.Controller`).
 
     Args:
         scenario: The scenario to run.
         law: Override the scenario's law (``dls``, ``qp``, ``hqp``, ``mink``).
-        solver: Override the QP solver.
+        solver: Override the QP solver (a law that takes none refuses one).
         mode: Override the mode (``full`` or ``reduced``).
         progress: Called with the fraction done, about every 5 % of the run.
+
+    Raises:
+        ConfigError: An override or the scenario does not fit (naming the field).
     """
     law_name = law or scenario.law
+    # The scenario's own solver goes with the scenario's own law only.
     solver_name = solver if solver is not None else (scenario.solver if law is None else None)
-    if law_name == "dls":
-        if solver is not None:
-            raise ConfigError("--solver", solver, "no solver: law 'dls' is closed-form")
-        solver_name = None
-    scenario = replace(
-        scenario, law=law_name, solver=solver_name, mode=check_mode(mode or scenario.mode)
+    config = ControllerConfig(
+        mode=check_mode(mode or scenario.mode),
+        law=law_name,
+        solver=solver_name,
+        params=scenario.params,
     )
+    scenario = replace(scenario, law=config.law, solver=config.solver, mode=config.mode)
     robot = load_robot(scenario.robot, tool=scenario.tool)
     if scenario.q_start_rad.shape != (robot.nq,):
         raise ConfigError("start.q_deg", scenario.q_start_rad.size, f"{robot.nq} joint angles")
-    plan_result, goal = build_reference(scenario, robot)
+    plan_result, goal = plan_scenario(scenario, robot)
     reference = plan_result.reference
-    controller: Law = make_law(law_name, robot, scenario.params, solver=solver_name)
-    sup = Supervisor(
-        robot.q_min_rad,
-        robot.q_max_rad,
-        robot.dq_max_rad_s,
-        robot.ddq_max_rad_s2,
-        scenario.params.d_safe_m,
+    t_hold = scenario.t_hold_s
+    controller = Controller(
+        robot,
+        config,
+        dt_s=scenario.dt_s,
+        q_posture=scenario.q_start_rad,
+        reference=lambda t: reference.sample(max(0.0, t - t_hold)),
     )
     plant = KinematicPlant(
         scenario.q_start_rad,
@@ -177,50 +138,33 @@ def run_scenario(
     log_slack = np.zeros(n_ticks)
     log_tick = np.zeros(n_ticks)
     events = EventLog()
-    dq_prev = np.zeros(n)
-    t_hold = scenario.t_hold_s
     step_report = max(1, n_ticks // 20)
     for i in range(n_ticks):
         t = i * dt
         q = plant.measure()
         obs = obstacles_at(scripted, t)
-        # The reference is the off-line plan's output, sampled before the tick's clock starts.
-        ref: ReferenceSample = reference.sample(max(0.0, t - t_hold))
-        t0 = time.perf_counter_ns()
-        robot.update(q)
-        distances = None
-        min_dist = np.inf
-        if m:
-            a, b = robot.region_segments()
-            distances = region_distances(a, b, robot.region_radius_m, obs)
-            min_dist = float(distances.dist_m.min())
-        state = TickState(
-            t, dt, q, dq_prev, robot, ref, obs, distances, scenario.mode, scenario.q_start_rad
-        )
-        out = controller.compute(state)
-        cmd = sup.check_law(out, dq_prev=dq_prev, q=q, dt_s=dt, min_dist_m=min_dist)
-        log_tick[i] = (time.perf_counter_ns() - t0) * 1e-3
+        out = controller.tick(TickInput(t, q, None, obs))
+        cmd = out.command
+        log_tick[i] = out.timings.total_us
         T = robot.T_world_tool()
         log_q[i], log_dq[i] = q, cmd.dq
-        log_ee[i], log_ref[i] = T[:3, 3], ref.p_m
-        log_z[i], log_ref_z[i] = T[:3, 2], ref.R[:, 2]
+        log_ee[i], log_ref[i] = T[:3, 3], out.reference.p_m
+        log_z[i], log_ref_z[i] = T[:3, 2], out.reference.R[:, 2]
         if m:
             log_obs[i, :, :3] = obs.position_m
             log_obs[i, :, 3] = obs.radius_m
-        log_dist[i] = min_dist
-        if distances is not None:
-            log_region[i] = distances.closest()[0]
-        log_slack[i] = out.slack
+        log_dist[i] = out.min_dist_m
+        log_region[i] = out.closest_region
+        log_slack[i] = out.law_output.slack
         if cmd.events:
             events.record(t, cmd.events, dt)
         plant.step(cmd.dq, dt)
-        dq_prev = cmd.dq
         if progress is not None and (i % step_report == 0 or i == n_ticks - 1):
             progress((i + 1) / n_ticks)
     return RunResult(
         scenario=scenario,
-        law=law_name,
-        solver=controller.solver_name,
+        law=config.law,
+        solver=config.solver,
         t_s=np.arange(n_ticks) * dt,
         q_rad=log_q,
         dq_rad_s=log_dq,

@@ -1,4 +1,4 @@
-"""Metrics of a run (DESIGN §10) and the trajectory CSV."""
+"""Metrics of a run (docs/architecture.md §8) and the trajectory CSV."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from controller.sim import RunResult
+from controller.sim.run import RunResult
 
 GOAL_TOLERANCE_M = 0.005
 #: An obstacle counts as gone once no region has had one within ``r_max_m`` for this long.

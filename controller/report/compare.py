@@ -11,13 +11,11 @@ from typing import Any
 import numpy as np
 
 from controller.errors import ConfigError
-from controller.laws import LAW_NAMES
-from controller.metrics import compute_metrics, ee_error_mm, free_ticks
-from controller.plots import plot_laws_side_by_side
-from controller.scenario import load_scenario, scenario_names
-from controller.sim import RunResult, run_scenario
-
-SOLVER_LAWS = ("qp", "hqp", "mink")
+from controller.laws import LAW_NAMES, LAWS
+from controller.report.metrics import compute_metrics, ee_error_mm, free_ticks
+from controller.report.plots import plot_laws_side_by_side
+from controller.sim.run import RunResult, run_scenario
+from controller.sim.scenario import load_scenario, scenario_names
 
 
 def _split(arg: str) -> list[str]:
@@ -60,7 +58,7 @@ def resolve_runs(
     runs = []
     for name in names:
         for law in law_list:
-            for solver in solver_list if law in SOLVER_LAWS else [None]:
+            for solver in solver_list if LAWS[law].takes_solver else [None]:
                 runs.append((name, law, solver))
     return runs
 

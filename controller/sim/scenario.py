@@ -7,13 +7,21 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from controller.errors import ConfigError
-from controller.motions import ScriptedObstacle, motion_from_dict
 from controller.params import ControlParams, Mode, check_mode
+from controller.planning.apf import ApfParams, StaticObstacle
+from controller.planning.reference import Plan, plan
+from controller.sim.motions import ScriptedObstacle, motion_from_dict
+
+if TYPE_CHECKING:
+    from robots import RobotModel
+
+#: Extra clearance the planner keeps beyond d_s between the tool region and a static obstacle.
+PLAN_MARGIN_M = 0.02
 
 _TOP_KEYS = (
     "name",
@@ -173,7 +181,7 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = "") -> Scenario:
 
 
 def _shipped() -> dict[str, Any]:
-    root = resources.files("controller.scenarios")
+    root = resources.files("controller.sim.scenarios")
     return {p.name[: -len(".toml")]: p for p in root.iterdir() if p.name.endswith(".toml")}
 
 
@@ -205,3 +213,56 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError("scenario", source, f"valid TOML ({exc})") from exc
     return scenario_from_dict(data, source)
+
+
+def plan_scenario(
+    scenario: Scenario, robot: RobotModel, q_start_rad: np.ndarray | None = None
+) -> tuple[Plan, np.ndarray]:
+    """Plan the tool path of ``scenario`` off-line (docs/architecture.md §4).
+
+    The planning itself is :func:`controller.planning.reference.plan`; this adapter only
+    reads the scenario: its goal (absolute, or an offset from the start tool position), its
+    static obstacles, its speed limits and its safety distance.
+
+    Args:
+        scenario: The scenario.
+        robot: Its robot (updated at the start pose here).
+        q_start_rad: Where the tool starts, (n,) rad; None = the scenario's start pose. The
+            service plans from the first joint state it receives.
+
+    Returns:
+        ``(plan, goal_m)``: the planner's :class:`~controller.planning.reference.Plan` and the
+        goal position, (3,) m.
+
+    Raises:
+        PlanningError: The planner stalled (where is in the error).
+    """
+    q0 = scenario.q_start_rad if q_start_rad is None else np.asarray(q_start_rad, float)
+    robot.update(q0)
+    T0 = robot.T_world_tool()
+    p0 = T0[:3, 3].copy()
+    goal = (
+        scenario.goal_position_m
+        if scenario.goal_position_m is not None
+        else p0 + scenario.goal_offset_m
+    )
+    statics = [
+        StaticObstacle(
+            center_m=s.center_m, influence_radius_m=s.influence_radius_m, radius_m=s.radius_m
+        )
+        for s in scenario.static_obstacles
+    ]
+    # The planner plans for the tool point; the tool's own safety region (the last one, at
+    # the tool) must keep d_s plus a margin from every static obstacle's surface.
+    clearance_m = float(robot.region_radius_m[-1]) + scenario.params.d_safe_m + PLAN_MARGIN_M
+    result = plan(
+        p0,
+        goal,
+        statics,
+        apf=ApfParams(),
+        clearance_m=clearance_m,
+        v_max_m_s=scenario.v_max_m_s,
+        a_max_m_s2=scenario.a_max_m_s2,
+        R_start=T0[:3, :3].copy(),
+    )
+    return result, goal

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from robots.errors import InputError
+
 
 class KinematicPlant:
     """Integrates ``q̇`` commands at a fixed period, with optional actuator lag and noise.
@@ -31,7 +33,7 @@ class KinematicPlant:
         seed: int = 0,
     ) -> None:
         if lag_s < 0.0 or noise_rad < 0.0:
-            raise ValueError(f"lag_s={lag_s} and noise_rad={noise_rad} must be >= 0")
+            raise InputError(f"lag_s={lag_s} and noise_rad={noise_rad} must be >= 0")
         self._q = np.array(q0_rad, dtype=float)
         self._dq = np.zeros_like(self._q)
         self._q_min = np.asarray(q_min_rad, dtype=float)

@@ -1,4 +1,4 @@
-"""Off-line path planning with an artificial potential field (paper §3.2, DESIGN §4).
+"""Off-line path planning with an artificial potential field (paper §3.2, docs/architecture.md §4).
 
 The tool point x is driven by a saturated attraction to the goal plus one repulsion per
 static obstacle, and integrated with explicit Euler steps until it is within ``tol_m`` of

@@ -10,8 +10,8 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle
 
-from controller.planner import StaticObstacle
-from controller.reference import Plan
+from controller.planning.apf import StaticObstacle
+from controller.planning.reference import Plan
 
 
 def _sphere(center: np.ndarray, radius: float, n: int = 24) -> tuple[np.ndarray, ...]:

@@ -1,4 +1,4 @@
-"""Reference trajectories x_e(t), ẋ_e(t) for the tool (DESIGN §4, time law).
+"""Reference trajectories x_e(t), ẋ_e(t) for the tool (docs/architecture.md §4, time law).
 
 A :class:`PathReference` moves along a smoothed curve by arc length with a smooth speed
 profile (:class:`TimeLaw`) and, with the same timing, slerps the orientation from
@@ -11,75 +11,14 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Protocol
 
 import numpy as np
+import pinocchio as pin
 
-from controller.bezier import CubicBezier, PiecewiseBezier, smooth_path
 from controller.errors import ConfigError
-from controller.planner import ApfParams, StaticObstacle, plan_apf
-
-
-@dataclass(frozen=True)
-class ReferenceSample:
-    """Desired tool pose and twist at one instant, world (base) frame.
-
-    Attributes:
-        p_m: Position, (3,), m.
-        R: Orientation, (3, 3).
-        v_m_s: Linear velocity, (3,), m/s: the time derivative of ``p_m``.
-        w_rad_s: Angular velocity, (3,), rad/s, world axes: Ṙ = [w]× R.
-    """
-
-    p_m: np.ndarray
-    R: np.ndarray
-    v_m_s: np.ndarray
-    w_rad_s: np.ndarray
-
-
-class Reference(Protocol):
-    """Anything that gives the desired tool motion over ``[0, duration_s]``."""
-
-    duration_s: float
-
-    def sample(self, t_s: float) -> ReferenceSample:
-        """Pose and twist at t_s, clamped to [0, duration_s]; zero velocity outside."""
-        ...
-
-
-def _hat(w: np.ndarray) -> np.ndarray:
-    return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
-
-
-def so3_exp(phi: np.ndarray) -> np.ndarray:
-    """Rotation matrix of the rotation vector phi (3,), rad."""
-    phi = np.asarray(phi, dtype=float)
-    theta = float(np.linalg.norm(phi))
-    k = _hat(phi)
-    if theta < 1e-8:
-        return np.eye(3) + k + 0.5 * k @ k
-    return (
-        np.eye(3) + (math.sin(theta) / theta) * k + ((1.0 - math.cos(theta)) / theta**2) * (k @ k)
-    )
-
-
-def so3_log(R: np.ndarray) -> np.ndarray:
-    """Rotation vector (3,), rad, of a rotation matrix; angle in [0, π]."""
-    R = np.asarray(R, dtype=float)
-    cos = float(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0))
-    theta = math.acos(cos)
-    vee = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
-    if theta < 1e-8:
-        return 0.5 * vee
-    if math.pi - theta > 1e-4:
-        return theta / (2.0 * math.sin(theta)) * vee
-    # Near π: axis from the symmetric part, sign from the skew part.
-    aat = (0.5 * (R + R.T) - cos * np.eye(3)) / (1.0 - cos)
-    i = int(np.argmax(np.diag(aat)))
-    axis = aat[:, i] / math.sqrt(aat[i, i])
-    if axis @ vee < 0:
-        axis = -axis
-    return theta * axis / np.linalg.norm(axis)
+from controller.planning.apf import ApfParams, StaticObstacle, plan_apf
+from controller.planning.bezier import CubicBezier, PiecewiseBezier, smooth_path
+from tasks.reference_sample import ReferenceSample
 
 
 def _check_rotation(R: np.ndarray, name: str) -> np.ndarray:
@@ -211,7 +150,7 @@ class PathReference:
         self.dw_max_rad_s2 = _check_positive(dw_max_rad_s2, "dw_max_rad_s2")
         self.R_start = _check_rotation(R_start, "R_start")
         self.R_goal = self.R_start.copy() if R_goal is None else _check_rotation(R_goal, "R_goal")
-        self._phi_body = so3_log(self.R_start.T @ self.R_goal)
+        self._phi_body = pin.log3(self.R_start.T @ self.R_goal)
         self._w_unit_world = self.R_start @ self._phi_body  # w = this · σ̇
         self.length_m = curve.length_m
         self.angle_rad = float(np.linalg.norm(self._phi_body))
@@ -241,7 +180,7 @@ class PathReference:
         u = self.curve.param_at_arc_length(sigma * self.length_m)
         p = self.curve.eval(u)
         v = self.curve.unit_tangent(u) * (self.length_m * rate)
-        R = self.R_start @ so3_exp(sigma * self._phi_body)
+        R = self.R_start @ pin.exp3(sigma * self._phi_body)
         w = self._w_unit_world * rate
         return ReferenceSample(p, R, v, w)
 

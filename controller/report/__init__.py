@@ -1,0 +1,1 @@
+"""Reporting: metrics of a run, figures, and the comparison of laws (``veer compare``)."""

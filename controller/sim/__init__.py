@@ -1,0 +1,1 @@
+"""Offline runs: scenarios (TOML), scripted obstacle motions, the kinematic plant, the run."""

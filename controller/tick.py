@@ -1,0 +1,387 @@
+"""The one control tick (docs/architecture.md §2).
+
+:class:`Controller` owns everything that lives from one tick to the next — the previous
+command, the law and its warm-started solvers, the supervisor, the reference, the posture
+target — and does one tick::
+
+    out = controller.tick(TickInput(t_s, q, reference, obstacles, obstacle_age_s))
+
+kinematic update → region–obstacle distances → law → supervisor → command. The offline
+run, the benchmarks, the contract tests and the network service all call it; none of them
+composes a tick itself.
+
+Configuration changes (mode, law, solver, gains) are validated whole when they are asked
+for, built off the tick (:meth:`Controller.prepare`, which may be slow for the mink law),
+and applied at the next tick boundary. They are bumpless: the previous command carries
+over, so the first command of the new law or mode is held to the acceleration limit from
+the last command of the old one by the supervisor.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import threading
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from controller.errors import ConfigError
+from controller.laws import Law, LawOutput, TickState, make_law, resolve_solver
+from controller.params import ControlParams, Mode, check_mode
+from controller.supervisor import SupervisedCommand, Supervisor
+from robots import RobotModel
+from tasks.geometry import RegionDistances, region_distances
+from tasks.obstacles import ObstacleSet
+from tasks.reference_sample import ReferenceSample
+
+#: A reference as the controller holds it: tick time (s) → desired tool motion.
+ReferenceFn = Callable[[float], ReferenceSample]
+
+#: Keys of a configuration change besides the gains (:class:`ControlParams` fields).
+CONFIG_KEYS: tuple[str, ...] = ("mode", "law", "solver")
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """What a person or a scenario may change between ticks.
+
+    Attributes:
+        mode: ``"full"`` or ``"reduced"`` (tool orientation held).
+        law: A name from :data:`controller.laws.LAW_NAMES`.
+        solver: The law's QP solver, resolved (None for a closed-form law).
+        params: Gains and thresholds.
+    """
+
+    mode: Mode = "full"
+    law: str = "dls"
+    solver: str | None = None
+    params: ControlParams = field(default_factory=ControlParams)
+
+    def __post_init__(self) -> None:
+        check_mode(self.mode)
+        object.__setattr__(self, "solver", resolve_solver(self.law, self.solver))
+
+    def with_changes(self, changes: Mapping[str, Any]) -> ControllerConfig:
+        """A new config with ``changes`` applied, validated as a whole.
+
+        ``changes`` holds ``mode``, ``law``, ``solver`` and any gain of
+        :class:`ControlParams` under its own name (``k_e``, ``d_safe_m``, ``dls`` and ``qp``
+        as tables). A law change without a solver keeps the current solver when the new law
+        accepts it, else takes the new law's default.
+
+        Raises:
+            ConfigError: Naming the first bad field and what would have been accepted;
+                nothing is applied then.
+        """
+        rest = {k: v for k, v in changes.items() if k not in CONFIG_KEYS}
+        mode = changes.get("mode", self.mode)
+        if not isinstance(mode, str):
+            raise ConfigError("mode", mode, "full, reduced")
+        law = changes.get("law", self.law)
+        if not isinstance(law, str):
+            raise ConfigError("law", law, "a law name")
+        if "solver" in changes:
+            solver = changes["solver"]
+        elif law == self.law:
+            solver = self.solver
+        else:
+            solver = self._carried_solver(law)
+        params = self.params.with_overrides(rest) if rest else self.params
+        return ControllerConfig(mode=check_mode(mode), law=law, solver=solver, params=params)
+
+    def _carried_solver(self, law: str) -> str | None:
+        try:
+            return resolve_solver(law, self.solver)
+        except ConfigError:
+            return resolve_solver(law, None)
+
+
+@dataclass(frozen=True)
+class PreparedConfig:
+    """A validated config and the law built for it, ready to swap in at a tick boundary."""
+
+    config: ControllerConfig
+    law: Law
+    supervisor: Supervisor
+
+
+@dataclass(frozen=True)
+class TickInput:
+    """What one tick reads.
+
+    Attributes:
+        t_s: Tick time, s (the controller's reference is sampled at it).
+        q: Measured joint positions, (n,) rad.
+        reference: Desired tool motion for this tick; None samples the controller's own
+            reference (:meth:`Controller.set_reference`) at ``t_s``.
+        obstacles: Obstacles in the base frame.
+        obstacle_age_s: Age of the obstacle data at the controller, s (arrival time).
+    """
+
+    t_s: float
+    q: np.ndarray
+    reference: ReferenceSample | None
+    obstacles: ObstacleSet
+    obstacle_age_s: float = 0.0
+
+
+@dataclass(frozen=True)
+class TickTimings:
+    """Where one tick's wall time went, µs.
+
+    Attributes:
+        reference_us: Sampling the controller's own reference (0 when given one).
+        kinematics_us: ``RobotModel.update``.
+        distances_us: Region–obstacle distances, the minimum and the closest pair.
+        law_us: The law, its solver included (``solve_us`` of it in the solver).
+        supervisor_us: The supervisor's checks and limits.
+        total_us: The whole tick.
+    """
+
+    reference_us: float
+    kinematics_us: float
+    distances_us: float
+    law_us: float
+    solve_us: float
+    supervisor_us: float
+    total_us: float
+
+
+@dataclass(frozen=True)
+class TickOutput:
+    """What one tick decided.
+
+    Attributes:
+        command: The supervisor's command (what goes to the robot) and its events.
+        law_output: The law's own proposal, before the supervisor.
+        state: What the law read (kinematics updated at ``q``): its build steps can be
+            re-run from it (``law.pieces(state)``) for inspection or replay.
+        reference: The reference sample the tick tracked.
+        distances: Region × obstacle distances, or None without obstacles.
+        min_dist_m: Smallest region–obstacle surface distance (inf without obstacles).
+        closest_region: Index of the region of the closest pair (-1 without obstacles).
+        config: The configuration this tick ran with.
+        timings: Phase timings.
+    """
+
+    command: SupervisedCommand
+    law_output: LawOutput
+    state: TickState
+    reference: ReferenceSample
+    distances: RegionDistances | None
+    min_dist_m: float
+    closest_region: int
+    config: ControllerConfig
+    timings: TickTimings
+
+
+class Controller:
+    """The control loop's state and its one tick.
+
+    Args:
+        robot: Kinematic model (the controller updates it once per tick).
+        config: Initial mode, law, solver and gains.
+        dt_s: Control period, s (> 0).
+        q_posture: Posture the redundant directions drift towards, (n,) rad; None = the
+            robot's home pose.
+        reference: Desired tool motion as a function of tick time; may be swapped later.
+        obstacle_timeout_s: Obstacle data older than this stops the arm.
+
+    Thread safety: :meth:`tick` runs on one thread (the control loop); :meth:`request`,
+    :meth:`submit` and :meth:`set_reference` may be called from any thread and take effect
+    at the start of the next tick.
+    """
+
+    def __init__(
+        self,
+        robot: RobotModel,
+        config: ControllerConfig,
+        *,
+        dt_s: float,
+        q_posture: np.ndarray | None = None,
+        reference: ReferenceFn | None = None,
+        obstacle_timeout_s: float = 0.05,
+    ) -> None:
+        if not dt_s > 0.0:
+            raise ConfigError("dt_s", dt_s, "a period > 0 s")
+        self.robot = robot
+        self.dt_s = float(dt_s)
+        self.obstacle_timeout_s = float(obstacle_timeout_s)
+        self.q_posture = None if q_posture is None else np.asarray(q_posture, float).copy()
+        prepared = self.prepare(config)
+        self._config = prepared.config
+        self._law = prepared.law
+        self._supervisor = prepared.supervisor
+        self._reference = reference
+        self._dq_prev = np.zeros(robot.nq)
+        self._lock = threading.Lock()
+        self._pending_config: PreparedConfig | None = None
+        self._pending_reference: ReferenceFn | None = None
+
+    # ------------------------------------------------------------------ configuration
+
+    @property
+    def config(self) -> ControllerConfig:
+        """The configuration the last (or next, if none pending) tick runs with."""
+        return self._config
+
+    @property
+    def law(self) -> Law:
+        """The law in use."""
+        return self._law
+
+    @property
+    def supervisor(self) -> Supervisor:
+        """The supervisor in use."""
+        return self._supervisor
+
+    @property
+    def dq_prev(self) -> np.ndarray:
+        """The last command sent, (n,) rad/s (a copy)."""
+        return self._dq_prev.copy()
+
+    def prepare(self, config: ControllerConfig) -> PreparedConfig:
+        """Build the law and supervisor for ``config`` (may take milliseconds: mink compiles
+        a MuJoCo model). Safe on any thread; touches no state of the running loop."""
+        law = make_law(config.law, self.robot, config.params, solver=config.solver)
+        robot = self.robot
+        supervisor = Supervisor(
+            robot.q_min_rad,
+            robot.q_max_rad,
+            robot.dq_max_rad_s,
+            robot.ddq_max_rad_s2,
+            config.params.d_safe_m,
+            obstacle_timeout_s=self.obstacle_timeout_s,
+        )
+        return PreparedConfig(config, law, supervisor)
+
+    def submit(self, prepared: PreparedConfig) -> None:
+        """Swap ``prepared`` in at the next tick boundary (a later submit replaces it)."""
+        with self._lock:
+            self._pending_config = prepared
+
+    def request(self, changes: Mapping[str, Any]) -> ControllerConfig:
+        """Validate ``changes`` against the current (or pending) config, build it and
+        submit it; returns the config that the next tick will run with.
+
+        Raises:
+            ConfigError: On the first bad field; nothing changes then.
+        """
+        with self._lock:
+            base = self._pending_config.config if self._pending_config else self._config
+        config = base.with_changes(changes)
+        self.submit(self.prepare(config))
+        return config
+
+    def set_reference(self, reference: ReferenceFn) -> None:
+        """Track ``reference`` from the next tick on."""
+        with self._lock:
+            self._pending_reference = reference
+
+    def reset(self, dq_prev: np.ndarray | None = None) -> None:
+        """Forget the previous command (zero, or ``dq_prev``) and the solvers' warm starts."""
+        n = self.robot.nq
+        self._dq_prev = np.zeros(n) if dq_prev is None else np.asarray(dq_prev, float).copy()
+        self._law.reset()
+
+    def _apply_pending(self) -> None:
+        with self._lock:
+            prepared, self._pending_config = self._pending_config, None
+            reference, self._pending_reference = self._pending_reference, None
+        if prepared is not None:
+            self._config = prepared.config
+            self._law = prepared.law
+            self._supervisor = prepared.supervisor
+        if reference is not None:
+            self._reference = reference
+
+    # ------------------------------------------------------------------ the tick
+
+    def tick(self, inp: TickInput) -> TickOutput:
+        """One control tick: the command to send for the measured ``inp.q``.
+
+        Raises:
+            ConfigError: When no reference is given and none is set.
+        """
+        if self._pending_config is not None or self._pending_reference is not None:
+            self._apply_pending()
+        robot, config = self.robot, self._config
+        t0 = time.perf_counter_ns()
+        ref = inp.reference
+        if ref is None:
+            if self._reference is None:
+                raise ConfigError("reference", None, "a reference (set_reference) or a sample")
+            ref = self._reference(inp.t_s)
+        t1 = time.perf_counter_ns()
+        robot.update(inp.q)
+        t2 = time.perf_counter_ns()
+        obstacles = inp.obstacles
+        distances = None
+        min_dist = float("inf")
+        closest = -1
+        if len(obstacles):
+            a, b = robot.region_segments()
+            distances = region_distances(a, b, robot.region_radius_m, obstacles)
+            min_dist = float(distances.dist_m.min())
+            closest = distances.closest()[0]
+        t3 = time.perf_counter_ns()
+        dq_prev = self._dq_prev
+        state = TickState(
+            inp.t_s,
+            self.dt_s,
+            inp.q,
+            dq_prev,
+            robot,
+            ref,
+            obstacles,
+            distances,
+            config.mode,
+            self.q_posture,
+        )
+        out = self._law.compute(state)
+        t4 = time.perf_counter_ns()
+        cmd = self._supervisor.check_law(
+            out,
+            dq_prev=dq_prev,
+            q=inp.q,
+            dt_s=self.dt_s,
+            min_dist_m=min_dist,
+            obstacle_age_s=inp.obstacle_age_s,
+        )
+        t5 = time.perf_counter_ns()
+        self._dq_prev = cmd.dq
+        timings = TickTimings(
+            reference_us=(t1 - t0) * 1e-3,
+            kinematics_us=(t2 - t1) * 1e-3,
+            distances_us=(t3 - t2) * 1e-3,
+            law_us=(t4 - t3) * 1e-3,
+            solve_us=out.solve_time_s * 1e6,
+            supervisor_us=(t5 - t4) * 1e-3,
+            total_us=(t5 - t0) * 1e-3,
+        )
+        return TickOutput(cmd, out, state, ref, distances, min_dist, closest, config, timings)
+
+
+def config_summary(config: ControllerConfig) -> dict[str, Any]:
+    """The config as flat JSON-ready values: mode, law, solver and every gain by name."""
+    flat: dict[str, Any] = {"mode": config.mode, "law": config.law, "solver": config.solver}
+    for f in dataclasses.fields(config.params):
+        value = getattr(config.params, f.name)
+        flat[f.name] = dataclasses.asdict(value) if dataclasses.is_dataclass(value) else value
+    return flat
+
+
+__all__ = [
+    "CONFIG_KEYS",
+    "Controller",
+    "ControllerConfig",
+    "PreparedConfig",
+    "ReferenceFn",
+    "TickInput",
+    "TickOutput",
+    "TickTimings",
+    "config_summary",
+]

@@ -1,0 +1,29 @@
+"""The desired tool motion at one instant: what the tool-tracking task follows."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["ReferenceSample"]
+
+
+@dataclass(frozen=True)
+class ReferenceSample:
+    """Desired tool pose and twist at one instant, world (base) frame.
+
+    Produced by the off-line plan (``controller.planning.reference``), by servo commands or
+    by a test; read by :func:`tasks.ee_tracking.ee_tracking` and the laws.
+
+    Attributes:
+        p_m: Position, (3,), m.
+        R: Orientation, (3, 3).
+        v_m_s: Linear velocity, (3,), m/s: the time derivative of ``p_m``.
+        w_rad_s: Angular velocity, (3,), rad/s, world axes: Ṙ = [w]× R.
+    """
+
+    p_m: np.ndarray
+    R: np.ndarray
+    v_m_s: np.ndarray
+    w_rad_s: np.ndarray
