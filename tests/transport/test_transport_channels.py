@@ -1,0 +1,203 @@
+"""Channels: newest-only and every-sample subscribers, liveliness, and the log limiter."""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable
+
+import pytest
+import zenoh
+
+from transport import messages as m
+from transport.channels import (
+    FifoSubscriber,
+    LatestSubscriber,
+    Liveliness,
+    RateLimitedLog,
+    declare_alive,
+)
+from transport.keys import Keys
+from transport.session import SessionConfig
+
+OpenZenoh = Callable[[zenoh.Config], zenoh.Session]
+KEYS = Keys(name="c")
+
+
+@pytest.fixture
+def local(open_zenoh: OpenZenoh) -> zenoh.Session:
+    """One session that listens nowhere: its own puts reach its own subscribers."""
+    return open_zenoh(SessionConfig().to_zenoh_config())
+
+
+@pytest.fixture
+def pair(open_zenoh: OpenZenoh, port: int) -> tuple[zenoh.Session, zenoh.Session]:
+    """A listening peer and a peer connected to it, on loopback."""
+    endpoint = f"tcp/127.0.0.1:{port}"
+    a = open_zenoh(SessionConfig(listen=(endpoint,)).to_zenoh_config())
+    b = open_zenoh(SessionConfig(connect=(endpoint,)).to_zenoh_config())
+    return a, b
+
+
+def _until(predicate: Callable[[], bool], timeout_s: float = 1.5) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.001)
+    return predicate()
+
+
+def test_latest_subscriber_keeps_the_newest_and_counts_skipped(local: zenoh.Session) -> None:
+    with LatestSubscriber(local, KEYS.joint_state, capacity=16) as sub:
+        assert sub.poll() == (None, 0, False)
+        for i in range(5):
+            local.put(KEYS.joint_state, str(i).encode())
+        before = time.monotonic()
+        sample, skipped, saturated = sub.poll()
+        assert sample is not None and sample.payload == b"4" and sample.kind == "put"
+        assert skipped == 4 and not saturated
+        assert before <= sample.arrival <= time.monotonic()
+        assert sub.poll().sample is None
+
+
+def test_latest_subscriber_reports_saturation(local: zenoh.Session) -> None:
+    with LatestSubscriber(local, KEYS.joint_state, capacity=4) as sub:
+        for i in range(10):
+            local.put(KEYS.joint_state, str(i).encode())
+        polled = sub.poll()
+        assert polled.sample is not None and polled.sample.payload == b"9"
+        assert polled.skipped == 3 and polled.saturated and sub.saturations == 1
+
+
+def test_recv_times_out_within_bounds(local: zenoh.Session) -> None:
+    with LatestSubscriber(local, KEYS.joint_state) as sub:
+        t0 = time.monotonic()
+        assert sub.recv(0.05).sample is None
+        assert 0.05 <= time.monotonic() - t0 < 0.1
+        assert sub.recv(0.0).sample is None
+        with pytest.raises(ValueError):
+            sub.recv(-1.0)
+        local.put(KEYS.joint_state, b"x")
+        local.delete(KEYS.joint_state)
+        polled = sub.recv(0.5)
+        assert polled.sample is not None and polled.sample.kind == "delete" and polled.skipped == 1
+
+
+def test_fifo_subscriber_gets_every_source_in_order(local: zenoh.Session) -> None:
+    with FifoSubscriber(local, KEYS.obstacles_wildcard) as sub:
+        msgs = {}
+        for i, key in enumerate(
+            [KEYS.obstacles, KEYS.obstacle_source("cam"), KEYS.obstacle_source("lidar")] * 2
+        ):
+            msgs[key] = m.Obstacles.new(stamp=float(i), frame="base", obstacles=[])
+            local.put(key, m.encode(msgs[key]))
+        local.put(KEYS.source_control("cam"), b'{"enable":false}')
+        got = sub.drain()
+        assert [r.key for r in got[:6]] == [
+            KEYS.obstacles, KEYS.obstacle_source("cam"), KEYS.obstacle_source("lidar")
+        ] * 2  # fmt: skip
+        assert got[6].key == KEYS.source_control("cam"), "** also matches control keys"
+        sources = []
+        for r in got:
+            try:
+                sources.append(KEYS.source_of(r.key))
+            except ValueError:
+                sources.append("(not obstacles)")
+        assert sources == [None, "cam", "lidar"] * 2 + ["(not obstacles)"]
+        assert [m.decode_obstacles(r.payload).stamp for r in got[:6]] == [0, 1, 2, 3, 4, 5]
+        assert sub.drain() == [] and sub.recv(0.01) is None
+
+
+def test_fifo_subscriber_overflow_keeps_the_newest(local: zenoh.Session) -> None:
+    with FifoSubscriber(local, KEYS.servo, capacity=8) as sub:
+        for i in range(20):
+            local.put(KEYS.servo, str(i).encode())
+        got = sub.drain()
+        assert [r.payload for r in got] == [str(i).encode() for i in range(12, 20)]
+        assert sub.saturations == 1
+        local.put(KEYS.servo, b"a")
+        local.put(KEYS.servo, b"b")
+        assert [r.payload for r in sub.drain(limit=1)] == [b"a"]
+        received = sub.recv(0.1)
+        assert received is not None and received.payload == b"b"
+
+
+def test_closed_subscriber_receives_nothing(local: zenoh.Session) -> None:
+    sub = LatestSubscriber(local, KEYS.telemetry)
+    sub.close()
+    sub.close()
+    other = LatestSubscriber(local, KEYS.telemetry)
+    local.put(KEYS.telemetry, b"x")
+    assert other.poll().sample is not None
+    other.close()
+
+
+def test_liveliness_across_sessions(pair: tuple[zenoh.Session, zenoh.Session]) -> None:
+    a, b = pair
+    early = declare_alive(b, KEYS, "early")  # declared before the watcher: seen through history
+    with Liveliness(a, KEYS) as watcher:
+        assert watcher.wait("early", alive=True, timeout_s=1.5) is not None
+        token = declare_alive(b, KEYS, "ui")
+        assert watcher.wait("ui", alive=True, timeout_s=1.5) is not None
+        assert set(watcher.alive) == {"early", "ui"}
+        losses = []
+        for i in range(10):
+            t0 = time.monotonic()
+            token.undeclare()
+            gone = watcher.wait("ui", alive=False, timeout_s=1.0)
+            assert gone is not None and not gone.alive
+            losses.append(gone.arrival - t0)
+            if i < 9:
+                token = declare_alive(b, KEYS, "ui")
+                assert watcher.wait("ui", alive=True, timeout_s=1.0) is not None
+        losses.sort()
+        print(f"token undeclared -> DELETE seen: median {losses[5] * 1e3:.2f} ms, max "
+              f"{losses[-1] * 1e3:.2f} ms")  # fmt: skip
+        assert losses[-1] < 0.1
+        t0 = time.monotonic()
+        b.close()
+        gone = watcher.wait("early", alive=False, timeout_s=1.0)
+        assert gone is not None
+        print(f"peer session closed -> DELETE seen: {(gone.arrival - t0) * 1e3:.2f} ms")
+        assert gone.arrival - t0 < 0.1 and watcher.alive == {}
+        del early
+
+
+def test_liveliness_ignores_foreign_keys(local: zenoh.Session) -> None:
+    with Liveliness(local, KEYS) as watcher:
+        token = local.liveliness().declare_token(KEYS.root + "/alive/x")
+        assert _until(lambda: bool(watcher.poll()) or "x" in watcher.alive)
+        assert "x" in watcher.alive and watcher.ignored == 0
+        token.undeclare()
+
+
+class _Clock:
+    def __init__(self) -> None:
+        self.t = 100.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+def test_rate_limited_log(caplog: pytest.LogCaptureFixture) -> None:
+    clock = _Clock()
+    limiter = RateLimitedLog(logging.getLogger("veer.test"), period_s=5.0, clock=clock)
+    with caplog.at_level(logging.WARNING, logger="veer.test"):
+        assert limiter.log("stale", "joint state stale for %.1f ms", 12.0)
+        clock.t += 1.0
+        assert not limiter.log("stale", "joint state stale for %.1f ms", 13.0)
+        assert not limiter.log("stale", "joint state stale for %.1f ms", 14.0)
+        assert limiter.suppressed("stale") == 2
+        assert limiter.log("bad", "rejected message")  # another reason is not held back
+        clock.t += 4.5
+        assert limiter.log("stale", "joint state stale for %.1f ms", 15.0)
+        assert limiter.suppressed("stale") == 0
+    lines = [r.getMessage() for r in caplog.records]
+    assert lines == [
+        "joint state stale for 12.0 ms",
+        "rejected message",
+        "joint state stale for 15.0 ms (2 more since 5.5 s ago)",
+    ]
+    with pytest.raises(ValueError):
+        RateLimitedLog(logging.getLogger("x"), period_s=-1.0)

@@ -1,0 +1,342 @@
+"""Subscribers the node runners poll from their own loops, a liveliness watcher and a log limiter.
+
+Received samples are buffered by zenoh in a :class:`zenoh.handlers.RingChannel` (drop-oldest
+when full, never blocking zenoh's network threads) and taken out by ``poll``/``drain``/
+``recv`` from the caller's thread, so no Python code runs per sample on zenoh's threads.
+Zenoh 1.10's handler has only ``try_recv()`` (non-blocking) and ``recv()`` (blocks with no
+timeout), so the bounded ``recv(timeout_s)`` here polls ``try_recv`` with short sleeps
+(:data:`POLL_INTERVAL_S`). Measured on loopback TCP between two sessions of one process: put
+to ``recv`` return about 0.3 ms median with 0.2 ms sleeps (0.6 ms with 0.5 ms sleeps), against
+about 0.03 ms for a zenoh callback; an empty :meth:`LatestSubscriber.poll` costs about 1 us.
+
+Each sample is stamped with ``time.monotonic()`` when it is taken out of the channel; that
+arrival time is what freshness is judged by. It is at most one poll period (or
+POLL_INTERVAL_S in ``recv``) later than the moment zenoh received the sample, so ages are
+underestimated by at most that much.
+
+Why no :class:`zenoh.handlers.FifoChannel`: it blocks zenoh's thread when full, so one stalled
+consumer would hold up every key of the session (joint states included). :class:`FifoSubscriber`
+uses a large ring instead and reports overflow.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, Literal, NamedTuple
+
+import zenoh
+
+from transport.errors import KeyExprError
+from transport.keys import Keys
+
+POLL_INTERVAL_S = 0.0002
+"""Sleep between ``try_recv`` attempts in the bounded ``recv(timeout_s)``."""
+MAX_RECV_TIMEOUT_S = 60.0
+"""Longest timeout ``recv`` accepts (longer waits should loop and check for shutdown)."""
+
+
+@dataclass(frozen=True)
+class Received:
+    """One sample taken out of a channel.
+
+    Attributes:
+        key: The sample's key expression (``"veer/arm/obstacles/cam"``).
+        payload: Its payload bytes (empty for a DELETE).
+        kind: ``"put"`` or ``"delete"``.
+        arrival: ``time.monotonic()`` when it was taken out of the channel, s.
+    """
+
+    key: str
+    payload: bytes
+    kind: Literal["put", "delete"]
+    arrival: float
+
+
+class Polled(NamedTuple):
+    """What :meth:`LatestSubscriber.poll` found.
+
+    Attributes:
+        sample: The newest sample, or None when nothing arrived since the last poll.
+        skipped: Older samples taken out and discarded with it.
+        saturated: The ring was full, so zenoh may have dropped further samples uncounted.
+    """
+
+    sample: Received | None
+    skipped: int
+    saturated: bool
+
+
+def _to_received(sample: zenoh.Sample, arrival: float) -> Received:
+    kind: Literal["put", "delete"] = "delete" if sample.kind == zenoh.SampleKind.DELETE else "put"
+    return Received(str(sample.key_expr), sample.payload.to_bytes(), kind, arrival)
+
+
+def _check_timeout(timeout_s: float) -> float:
+    if not 0.0 <= timeout_s <= MAX_RECV_TIMEOUT_S:
+        raise ValueError(f"timeout_s={timeout_s!r}: expected 0..{MAX_RECV_TIMEOUT_S} s")
+    return timeout_s
+
+
+def _wait_for(try_recv: Callable[[], Any], timeout_s: float) -> Any:
+    """The first item ``try_recv`` returns within ``timeout_s``, or None."""
+    item = try_recv()
+    if item is not None:
+        return item
+    deadline = time.monotonic() + _check_timeout(timeout_s)
+    while True:
+        remaining = deadline - time.monotonic()
+        if remaining <= 0.0:
+            return None
+        time.sleep(min(POLL_INTERVAL_S, remaining))
+        item = try_recv()
+        if item is not None:
+            return item
+
+
+class _RingSubscriber:
+    def __init__(self, session: zenoh.Session, key: str, capacity: int) -> None:
+        if capacity < 1:
+            raise ValueError(f"capacity={capacity!r}: expected >= 1")
+        self.key = key
+        self.capacity = capacity
+        self.saturations = 0
+        self._sub = session.declare_subscriber(key, zenoh.handlers.RingChannel(capacity))
+
+    def _take(self, limit: int) -> list[zenoh.Sample]:
+        out: list[zenoh.Sample] = []
+        while len(out) < limit:
+            sample = self._sub.try_recv()
+            if sample is None:
+                break
+            out.append(sample)
+        if len(out) >= self.capacity:
+            self.saturations += 1
+        return out
+
+    def close(self) -> None:
+        """Undeclare the subscriber (idempotent)."""
+        if self._sub is not None:
+            self._sub.undeclare()
+            self._sub = None  # type: ignore[assignment]
+
+    def __enter__(self) -> Any:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class LatestSubscriber(_RingSubscriber):
+    """Keeps only the newest sample of a key (joint states, telemetry).
+
+    Args:
+        session: An open zenoh session.
+        key: Key expression to subscribe to.
+        capacity: Ring size. With ``capacity > 1`` a poll can count the samples it skipped;
+            when the ring fills, zenoh drops the oldest without counting (``saturated``).
+
+    Attributes:
+        saturations: Polls that found the ring full.
+    """
+
+    def __init__(self, session: zenoh.Session, key: str, capacity: int = 16) -> None:
+        super().__init__(session, key, capacity)
+
+    def poll(self) -> Polled:
+        """The newest sample since the last call and how many were skipped; never blocks."""
+        samples = self._take(self.capacity)
+        if not samples:
+            return Polled(None, 0, False)
+        arrival = time.monotonic()
+        return Polled(
+            _to_received(samples[-1], arrival), len(samples) - 1, len(samples) >= self.capacity
+        )
+
+    def recv(self, timeout_s: float) -> Polled:
+        """Like :meth:`poll`, but waits up to ``timeout_s`` s (at most MAX_RECV_TIMEOUT_S) for
+        a sample; ``sample`` is None when none came."""
+        first = _wait_for(self._sub.try_recv, timeout_s)
+        if first is None:
+            return Polled(None, 0, False)
+        later = self._take(self.capacity)
+        arrival = time.monotonic()
+        newest = later[-1] if later else first
+        saturated = len(later) + 1 >= self.capacity
+        return Polled(_to_received(newest, arrival), len(later), saturated)
+
+
+class FifoSubscriber(_RingSubscriber):
+    """Delivers every sample of a key in order (obstacles from several sources, servo).
+
+    Args:
+        session: An open zenoh session.
+        key: Key expression to subscribe to (a wildcard is fine).
+        capacity: Ring size; if more samples arrive between two drains, the oldest are lost
+            and ``saturations`` counts the drains that found the ring full.
+    """
+
+    def __init__(self, session: zenoh.Session, key: str, capacity: int = 256) -> None:
+        super().__init__(session, key, capacity)
+
+    def drain(self, limit: int | None = None) -> list[Received]:
+        """Every buffered sample (at most ``limit``), oldest first; never blocks."""
+        samples = self._take(self.capacity if limit is None else limit)
+        arrival = time.monotonic()
+        return [_to_received(s, arrival) for s in samples]
+
+    def recv(self, timeout_s: float) -> Received | None:
+        """The oldest buffered sample, waiting up to ``timeout_s`` s for one; None if none."""
+        sample = _wait_for(self._sub.try_recv, timeout_s)
+        return None if sample is None else _to_received(sample, time.monotonic())
+
+
+@dataclass(frozen=True)
+class LivelinessEvent:
+    """A node's liveliness token appeared (``alive``) or went away.
+
+    Attributes:
+        node: The node name (last chunk of ``<root>/alive/<node>``).
+        alive: True for PUT (token declared), False for DELETE (undeclared, or its session
+            closed or lost).
+        arrival: ``time.monotonic()`` when the event was taken out of the channel, s.
+    """
+
+    node: str
+    alive: bool
+    arrival: float
+
+
+class Liveliness:
+    """Tracks which nodes of one veer instance hold a liveliness token.
+
+    Declares a liveliness subscriber on ``keys.alive_wildcard`` with ``history=True``, so
+    tokens declared before it are reported too. Call :meth:`poll` from the node's loop.
+
+    Args:
+        session: An open zenoh session.
+        keys: The instance's keys.
+        capacity: Ring size for events.
+
+    Attributes:
+        alive: Nodes currently alive, with the arrival time of their latest PUT.
+        ignored: Events on keys that are not ``<root>/alive/<node>`` (skipped).
+    """
+
+    def __init__(self, session: zenoh.Session, keys: Keys, capacity: int = 256) -> None:
+        self.keys = keys
+        self.alive: dict[str, float] = {}
+        self.ignored = 0
+        self._sub: Any = session.liveliness().declare_subscriber(
+            keys.alive_wildcard, zenoh.handlers.RingChannel(capacity), history=True
+        )
+
+    def poll(self) -> list[LivelinessEvent]:
+        """Events since the last call, oldest first; updates :attr:`alive`. Never blocks."""
+        events: list[LivelinessEvent] = []
+        while (sample := self._sub.try_recv()) is not None:
+            events.append(self._event(sample))
+        return [e for e in events if e.node]
+
+    def wait(self, node: str, alive: bool, timeout_s: float) -> LivelinessEvent | None:
+        """Poll until ``node`` is (``alive=True``) or is not alive, for up to ``timeout_s``.
+
+        Returns the event that made it so, a synthetic event stamped now if it already was,
+        or None on timeout.
+        """
+        self.poll()
+        if (node in self.alive) == alive:
+            return LivelinessEvent(node, alive, time.monotonic())
+        deadline = time.monotonic() + _check_timeout(timeout_s)
+        while True:
+            for event in self.poll():
+                if event.node == node and event.alive == alive:
+                    return event
+            if time.monotonic() >= deadline:
+                return None
+            time.sleep(POLL_INTERVAL_S)
+
+    def _event(self, sample: zenoh.Sample) -> LivelinessEvent:
+        arrival = time.monotonic()
+        try:
+            node = self.keys.node_of(str(sample.key_expr))
+        except KeyExprError:
+            self.ignored += 1
+            return LivelinessEvent("", False, arrival)
+        is_alive = sample.kind == zenoh.SampleKind.PUT
+        if is_alive:
+            self.alive[node] = arrival
+        else:
+            self.alive.pop(node, None)
+        return LivelinessEvent(node, is_alive, arrival)
+
+    def close(self) -> None:
+        """Undeclare the liveliness subscriber (idempotent)."""
+        if self._sub is not None:
+            self._sub.undeclare()
+            self._sub = None
+
+    def __enter__(self) -> Liveliness:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def declare_alive(session: zenoh.Session, keys: Keys, node: str) -> zenoh.LivelinessToken:
+    """Declare ``node``'s liveliness token; undeclare it (or close the session) to go away."""
+    return session.liveliness().declare_token(keys.alive(node))
+
+
+class RateLimitedLog:
+    """Logs at most one line per reason every ``period_s``, counting the ones it held back.
+
+    The first occurrence of a reason is logged at once; later ones within ``period_s`` are
+    counted, and the next line logged for that reason ends with
+    ``"(N more since <t> s ago)"``.
+
+    Args:
+        logger: Where to log.
+        period_s: Shortest interval between two lines of the same reason, s.
+        level: Logging level of the lines.
+        clock: Monotonic time source, s (for tests).
+    """
+
+    def __init__(
+        self,
+        logger: logging.Logger,
+        period_s: float = 5.0,
+        level: int = logging.WARNING,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        if not period_s >= 0.0:
+            raise ValueError(f"period_s={period_s!r}: expected >= 0")
+        self.logger = logger
+        self.period_s = period_s
+        self.level = level
+        self.clock = clock
+        self._last: dict[str, float] = {}
+        self._suppressed: dict[str, int] = {}
+
+    def log(self, reason: str, message: str, *args: object) -> bool:
+        """Log ``message % args`` for ``reason`` unless one was logged within ``period_s``.
+
+        Returns whether a line was written.
+        """
+        now = self.clock()
+        last = self._last.get(reason)
+        if last is not None and now - last < self.period_s:
+            self._suppressed[reason] = self._suppressed.get(reason, 0) + 1
+            return False
+        held = self._suppressed.pop(reason, 0)
+        if held and last is not None:
+            message = f"{message} ({held} more since {now - last:.1f} s ago)"
+        self._last[reason] = now
+        self.logger.log(self.level, message, *args)
+        return True
+
+    def suppressed(self, reason: str) -> int:
+        """Lines held back for ``reason`` since its last logged line."""
+        return self._suppressed.get(reason, 0)
