@@ -3,10 +3,11 @@
 Zenoh's own defaults (checked with ``zenoh`` 1.10.2) listen on every interface (peer:
 ``tcp/[::]:0``, router: ``tcp/[::]:7447``) and scout for peers by UDP multicast on
 ``224.0.0.224:7446``. :class:`SessionConfig` instead turns multicast and gossip scouting off
-and lists the endpoints explicitly. An empty ``listen.endpoints`` list makes zenoh listen on
-nothing at all (no socket is opened), which is what ``listen=()`` gives: such a session can
-still connect out. A node that others must reach listens explicitly, normally on
-:data:`DEFAULT_ENDPOINT`.
+and lists the endpoints explicitly; with scouting off, ``scouting.delay`` is set to 0 (zenoh
+otherwise holds ``zenoh.open`` of a router for 500 ms). An empty ``listen.endpoints`` list
+makes zenoh listen on nothing at all (no socket is opened), which is what ``listen=()``
+gives: such a session can still connect out. A node that others must reach listens
+explicitly, normally on :data:`DEFAULT_ENDPOINT`.
 
 A listen endpoint off loopback (anything but 127.0.0.0/8, ``[::1]``, ``localhost`` or a unix
 socket) is refused unless ``allow_non_loopback=True``; the CLI passes that only when the user
@@ -174,7 +175,11 @@ class SessionConfig:
             config = zenoh.Config.from_json5(
                 json.dumps(
                     {
-                        "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
+                        "scouting": {
+                            "multicast": {"enabled": False},
+                            "gossip": {"enabled": False},
+                            "delay": 0,
+                        },
                         "listen": {"endpoints": []},
                         "connect": {"endpoints": []},
                     }

@@ -56,6 +56,13 @@ def test_default_config_listens_nowhere_and_does_not_scout() -> None:
     assert config_value(config, "connect/endpoints") == []
     assert config_value(config, "scouting/multicast/enabled") is False
     assert config_value(config, "scouting/gossip/enabled") is False
+    assert config_value(config, "scouting/delay") == 0
+
+
+def test_a_router_opens_without_the_scouting_delay(open_zenoh: OpenZenoh, port: int) -> None:
+    t0 = time.perf_counter()
+    open_zenoh(SessionConfig(mode="router", listen=(f"tcp/127.0.0.1:{port}",)).to_zenoh_config())
+    assert time.perf_counter() - t0 < 0.3
 
 
 @pytest.mark.skipif(not Path("/proc/self/net/tcp").exists(), reason="needs Linux /proc")
