@@ -386,6 +386,30 @@ def _near_valid(message_type: type) -> st.SearchStrategy[bytes]:
     return st.tuples(FIELD_NAMES, JSON, st.booleans(), st.booleans()).map(mutate)
 
 
+NUMBERS = (
+    st.floats(min_value=-120, max_value=120)
+    | st.floats(min_value=-1.0, max_value=1.0)
+    | st.integers(min_value=-3, max_value=3)
+    | st.sampled_from([0.0, -0.0, 1e308, -1e308, 5e-324])
+)
+
+
+@st.composite
+def _perturbed(draw: st.DrawFn, message_type: type) -> bytes:
+    """The example with its numbers redrawn near and beyond their bounds (often still valid)."""
+
+    def walk(value: Any) -> Any:
+        if isinstance(value, bool) or not isinstance(value, int | float | list | dict):
+            return value
+        if isinstance(value, int | float):
+            return draw(NUMBERS) if draw(st.booleans()) else value
+        if isinstance(value, list):
+            return [walk(v) for v in value]
+        return {k: walk(v) for k, v in value.items()}
+
+    return json.dumps(walk(_as_dict(EXAMPLES[message_type]))).encode()
+
+
 FUZZ = settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
 
@@ -396,7 +420,8 @@ def test_fuzz_every_decoder(message_type: type, data: st.DataObject) -> None:
     payload = data.draw(
         st.binary(max_size=200)
         | JSON.map(lambda v: json.dumps(v).encode())
-        | _near_valid(message_type),
+        | _near_valid(message_type)
+        | _perturbed(message_type),
         label="payload",
     )
     n = data.draw(st.none() | st.integers(min_value=0, max_value=8), label="n")
