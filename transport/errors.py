@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
+from robots.errors import VeerError
 
-# TODO(merge): derive from robots.errors.VeerError
-class TransportError(Exception):
+
+class TransportError(VeerError):
     """Base class of every error the transport package raises on purpose."""
 
 
