@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from controller.laws.base import LawOutput, LawStatus
+from tasks.joint_limits import braking_speed
 
 STALE_OBSTACLES = "STALE_OBSTACLES"
 LAW_FAILURE = "LAW_FAILURE"
@@ -150,9 +151,7 @@ class Supervisor:
         for i in range(n):
             speed = abs(dq[i])
             if speed > 0.0:
-                a_dt = a_max[i] * dt_s
-                brake = math.sqrt(a_dt * a_dt + 2.0 * a_max[i] * room[i]) - a_dt
-                cap = min(v_max[i], brake)
+                cap = min(v_max[i], braking_speed(a_max[i], dt_s, room[i]))
                 ratio = max(ratio, speed / cap if cap > 0.0 else math.inf)
         if ratio > 1.0:
             scale = 1.0 / ratio

@@ -38,6 +38,17 @@ from tasks.base import Bounds
 __all__ = ["JointLimits", "joint_velocity_bounds", "scale_to_limits"]
 
 
+def braking_speed(a_max: float, dt_s: float, room: float) -> float:
+    """Largest speed towards a position limit ``room`` away (rad, >= 0) from which a stop
+    within ``a_max`` (rad/s²) at period ``dt_s`` still ends at the limit: the discrete
+    braking distance, ``√(a²dt² + 2a·room) − a·dt`` (docs/architecture.md §7).
+
+    Plain floats: it runs per joint every tick, in the QP bounds and in the supervisor.
+    """
+    a_dt = a_max * dt_s
+    return math.sqrt(a_dt * a_dt + 2.0 * a_max * room) - a_dt
+
+
 def _limit_vector(name: str, value: ArrayLike, n: int) -> np.ndarray:
     array = np.asarray(value, dtype=np.float64)
     if array.ndim == 0:
@@ -144,9 +155,8 @@ class JointLimits:
             lo = max(qi - q_min[i], 0.0)
             reach_hi, reach_lo = hi * k, lo * k
             if self.braking:
-                a_dt = a_max[i] * dt
-                reach_hi = min(reach_hi, math.sqrt(a_dt * a_dt + 2.0 * a_max[i] * hi) - a_dt)
-                reach_lo = min(reach_lo, math.sqrt(a_dt * a_dt + 2.0 * a_max[i] * lo) - a_dt)
+                reach_hi = min(reach_hi, braking_speed(a_max[i], dt, hi))
+                reach_lo = min(reach_lo, braking_speed(a_max[i], dt, lo))
             up = min(reach_hi, v_max[i])  # upper >= 0 >= -down
             down = min(reach_lo, v_max[i])
             a_dt = a_max[i] * dt

@@ -213,9 +213,7 @@ def _closed_loop(
 
 
 @pytest.mark.parametrize("mode", ["full", "reduced"])
-@pytest.mark.parametrize(
-    ("law_name", "solver", "robot_name", "tool"), _cases(ALL_LAWS)
-)
+@pytest.mark.parametrize(("law_name", "solver", "robot_name", "tool"), _cases(ALL_LAWS))
 def test_satisfied_task_gives_zero_velocity(
     robot_factory, law_name, solver, robot_name, tool, mode
 ):
@@ -361,21 +359,6 @@ def test_commands_after_the_supervisor_respect_every_limit(
     assert _position_excess(robot, loop, loop.dq_cmd) <= TOL
     assert np.all(loop.q <= robot.q_max_rad + TOL) and np.all(loop.q >= robot.q_min_rad - TOL)
     assert _accel_excess(robot, loop, loop.dq_cmd) <= TOL
-
-
-def test_supervisor_keeps_the_acceleration_limit_when_one_joint_rests_on_its_limit() -> None:
-    """Joint 1 on its upper limit, the others moving; the law asks joint 1 for 1e-13 rad/s
-    more (a solver tolerance). Clamping joint 1 costs nothing; stopping the others does."""
-    q_max = np.array([1.0, 1.0, 1.0])
-    sup = Supervisor(-q_max, q_max, np.full(3, 2.0), np.full(3, 4.0), 0.03)
-    q = np.array([1.0, 0.0, 0.0])
-    dq_prev = np.array([0.0, 0.5, -0.3])
-    dq = np.array([1e-13, 0.5, -0.3])
-    cmd = sup.check(
-        dq, status=LawStatus.OK, slack=0.0, dq_prev=dq_prev, q=q, dt_s=DT, min_dist_m=1.0
-    )
-    assert np.all(q + cmd.dq * DT <= q_max)
-    assert np.all(np.abs(cmd.dq - dq_prev) <= 4.0 * DT + TOL)
 
 
 # ----------------------------------------------------------------------------- static obstacle

@@ -19,6 +19,7 @@ from controller.supervisor import (
 
 N = 3
 DT = 0.002
+TOL = 1e-9
 
 
 def _sup() -> Supervisor:
@@ -116,3 +117,18 @@ def test_event_log_merges_consecutive_ticks() -> None:
     log.record(1.0, {PROTECTIVE_STOP: "y"}, DT)
     assert [s["ticks"] for s in log.spans] == [5, 1]
     assert log.counts[PROTECTIVE_STOP] == 6
+
+
+def test_supervisor_keeps_the_acceleration_limit_when_one_joint_rests_on_its_limit() -> None:
+    """Joint 1 on its upper limit, the others moving; the law asks joint 1 for 1e-13 rad/s
+    more (a solver tolerance). Clamping joint 1 costs nothing; stopping the others does."""
+    q_max = np.array([1.0, 1.0, 1.0])
+    sup = Supervisor(-q_max, q_max, np.full(3, 2.0), np.full(3, 4.0), 0.03)
+    q = np.array([1.0, 0.0, 0.0])
+    dq_prev = np.array([0.0, 0.5, -0.3])
+    dq = np.array([1e-13, 0.5, -0.3])
+    cmd = sup.check(
+        dq, status=LawStatus.OK, slack=0.0, dq_prev=dq_prev, q=q, dt_s=DT, min_dist_m=1.0
+    )
+    assert np.all(q + cmd.dq * DT <= q_max)
+    assert np.all(np.abs(cmd.dq - dq_prev) <= 4.0 * DT + TOL)
