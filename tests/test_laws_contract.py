@@ -27,7 +27,7 @@ from controller.laws.qp import (
 )
 from controller.params import ControlParams
 from controller.solvers import available_solvers
-from controller.supervisor import LAW_FAILURE, PROTECTIVE_STOP, SLACK_ACTIVE, Supervisor
+from controller.supervisor import LAW_FAILURE, PROTECTIVE_STOP, SLACK_ACTIVE
 from controller.tick import Controller, ControllerConfig, TickInput, TickOutput
 from robots import RobotModel
 from tasks.geometry import region_distances
