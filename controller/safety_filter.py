@@ -1,0 +1,481 @@
+"""The supervisor's safety filter: a control-barrier-function style QP on every proposal.
+
+Every law's proposal ``q̇_law`` (n,) rad/s passes through one small QP: the joint velocity
+closest to the proposal, measured first in the tool's task space, then in joint space,
+
+    minimise   ‖W (J_tool (q̇ − q̇_law))‖² + μ ‖q̇ − q̇_law‖²
+
+with ``J_tool`` the (6, n) tool Jacobian (world axes, rows [linear m/s; angular rad/s]) and
+``W = diag(w_position ×3, w_orientation ×3)`` residual weights (the project's convention: a
+weight multiplies the residual, as in ``QpWeights``). ``μ`` is small, so the filter gives up
+the law's tool motion last and its self-motion first. Subject to
+
+- velocity damper, one row per (region k, obstacle j) pair with ``d < r_eff``:
+  ``−n̂ᵀ J_p(P_r) q̇ ≤ ξ (d − d_m)/(r_eff − d_m) − n̂ᵀ v_obs`` with ``d_m = d_s + margin``
+  (``tasks.velocity_damper``'s rows, obstacle velocity included, so an approaching obstacle
+  demands a retreat). ``r_eff`` (K, M) is the speed-grown influence radius of
+  ``tasks.repulsion.influence_radius``;
+- joint bounds (speed, position with braking, acceleration ``|q̇ − q̇_prev| ≤ q̈_max dt``):
+  ``tasks.joint_limits.JointLimits.velocity_bounds``, exactly as the QP law uses them;
+- in Reduced mode the orientation lock ``J_o q̇ = ω_d + k_o log3(R_d Rᵀ)``
+  (``tasks.orientation_lock``, the QP law's rows) as an equality.
+
+No stall on rounding: the damper rows use ``d_s + margin`` as their safety distance, so a
+command that holds them never takes the measured distance below ``d_s`` by rounding (the
+supervisor's protective stop fires below ``d_s``). Between ``d_s`` and ``d_s + margin`` the
+rows ask for a slow retreat, at most ``ξ margin/(r_eff − d_m)`` (4 mm/s with the defaults).
+
+A proposal that already satisfies every constraint within ``tol`` passes unchanged (bit for
+bit, no QP). Otherwise the QP is solved by DAQP (``daqp.solve``, dense dual active set) on
+buffers allocated once per robot size and row capacity; the solution is clipped into the
+joint box (it moves by at most DAQP's primal tolerance) and checked again. An infeasible QP
+(an obstacle faster than the arm can flee within its acceleration limits, a damper row that
+contradicts the bounds or the lock) or a non-finite input gives ``feasible=False``: the
+supervisor then makes its decelerating protective stop. The filter never returns a
+non-finite command.
+
+:func:`build_filter_problem` builds the same QP as a :class:`qpsolvers.Problem` (tests,
+replay, any other backend).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import daqp
+import numpy as np
+import qpsolvers
+
+from controller.errors import ConfigError, VeerError
+from tasks.joint_limits import JointLimits
+from tasks.orientation_lock import orientation_lock
+
+if TYPE_CHECKING:
+    from controller.reference import ReferenceSample
+    from robots import RobotModel
+    from tasks.geometry import RegionDistances
+    from tasks.obstacles import ObstacleSet
+
+__all__ = [
+    "REASON_INACCURATE",
+    "REASON_INFEASIBLE",
+    "REASON_NON_FINITE",
+    "REASON_OK",
+    "REASON_SOLVER",
+    "FilterInputError",
+    "FilterParams",
+    "FilterResult",
+    "SafetyFilter",
+    "build_filter_problem",
+]
+
+#: The proposal passed (unchanged, or corrected by the QP).
+REASON_OK = "ok"
+#: A NaN/inf in the proposal, the state, the distances, the radii or the obstacles.
+REASON_NON_FINITE = "non_finite"
+#: DAQP proved the filter's constraints have no common point.
+REASON_INFEASIBLE = "infeasible"
+#: DAQP stopped without a solution (iteration limit, cycling, ...).
+REASON_SOLVER = "solver_failed"
+#: DAQP's solution violates a constraint by more than the acceptance tolerance.
+REASON_INACCURATE = "inaccurate"
+
+_DAQP_INF = 1e30
+_SENSE_INEQUALITY = 0
+_SENSE_EQUALITY = 5
+_DAQP_EXIT_OPTIMAL = 1
+_DAQP_EXIT_INFEASIBLE = -1
+
+
+class FilterInputError(VeerError, ValueError):
+    """:func:`build_filter_problem` was given a non-finite input (there is no QP to build)."""
+
+
+@dataclass(frozen=True)
+class FilterParams:
+    """Fixed parameters of the safety filter.
+
+    Attributes:
+        xi_m_s: Damper gain ξ: the closing speed allowed at ``d = r_eff``, m/s (> 0).
+        d_safe_m: Safety distance d_s the supervisor's protective stop guards, m (>= 0).
+        margin_m: The damper rows use ``d_s + margin_m`` as their safety distance, so
+            rounding never takes a filtered command's distance below d_s, m (>= 0).
+        k_o: Gain of the Reduced-mode orientation lock, 1/s (>= 0; the law's ``k_o``).
+        w_position: Residual weight of the tool's linear rows, 1/(m/s) (>= 0).
+        w_orientation: Residual weight of the tool's angular rows, 1/(rad/s) (>= 0).
+        mu: Weight of ``‖q̇ − q̇_law‖²`` (> 0: keeps the QP strictly convex), 1/(rad/s)².
+        tol: A proposal that violates no constraint by more than this passes unchanged;
+            rad/s for the joint bounds and the lock, m/s for the damper rows (> 0).
+        max_rows: Row capacity: at most this many damper rows (the closest pairs) per tick.
+        accept_tol: A QP solution violating a damper row or the lock by more than this
+            (after clipping into the joint box) is reported ``inaccurate`` (>= tol).
+        primal_tol: DAQP's primal feasibility tolerance (> 0, <= tol).
+        iter_limit: DAQP's iteration limit (an active-set solve of this size needs a few
+            dozen at most; more means cycling).
+    """
+
+    xi_m_s: float = 0.5
+    d_safe_m: float = 0.03
+    margin_m: float = 1e-3
+    k_o: float = 5.0
+    w_position: float = 1.0
+    w_orientation: float = 0.5
+    mu: float = 1e-3
+    tol: float = 1e-9
+    max_rows: int = 64
+    accept_tol: float = 1e-7
+    primal_tol: float = 1e-10
+    iter_limit: int = 1000
+
+    def __post_init__(self) -> None:
+        checks = (
+            ("xi_m_s", self.xi_m_s > 0.0, "> 0"),
+            ("d_safe_m", self.d_safe_m >= 0.0, ">= 0"),
+            ("margin_m", self.margin_m >= 0.0, ">= 0"),
+            ("k_o", self.k_o >= 0.0, ">= 0"),
+            ("w_position", self.w_position >= 0.0, ">= 0"),
+            ("w_orientation", self.w_orientation >= 0.0, ">= 0"),
+            ("mu", self.mu > 0.0, "> 0"),
+            ("tol", self.tol > 0.0, "> 0"),
+            ("max_rows", self.max_rows >= 0, "an integer >= 0"),
+            ("accept_tol", self.accept_tol >= self.tol, f">= tol = {self.tol}"),
+            ("primal_tol", 0.0 < self.primal_tol <= self.tol, f"in (0, tol = {self.tol}]"),
+            ("iter_limit", self.iter_limit >= 1, "an integer >= 1"),
+        )
+        for name, ok, valid in checks:
+            value = getattr(self, name)
+            if not (ok and math.isfinite(value)):
+                raise ConfigError(f"filter.{name}", value, valid)
+
+    @property
+    def d_margin_m(self) -> float:
+        """The damper rows' safety distance ``d_s + margin``, m."""
+        return self.d_safe_m + self.margin_m
+
+
+@dataclass(frozen=True)
+class FilterResult:
+    """What the filter lets through.
+
+    Attributes:
+        dq: (n,) joint velocity, rad/s, always finite. When ``feasible``, it satisfies every
+            constraint of the filter (the proposal itself when it already did). When not, a
+            fallback: the point of the joint box nearest to rest (zeros if even the box is
+            unknown); the supervisor should make its decelerating stop instead.
+        feasible: The filter found a command satisfying all its constraints.
+        intervened: The command differs from the proposal (a QP was solved).
+        correction_rad_s: ``max |dq − dq_law|``, rad/s (inf on a non-finite proposal).
+        n_rows: Damper rows of the tick (pairs inside their influence radius, capped).
+        reason: :data:`REASON_OK`, :data:`REASON_NON_FINITE`, :data:`REASON_INFEASIBLE`,
+            :data:`REASON_SOLVER` or :data:`REASON_INACCURATE`.
+    """
+
+    dq: np.ndarray
+    feasible: bool
+    intervened: bool
+    correction_rad_s: float
+    n_rows: int
+    reason: str
+
+
+def _finite(x: np.ndarray, zeros: np.ndarray) -> bool:
+    """Every entry of the contiguous ``x`` finite: ``x · 0`` is NaN iff some entry is NaN/inf."""
+    return x.size == 0 or math.isfinite(np.dot(x.ravel(), zeros[: x.size]))
+
+
+class SafetyFilter:
+    """The filter for one robot: buffers allocated once, :meth:`apply` every tick.
+
+    Args:
+        robot: Kinematic model; :meth:`apply` reads it as last updated (at ``q``).
+        params: Filter parameters.
+        limits: Joint limits (built for the control period; rebuilt, cached, if
+            :meth:`apply` is called with another ``dt_s``).
+    """
+
+    def __init__(
+        self,
+        robot: RobotModel,
+        params: FilterParams | None = None,
+        limits: JointLimits | None = None,
+    ) -> None:
+        self.robot = robot
+        self.params = params = FilterParams() if params is None else params
+        n = robot.nq
+        if limits is None:
+            raise ConfigError("filter.limits", None, "a JointLimits for the robot")
+        if limits.n != n:
+            raise ConfigError("filter.limits", limits.n, f"limits for {n} joints")
+        self.limits = limits
+        self.n = n
+        rows = params.max_rows + 3  # damper rows, then the orientation lock
+        m = n + rows
+        self._w_rows = np.array([params.w_position] * 3 + [params.w_orientation] * 3)[:, None]
+        self._Jw = np.empty((6, n))
+        self._H = np.empty((n, n))
+        self._f = np.empty(n)
+        self._C = np.zeros((rows, n))  # [damper rows; lock rows]
+        self._bupper = np.empty(m)
+        self._blower = np.empty(m)
+        self._blower[n:] = -_DAQP_INF
+        self._sense = np.zeros(m, dtype=np.intc)
+        self._Cx = np.empty(rows)
+        self._zeros = np.zeros(max(m, 64))
+        self._settings = {
+            "primal_tol": params.primal_tol,
+            "iter_limit": params.iter_limit,
+        }
+
+    # ------------------------------------------------------------------ per tick
+
+    def _limits_for(self, dt_s: float) -> JointLimits:
+        if self.limits.dt_s != dt_s:
+            self.limits = dataclasses.replace(self.limits, dt_s=dt_s)
+        return self.limits
+
+    def _fill(
+        self,
+        dq_law: np.ndarray,
+        q: np.ndarray,
+        dq_prev: np.ndarray,
+        dt_s: float,
+        distances: RegionDistances | None,
+        obstacles: ObstacleSet | None,
+        r_eff_m: np.ndarray | float | None,
+        mode: str,
+        reference: ReferenceSample | None,
+    ) -> tuple[np.ndarray, np.ndarray, int, int] | None:
+        """Write the tick's constraint rows into the buffers; None on a non-finite input.
+
+        Returns:
+            (lower, upper, p, e): joint bounds (n,) rad/s, damper rows p (``C[:p]``,
+            ``bupper[n:n+p]``) and lock rows e (``C[p:p+e]``, ``bupper[n+p:n+p+e]``).
+        """
+        params = self.params
+        n = self.n
+        zeros = self._zeros
+        if not (
+            math.isfinite(dt_s)
+            and dt_s > 0.0
+            and _finite(dq_law, zeros)
+            and _finite(q, zeros)
+            and _finite(dq_prev, zeros)
+        ):
+            return None
+        bounds = self._limits_for(dt_s).velocity_bounds(q, dq_prev)
+        C, bupper = self._C, self._bupper
+        bupper[:n] = bounds.upper
+        self._blower[:n] = bounds.lower
+        p = 0
+        if distances is not None and obstacles is not None and len(obstacles) > 0:
+            if r_eff_m is None:
+                raise ConfigError("filter.r_eff_m", None, "influence radii with obstacles")
+            dist = distances.dist_m
+            # dist − r_eff: NaN/inf in a distance (an obstacle's position or radius) or in a
+            # radius (an obstacle's velocity) shows here; a NaN would otherwise drop its row.
+            gap = dist - r_eff_m
+            velocity = obstacles.velocity_m_s
+            if not (_finite(gap, zeros) and _finite(velocity, zeros)):
+                return None
+            flat = np.flatnonzero(gap < 0.0)
+            p = flat.size
+            cap = params.max_rows
+            if p > cap:
+                keep = np.argpartition(dist.ravel().take(flat), cap - 1)[:cap] if cap else flat[:0]
+                keep.sort()
+                flat = flat.take(keep)
+                p = cap
+            if p:
+                m_count = dist.shape[1]
+                kk, jj = np.divmod(flat, m_count)
+                jac = self.robot.region_point_jacobians(kk, distances.t.ravel().take(flat))
+                normal = distances.pair_normals(kk, jj)  # (P, 3) obstacle centre -> robot
+                G = C[:p]
+                np.matmul(normal[:, None, :], jac, out=G[:, None, :])
+                np.negative(G, out=G)
+                d_m = params.d_margin_m
+                h = bupper[n : n + p]
+                np.subtract(dist.ravel().take(flat), d_m, out=h)
+                if np.ndim(r_eff_m):
+                    span = np.asarray(r_eff_m, dtype=np.float64).ravel().take(flat)
+                    span -= d_m
+                    worst = float(span.min())
+                else:
+                    span = worst = float(r_eff_m) - d_m
+                if not worst > 0.0:
+                    raise ConfigError("filter.r_eff_m", worst + d_m, f"> d_s + margin = {d_m} m")
+                h *= params.xi_m_s
+                h /= span
+                h -= np.vecdot(normal, velocity.take(jj, axis=0))
+                if not _finite(h, zeros):
+                    return None
+        e = 0
+        if mode == "reduced":
+            if reference is None:
+                raise ConfigError("filter.reference", None, "a reference sample in Reduced mode")
+            J = self.robot.tool_jacobian()
+            T = self.robot.T_world_tool()
+            lock = orientation_lock(J[3:], T[:3, :3], reference.R, reference.w_rad_s, params.k_o)
+            if not _finite(lock.b, zeros):
+                return None
+            C[p : p + 3] = lock.A
+            bupper[n + p : n + p + 3] = lock.b
+            e = 3
+        return bounds.lower, bounds.upper, p, e
+
+    def _objective(self, dq_law: np.ndarray) -> None:
+        """``H = 2 (J_toolᵀ W² J_tool + μ I)``, ``f = −H q̇_law`` into the buffers."""
+        Jw, H = self._Jw, self._H
+        np.multiply(self.robot.tool_jacobian(), self._w_rows, out=Jw)
+        np.matmul(Jw.T, Jw, out=H)
+        H.flat[:: self.n + 1] += self.params.mu
+        H *= 2.0
+        np.matmul(H, dq_law, out=self._f)
+        np.negative(self._f, out=self._f)
+
+    def _fallback(self, q: np.ndarray, dq_prev: np.ndarray, dt_s: float) -> np.ndarray:
+        """The joint box's point nearest to rest; zeros when the box cannot be computed."""
+        zeros = self._zeros
+        if not (
+            math.isfinite(dt_s) and dt_s > 0.0 and _finite(q, zeros) and _finite(dq_prev, zeros)
+        ):
+            return np.zeros(self.n)
+        bounds = self._limits_for(dt_s).velocity_bounds(q, dq_prev)
+        return np.clip(0.0, bounds.lower, bounds.upper)
+
+    def _violation(self, dq: np.ndarray, p: int, e: int) -> float:
+        """Largest violation of the damper rows and the lock by ``dq``, m/s or rad/s."""
+        if not p + e:
+            return 0.0
+        n = self.n
+        Cx = self._Cx[: p + e]
+        np.matmul(self._C[: p + e], dq, out=Cx)
+        Cx -= self._bupper[n : n + p + e]
+        worst = float(Cx[:p].max()) if p else 0.0
+        if e:
+            worst = max(worst, float(np.abs(Cx[p:]).max()))
+        return worst
+
+    def apply(
+        self,
+        dq_law: np.ndarray,
+        *,
+        q: np.ndarray,
+        dq_prev: np.ndarray,
+        dt_s: float,
+        distances: RegionDistances | None,
+        obstacles: ObstacleSet | None,
+        r_eff_m: np.ndarray | float | None,
+        mode: str = "full",
+        reference: ReferenceSample | None = None,
+    ) -> FilterResult:
+        """Filter one proposal.
+
+        Args:
+            dq_law: (n,) the law's joint velocity, rad/s (may be non-finite: then
+                ``feasible=False``).
+            q: (n,) joint positions, rad; the robot must already be updated at ``q``.
+            dq_prev: (n,) previous command, rad/s.
+            dt_s: Control period, s.
+            distances: (K, M) region/obstacle distances at ``q`` (``tasks.geometry``), or
+                None without obstacles.
+            obstacles: The M obstacles the distances came from (their velocities are used).
+            r_eff_m: (K, M) influence radii (``tasks.repulsion.influence_radius``) or a
+                scalar, m (> ``d_safe_m + margin_m``); None only without obstacles.
+            mode: ``"full"`` or ``"reduced"`` (orientation lock as an equality).
+            reference: Desired tool motion (``R``, ``w_rad_s`` used), Reduced mode only.
+        """
+        filled = self._fill(
+            dq_law, q, dq_prev, dt_s, distances, obstacles, r_eff_m, mode, reference
+        )
+        if filled is None:
+            return FilterResult(
+                self._fallback(q, dq_prev, dt_s), False, True, math.inf, 0, REASON_NON_FINITE
+            )
+        lower, upper, p, e = filled
+        tol = self.params.tol
+        # Fast path: a proposal that already holds every constraint passes bit for bit.
+        if (
+            (dq_law >= lower - tol).all()
+            and (dq_law <= upper + tol).all()
+            and self._violation(dq_law, p, e) <= tol
+        ):
+            return FilterResult(dq_law.copy(), True, False, 0.0, p, REASON_OK)
+        self._objective(dq_law)
+        n = self.n
+        m = n + p + e
+        sense = self._sense[:m]
+        sense[: n + p] = _SENSE_INEQUALITY
+        sense[n + p :] = _SENSE_EQUALITY
+        blower = self._blower[:m]
+        blower[n + p :] = self._bupper[n + p : m]  # equality: lower = upper = b
+        x, _, exitflag, _ = daqp.solve(
+            self._H,
+            self._f,
+            self._C[: p + e],
+            self._bupper[:m],
+            blower,
+            sense,
+            **self._settings,
+        )
+        blower[n + p :] = -_DAQP_INF
+        if exitflag != _DAQP_EXIT_OPTIMAL or not _finite(x, self._zeros):
+            reason = REASON_INFEASIBLE if exitflag == _DAQP_EXIT_INFEASIBLE else REASON_SOLVER
+            return FilterResult(self._fallback(q, dq_prev, dt_s), False, True, math.inf, p, reason)
+        np.clip(x, lower, upper, out=x)  # moves x by at most DAQP's primal tolerance
+        if self._violation(x, p, e) > self.params.accept_tol:
+            return FilterResult(
+                self._fallback(q, dq_prev, dt_s), False, True, math.inf, p, REASON_INACCURATE
+            )
+        correction = float(np.abs(x - dq_law).max())
+        return FilterResult(x, True, True, correction, p, REASON_OK)
+
+
+def build_filter_problem(
+    robot: RobotModel,
+    params: FilterParams,
+    limits: JointLimits,
+    dq_law: np.ndarray,
+    *,
+    q: np.ndarray,
+    dq_prev: np.ndarray,
+    dt_s: float,
+    distances: RegionDistances | None,
+    obstacles: ObstacleSet | None,
+    r_eff_m: np.ndarray | float | None,
+    mode: str = "full",
+    reference: ReferenceSample | None = None,
+) -> qpsolvers.Problem:
+    """The filter's QP of one tick as a :class:`qpsolvers.Problem` (same arguments as
+    :class:`SafetyFilter` and :meth:`SafetyFilter.apply`; the robot updated at ``q``).
+
+    ``P = 2 (J_toolᵀ W² J_tool + μ I)``, ``q = −P q̇_law``; ``G q̇ ≤ h`` the damper rows;
+    ``A q̇ = b`` the orientation lock (Reduced mode, else None); ``lb, ub`` the joint bounds.
+
+    Raises:
+        FilterInputError: on a non-finite input.
+    """
+    filt = SafetyFilter(robot, params, limits)
+    filled = filt._fill(dq_law, q, dq_prev, dt_s, distances, obstacles, r_eff_m, mode, reference)
+    if filled is None:
+        raise FilterInputError("build_filter_problem: non-finite input, there is no QP to build")
+    lower, upper, p, e = filled
+    filt._objective(dq_law)
+    n = filt.n
+    A = b = None
+    if e:
+        A = filt._C[p : p + e].copy()
+        b = filt._bupper[n + p : n + p + e].copy()
+    return qpsolvers.Problem(
+        filt._H.copy(),
+        filt._f.copy(),
+        filt._C[:p].copy(),
+        filt._bupper[n : n + p].copy(),
+        A,
+        b,
+        lower.copy(),
+        upper.copy(),
+    )
