@@ -181,9 +181,11 @@ class FilterResult:
     reason: str
 
 
-def _finite(x: np.ndarray, zeros: np.ndarray) -> bool:
-    """Every entry of the contiguous ``x`` finite: ``x · 0`` is NaN iff some entry is NaN/inf."""
-    return x.size == 0 or math.isfinite(np.dot(x.ravel(), zeros[: x.size]))
+def _finite(x: np.ndarray) -> bool:
+    """Every entry of the contiguous ``x`` finite: ``x · x`` is NaN/inf iff one is (or |x| is
+    beyond 1e154, which no joint velocity, distance or radius is: failing safe)."""
+    flat = x.ravel()
+    return math.isfinite(np.dot(flat, flat))
 
 
 class SafetyFilter:
@@ -223,7 +225,6 @@ class SafetyFilter:
         self._blower[n:] = -_DAQP_INF
         self._sense = np.zeros(m, dtype=np.intc)
         self._Cx = np.empty(rows)
-        self._zeros = np.zeros(max(m, 64))
         self._settings = {
             "primal_tol": params.primal_tol,
             "iter_limit": params.iter_limit,
@@ -256,13 +257,12 @@ class SafetyFilter:
         """
         params = self.params
         n = self.n
-        zeros = self._zeros
         if not (
             math.isfinite(dt_s)
             and dt_s > 0.0
-            and _finite(dq_law, zeros)
-            and _finite(q, zeros)
-            and _finite(dq_prev, zeros)
+            and _finite(dq_law)
+            and _finite(q)
+            and _finite(dq_prev)
         ):
             return None
         bounds = self._limits_for(dt_s).velocity_bounds(q, dq_prev)
@@ -278,7 +278,7 @@ class SafetyFilter:
             # radius (an obstacle's velocity) shows here; a NaN would otherwise drop its row.
             gap = dist - r_eff_m
             velocity = obstacles.velocity_m_s
-            if not (_finite(gap, zeros) and _finite(velocity, zeros)):
+            if not (_finite(gap) and _finite(velocity)):
                 return None
             flat = np.flatnonzero(gap < 0.0)
             p = flat.size
@@ -310,7 +310,7 @@ class SafetyFilter:
                 h *= params.xi_m_s
                 h /= span
                 h -= np.vecdot(normal, velocity.take(jj, axis=0))
-                if not _finite(h, zeros):
+                if not _finite(h):
                     return None
         e = 0
         if mode == "reduced":
@@ -319,7 +319,7 @@ class SafetyFilter:
             J = self.robot.tool_jacobian()
             T = self.robot.T_world_tool()
             lock = orientation_lock(J[3:], T[:3, :3], reference.R, reference.w_rad_s, params.k_o)
-            if not _finite(lock.b, zeros):
+            if not _finite(lock.b):
                 return None
             C[p : p + 3] = lock.A
             bupper[n + p : n + p + 3] = lock.b
@@ -338,10 +338,7 @@ class SafetyFilter:
 
     def _fallback(self, q: np.ndarray, dq_prev: np.ndarray, dt_s: float) -> np.ndarray:
         """The joint box's point nearest to rest; zeros when the box cannot be computed."""
-        zeros = self._zeros
-        if not (
-            math.isfinite(dt_s) and dt_s > 0.0 and _finite(q, zeros) and _finite(dq_prev, zeros)
-        ):
+        if not (math.isfinite(dt_s) and dt_s > 0.0 and _finite(q) and _finite(dq_prev)):
             return np.zeros(self.n)
         bounds = self._limits_for(dt_s).velocity_bounds(q, dq_prev)
         return np.clip(0.0, bounds.lower, bounds.upper)
@@ -422,7 +419,7 @@ class SafetyFilter:
             **self._settings,
         )
         blower[n + p :] = -_DAQP_INF
-        if exitflag != _DAQP_EXIT_OPTIMAL or not _finite(x, self._zeros):
+        if exitflag != _DAQP_EXIT_OPTIMAL or not _finite(x):
             reason = REASON_INFEASIBLE if exitflag == _DAQP_EXIT_INFEASIBLE else REASON_SOLVER
             return FilterResult(self._fallback(q, dq_prev, dt_s), False, True, math.inf, p, reason)
         np.clip(x, lower, upper, out=x)  # moves x by at most DAQP's primal tolerance
