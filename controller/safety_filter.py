@@ -257,6 +257,8 @@ class SafetyFilter:
         """
         params = self.params
         n = self.n
+        if mode != "full" and mode != "reduced":
+            raise ConfigError("filter.mode", mode, "'full' or 'reduced'")
         if not (
             math.isfinite(dt_s)
             and dt_s > 0.0
