@@ -198,17 +198,10 @@ class SafetyFilter:
             :meth:`apply` is called with another ``dt_s``).
     """
 
-    def __init__(
-        self,
-        robot: RobotModel,
-        params: FilterParams | None = None,
-        limits: JointLimits | None = None,
-    ) -> None:
+    def __init__(self, robot: RobotModel, params: FilterParams, limits: JointLimits) -> None:
         self.robot = robot
-        self.params = params = FilterParams() if params is None else params
+        self.params = params
         n = robot.nq
-        if limits is None:
-            raise ConfigError("filter.limits", None, "a JointLimits for the robot")
         if limits.n != n:
             raise ConfigError("filter.limits", limits.n, f"limits for {n} joints")
         self.limits = limits
