@@ -48,6 +48,11 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--solver", choices=_solver_names(), help="QP solver of qp/hqp/mink")
     run.add_argument("--mode", choices=MODES, help="override the scenario's mode")
     run.add_argument("--out", type=Path, help="output folder (default out/NAME)")
+    run.add_argument(
+        "--no-filter",
+        action="store_true",
+        help="run the law raw: no safety filter, uniform scaling and protective stop only",
+    )
 
     plan = sub.add_parser("plan", help="off-line planner only: APF path and its Bézier fit")
     plan.add_argument("name", nargs="?", default="paper-fig4", help="scenario (default paper-fig4)")
@@ -58,6 +63,7 @@ def build_parser() -> argparse.ArgumentParser:
     cmp_.add_argument("--laws", default="dls,qp,hqp,mink", help="comma-separated laws")
     cmp_.add_argument("--solvers", default=None, help="comma-separated QP solvers (default: one)")
     cmp_.add_argument("--out", type=Path, required=True, help="output folder")
+    cmp_.add_argument("--no-filter", action="store_true", help="run every law raw")
     return parser
 
 
@@ -79,7 +85,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
     sc = load_scenario(args.name)
     out = args.out or Path("out") / sc.name
     out.mkdir(parents=True, exist_ok=True)
-    result = run_scenario(sc, law=args.law, solver=args.solver, mode=args.mode)
+    result = run_scenario(
+        sc, law=args.law, solver=args.solver, mode=args.mode, safety_filter=not args.no_filter
+    )
     metrics = compute_metrics(result)
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     write_trajectory_csv(result, out / "trajectory.csv")
@@ -133,7 +141,9 @@ def _cmd_plan(args: argparse.Namespace) -> int:
 def _cmd_compare(args: argparse.Namespace) -> int:
     from controller.report.compare import run_compare
 
-    return run_compare(args.scenarios, args.laws, args.solvers, args.out)
+    return run_compare(
+        args.scenarios, args.laws, args.solvers, args.out, safety_filter=not args.no_filter
+    )
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -54,10 +54,10 @@ from tasks.joint_limits import JointLimits
 from tasks.orientation_lock import orientation_lock
 
 if TYPE_CHECKING:
-    from controller.reference import ReferenceSample
     from robots import RobotModel
     from tasks.geometry import RegionDistances
     from tasks.obstacles import ObstacleSet
+    from tasks.reference_sample import ReferenceSample
 
 __all__ = [
     "REASON_INACCURATE",

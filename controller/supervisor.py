@@ -4,11 +4,22 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
+from controller.errors import ConfigError
 from controller.laws.base import LawOutput, LawStatus
+from controller.safety_filter import REASON_NON_FINITE
 from tasks.joint_limits import braking_speed
+from tasks.repulsion import RepulsionParams, influence_radius
+
+if TYPE_CHECKING:
+    from controller.params import Mode
+    from controller.safety_filter import SafetyFilter
+    from tasks.geometry import RegionDistances
+    from tasks.obstacles import ObstacleSet
+    from tasks.reference_sample import ReferenceSample
 
 STALE_OBSTACLES = "STALE_OBSTACLES"
 LAW_FAILURE = "LAW_FAILURE"
@@ -16,6 +27,10 @@ NON_FINITE = "NON_FINITE"
 PROTECTIVE_STOP = "PROTECTIVE_STOP"
 LIMIT_SCALED = "LIMIT_SCALED"
 SLACK_ACTIVE = "SLACK_ACTIVE"
+#: The safety filter changed the law's command (detail: the largest correction).
+FILTERED = "FILTERED"
+#: A non-finite distance or obstacle datum: the world is unknown, so the arm stops.
+WORLD_UNKNOWN = "WORLD_UNKNOWN"
 #: Position error below which a joint counts as on its limit, rad.
 POSITION_TOL_RAD = 1e-9
 
@@ -59,11 +74,31 @@ class SupervisedCommand:
         dq: Joint velocity to send, (n,) rad/s, always finite and within limits.
         events: Events of this tick, ``kind → detail``.
         stopping: True when the command is a decelerating stop.
+        correction_rad_s: How much the safety filter changed the law's command,
+            ``max |dq − dq_law|`` (0 when it passed unchanged or no filter ran).
     """
 
     dq: np.ndarray
     events: dict[str, str]
     stopping: bool
+    correction_rad_s: float = 0.0
+
+
+@dataclass(frozen=True)
+class World:
+    """What the safety filter reads of one tick besides the proposal.
+
+    Attributes:
+        distances: Region × obstacle distances at ``q``, or None without obstacles.
+        obstacles: The obstacles they came from (velocities used), base frame.
+        mode: ``"full"`` or ``"reduced"`` (the orientation lock holds in the filter too).
+        reference: The tick's reference sample (the lock's target).
+    """
+
+    distances: RegionDistances | None
+    obstacles: ObstacleSet
+    mode: Mode
+    reference: ReferenceSample
 
 
 class Supervisor:
@@ -73,11 +108,17 @@ class Supervisor:
       ``NON_FINITE``).
     - Obstacle data older than ``obstacle_timeout_s`` → decelerating stop
       (``STALE_OBSTACLES``).
-    - A region closer than ``d_safe_m`` → protective stop until clear (``PROTECTIVE_STOP``).
-    - Otherwise the proposal is scaled uniformly (direction kept) into the
-      velocity limit, a braking bound (no joint faster towards its position limit
-      than a stop within the acceleration limit allows), the acceleration limit and
-      the position limit (``LIMIT_SCALED`` when it had to).
+    - A non-finite distance (a degenerate pair, bad data) → decelerating stop
+      (``WORLD_UNKNOWN``): NaN compares false with everything, so it is never read as clear.
+    - With a safety filter (``controller.safety_filter``, docs/architecture.md §7): the
+      proposal becomes the closest command that keeps every damper row, the joint bounds
+      and, in Reduced mode, the orientation lock (``FILTERED`` when it changed anything);
+      an infeasible filter → protective stop (``PROTECTIVE_STOP``).
+    - Without one: a region closer than ``d_safe_m`` → protective stop until clear
+      (``PROTECTIVE_STOP``); otherwise the proposal is scaled uniformly (direction kept)
+      into the velocity limit, a braking bound (no joint faster towards its position limit
+      than a stop within the acceleration limit allows), the acceleration limit and the
+      position limit (``LIMIT_SCALED`` when it had to).
 
     Args:
         q_min_rad, q_max_rad: Joint position limits, (n,).
@@ -86,6 +127,10 @@ class Supervisor:
         d_safe_m: Safety distance.
         obstacle_timeout_s: Age beyond which obstacle data is stale.
         slack_tolerance: Constraint slack above which ``SLACK_ACTIVE`` is reported.
+        safety_filter: The filter every proposal passes through (None: uniform scaling and
+            the protective stop below ``d_safe_m``, as for ``--no-filter`` experiments).
+        repulsion: Influence-radius parameters for the filter's damper rows (required with
+            a filter).
     """
 
     def __init__(
@@ -98,7 +143,13 @@ class Supervisor:
         *,
         obstacle_timeout_s: float = 0.05,
         slack_tolerance: float = 1e-6,
+        safety_filter: SafetyFilter | None = None,
+        repulsion: RepulsionParams | None = None,
     ) -> None:
+        if safety_filter is not None and repulsion is None:
+            raise ConfigError("supervisor.repulsion", None, "RepulsionParams with a filter")
+        self.safety_filter = safety_filter
+        self.repulsion = repulsion
         self.q_min = np.asarray(q_min_rad, dtype=float)
         self.q_max = np.asarray(q_max_rad, dtype=float)
         self.dq_max = np.asarray(dq_max_rad_s, dtype=float)
@@ -193,8 +244,13 @@ class Supervisor:
         min_dist_m: float,
         obstacle_age_s: float = 0.0,
         detail: str = "",
+        world: World | None = None,
     ) -> SupervisedCommand:
-        """Turn a law's proposal into a command that is safe to send."""
+        """Turn a law's proposal into a command that is safe to send.
+
+        ``world`` is what the safety filter reads; without it (or without a filter) the
+        proposal is only checked and scaled.
+        """
         events: dict[str, str] = {}
         reason = None
         if status is not LawStatus.OK:
@@ -206,17 +262,57 @@ class Supervisor:
         if obstacle_age_s > self.obstacle_timeout_s:
             events[STALE_OBSTACLES] = f"obstacle data {obstacle_age_s * 1e3:.0f} ms old"
             reason = reason or STALE_OBSTACLES
-        if min_dist_m < self.d_safe_m:
+        if math.isnan(min_dist_m):
+            events[WORLD_UNKNOWN] = "non-finite region-obstacle distance"
+            reason = reason or WORLD_UNKNOWN
+        filtering = self.safety_filter is not None and world is not None
+        if not filtering and min_dist_m < self.d_safe_m:
             events[PROTECTIVE_STOP] = f"region at {min_dist_m * 1e3:.1f} mm < d_s"
             reason = reason or PROTECTIVE_STOP
         if slack > self.slack_tolerance:
             events[SLACK_ACTIVE] = f"damper slack {slack:.3g} m/s"
         if reason is not None:
             return SupervisedCommand(self.decelerate(dq_prev, dt_s), events, True)
+        if filtering:
+            return self._filter(dq_law, dq_prev, q, dt_s, world, events)
         dq, scaled = self._limit(dq_law, dq_prev, q, dt_s)
         if scaled:
             events[LIMIT_SCALED] = "command scaled into joint limits"
         return SupervisedCommand(dq, events, False)
+
+    def _filter(
+        self,
+        dq_law: np.ndarray,
+        dq_prev: np.ndarray,
+        q: np.ndarray,
+        dt_s: float,
+        world: World,
+        events: dict[str, str],
+    ) -> SupervisedCommand:
+        """The safety filter's command, or a decelerating stop when it has none."""
+        flt = self.safety_filter
+        distances, obstacles = world.distances, world.obstacles
+        r_eff = None
+        if distances is not None and len(obstacles):
+            r_eff = influence_radius(distances, obstacles, self.repulsion)
+        result = flt.apply(
+            dq_law,
+            q=q,
+            dq_prev=dq_prev,
+            dt_s=dt_s,
+            distances=distances,
+            obstacles=obstacles,
+            r_eff_m=r_eff,
+            mode=world.mode,
+            reference=world.reference,
+        )
+        if not result.feasible:
+            kind = WORLD_UNKNOWN if result.reason == REASON_NON_FINITE else PROTECTIVE_STOP
+            events[kind] = f"safety filter: {result.reason}"
+            return SupervisedCommand(self.decelerate(dq_prev, dt_s), events, True)
+        if result.intervened:
+            events[FILTERED] = f"command corrected by {result.correction_rad_s:.3g} rad/s"
+        return SupervisedCommand(result.dq, events, False, result.correction_rad_s)
 
     def check_law(
         self,
@@ -227,6 +323,7 @@ class Supervisor:
         dt_s: float,
         min_dist_m: float,
         obstacle_age_s: float = 0.0,
+        world: World | None = None,
     ) -> SupervisedCommand:
         """:meth:`check` a law's whole output (its velocity, status and slack)."""
         return self.check(
@@ -239,4 +336,5 @@ class Supervisor:
             dt_s=dt_s,
             min_dist_m=min_dist_m,
             obstacle_age_s=obstacle_age_s,
+            world=world,
         )

@@ -31,9 +31,11 @@ import numpy as np
 from controller.errors import ConfigError
 from controller.laws import Law, LawOutput, TickState, make_law, resolve_solver
 from controller.params import ControlParams, Mode, check_mode
-from controller.supervisor import SupervisedCommand, Supervisor
+from controller.safety_filter import FilterParams, SafetyFilter
+from controller.supervisor import SupervisedCommand, Supervisor, World
 from robots import RobotModel
 from tasks.geometry import RegionDistances, region_distances
+from tasks.joint_limits import JointLimits
 from tasks.obstacles import ObstacleSet
 from tasks.reference_sample import ReferenceSample
 
@@ -41,7 +43,7 @@ from tasks.reference_sample import ReferenceSample
 ReferenceFn = Callable[[float], ReferenceSample]
 
 #: Keys of a configuration change besides the gains (:class:`ControlParams` fields).
-CONFIG_KEYS: tuple[str, ...] = ("mode", "law", "solver")
+CONFIG_KEYS: tuple[str, ...] = ("mode", "law", "solver", "safety_filter")
 
 
 @dataclass(frozen=True)
@@ -53,12 +55,16 @@ class ControllerConfig:
         law: A name from :data:`controller.laws.LAW_NAMES`.
         solver: The law's QP solver, resolved (None for a closed-form law).
         params: Gains and thresholds.
+        safety_filter: Pass every proposal through the supervisor's safety filter (the
+            default); False runs the law raw, with uniform scaling and the protective stop
+            below d_s (``--no-filter``, for experiments).
     """
 
     mode: Mode = "full"
     law: str = "dls"
     solver: str | None = None
     params: ControlParams = field(default_factory=ControlParams)
+    safety_filter: bool = True
 
     def __post_init__(self) -> None:
         check_mode(self.mode)
@@ -89,14 +95,34 @@ class ControllerConfig:
             solver = self.solver
         else:
             solver = self._carried_solver(law)
+        safety_filter = changes.get("safety_filter", self.safety_filter)
+        if not isinstance(safety_filter, bool):
+            raise ConfigError("safety_filter", safety_filter, "true or false")
         params = self.params.with_overrides(rest) if rest else self.params
-        return ControllerConfig(mode=check_mode(mode), law=law, solver=solver, params=params)
+        return ControllerConfig(
+            mode=check_mode(mode),
+            law=law,
+            solver=solver,
+            params=params,
+            safety_filter=safety_filter,
+        )
 
     def _carried_solver(self, law: str) -> str | None:
         try:
             return resolve_solver(law, self.solver)
         except ConfigError:
             return resolve_solver(law, None)
+
+
+def filter_params_of(params: ControlParams) -> FilterParams:
+    """The safety filter's parameters drawn from the gains (one name per parameter)."""
+    return FilterParams(
+        xi_m_s=params.xi_m_s,
+        d_safe_m=params.d_safe_m,
+        k_o=params.k_o,
+        w_position=params.qp.position,
+        w_orientation=params.qp.orientation,
+    )
 
 
 @dataclass(frozen=True)
@@ -247,14 +273,27 @@ class Controller:
         """Build the law and supervisor for ``config`` (may take milliseconds: mink compiles
         a MuJoCo model). Safe on any thread; touches no state of the running loop."""
         law = make_law(config.law, self.robot, config.params, solver=config.solver)
-        robot = self.robot
+        robot, params = self.robot, config.params
+        safety_filter = None
+        if config.safety_filter:
+            limits = JointLimits(
+                robot.q_min_rad,
+                robot.q_max_rad,
+                robot.dq_max_rad_s,
+                robot.ddq_max_rad_s2,
+                self.dt_s,
+                params.gamma,
+            )
+            safety_filter = SafetyFilter(robot, filter_params_of(params), limits)
         supervisor = Supervisor(
             robot.q_min_rad,
             robot.q_max_rad,
             robot.dq_max_rad_s,
             robot.ddq_max_rad_s2,
-            config.params.d_safe_m,
+            params.d_safe_m,
             obstacle_timeout_s=self.obstacle_timeout_s,
+            safety_filter=safety_filter,
+            repulsion=params.repulsion,
         )
         return PreparedConfig(config, law, supervisor)
 
@@ -350,6 +389,7 @@ class Controller:
             dt_s=self.dt_s,
             min_dist_m=min_dist,
             obstacle_age_s=inp.obstacle_age_s,
+            world=World(distances, obstacles, config.mode, ref),
         )
         t5 = time.perf_counter_ns()
         self._dq_prev = cmd.dq
@@ -367,7 +407,12 @@ class Controller:
 
 def config_summary(config: ControllerConfig) -> dict[str, Any]:
     """The config as flat JSON-ready values: mode, law, solver and every gain by name."""
-    flat: dict[str, Any] = {"mode": config.mode, "law": config.law, "solver": config.solver}
+    flat: dict[str, Any] = {
+        "mode": config.mode,
+        "law": config.law,
+        "solver": config.solver,
+        "safety_filter": config.safety_filter,
+    }
     for f in dataclasses.fields(config.params):
         value = getattr(config.params, f.name)
         flat[f.name] = dataclasses.asdict(value) if dataclasses.is_dataclass(value) else value

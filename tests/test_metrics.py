@@ -49,6 +49,7 @@ def _result(**fields) -> RunResult:
         scenario=_scenario(),
         law="dls",
         solver=None,
+        safety_filter=True,
         t_s=t,
         q_rad=np.zeros((T, N)),
         dq_rad_s=np.zeros((T, N)),
@@ -61,6 +62,7 @@ def _result(**fields) -> RunResult:
         min_dist_m=np.full(T, 1.0),
         closest_region=np.zeros(T, dtype=int),
         slack=np.zeros(T),
+        filter_correction=np.zeros(T),
         tick_us=np.full(T, 10.0),
         events=EventLog(),
         goal_m=np.array([1.0, 0.0, 0.0]),
@@ -240,3 +242,18 @@ def test_trajectory_csv_without_obstacles_has_no_obstacle_columns(tmp_path: Path
     write_trajectory_csv(res, path)
     header = path.read_text().splitlines()[0].split(",")
     assert header[-1] == "ref_z" and len(header) == 1 + 2 * N + 6
+
+
+def test_filter_interventions_and_the_longest_protective_stop_are_reported() -> None:
+    correction = np.zeros(T)
+    correction[[3, 4, 9]] = [0.01, 0.2, 0.05]
+    events = EventLog()
+    for i in range(5):  # a 5-tick stop, then a 2-tick one
+        events.record(0.1 + i * DT, {"PROTECTIVE_STOP": "x"}, DT)
+    for i in range(2):
+        events.record(0.5 + i * DT, {"PROTECTIVE_STOP": "x"}, DT)
+    m = compute_metrics(_result(filter_correction=correction, events=events))
+    assert m["filter_ticks"] == 3
+    assert m["filter_max_correction_rad_s"] == 0.2
+    assert m["protective_stop_longest_s"] == pytest.approx(4 * DT)
+    assert compute_metrics(_result())["protective_stop_longest_s"] == 0.0

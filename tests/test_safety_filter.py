@@ -14,7 +14,6 @@ import pinocchio as pin
 import pytest
 import qpsolvers
 
-from controller.reference import ReferenceSample
 from controller.safety_filter import (
     REASON_INFEASIBLE,
     REASON_NON_FINITE,
@@ -29,6 +28,7 @@ from tasks.geometry import region_distances
 from tasks.joint_limits import JointLimits
 from tasks.obstacles import ObstacleSet
 from tasks.orientation_lock import orientation_lock
+from tasks.reference_sample import ReferenceSample
 from tasks.repulsion import RepulsionParams, influence_radius
 from tasks.velocity_damper import DamperParams, velocity_damper
 
@@ -286,7 +286,7 @@ def test_damper_rows_are_the_velocity_damper_with_the_margin(name, robot_factory
             scene.distances,
             scene.obstacles,
             robot.region_point_jacobians,
-            DamperParams(xi_m_s=PARAMS.xi_m_s, d_s_m=PARAMS.d_margin_m),
+            DamperParams(xi_m_s=PARAMS.xi_m_s, d_safe_m=PARAMS.d_margin_m),
             nq=robot.nq,
             r_eff_m=scene.r_eff,
         )

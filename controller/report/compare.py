@@ -72,8 +72,9 @@ def markdown_table(rows: Sequence[dict[str, Any]]) -> str:
     head = (
         "| scenario | law | solver | min dist [m] | inside d_s [s] | max q̇ / limit | "
         "EE rms free [mm] | EE rms [mm] | EE max [mm] | tilt max [°] | RMS jerk [rad/s³] | "
-        "goal [s] | tick p50/p99 [µs] | events |\n"
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n"
+        "goal [s] | tick p50/p99 [µs] | filtered ticks / max corr [rad/s] | "
+        "longest stop [s] | events |\n"
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n"
     )
     lines = []
     for r in rows:
@@ -90,9 +91,16 @@ def markdown_table(rows: Sequence[dict[str, Any]]) -> str:
             f"{r['ee_position_error_max_mm']:.1f} | {r['tilt_deviation_max_deg']:.2f} | "
             f"{r['rms_jerk_rad_s3']:.2f} | {_fmt(r['time_to_goal_s'], '.2f')} | "
             f"{r['tick_time_us']['p50']:.0f}/{r['tick_time_us']['p99']:.0f} | "
+            f"{_filter_cell(r)} | {r['protective_stop_longest_s']:.3f} | "
             f"{', '.join(events) or '—'} |"
         )
     return head + "\n".join(lines) + "\n"
+
+
+def _filter_cell(row: dict[str, Any]) -> str:
+    if not row["safety_filter"]:
+        return "off"
+    return f"{row['filter_ticks']} / {row['filter_max_correction_rad_s']:.3f}"
 
 
 def _add_common_free_error(rows: list[dict[str, Any]], results: list[RunResult]) -> None:
@@ -120,8 +128,13 @@ def _progress(i: int, total: int, label: str) -> None:
     sys.stderr.flush()
 
 
-def run_compare(scenarios: str, laws: str, solvers: str | None, out: Path) -> int:
-    """Run the comparison and write ``compare.json``, ``compare.md`` and per-scenario plots."""
+def run_compare(
+    scenarios: str, laws: str, solvers: str | None, out: Path, *, safety_filter: bool = True
+) -> int:
+    """Run the comparison and write ``compare.json``, ``compare.md`` and per-scenario plots.
+
+    ``safety_filter=False`` runs every law raw (``--no-filter``), for experiments.
+    """
     runs = resolve_runs(scenarios, laws, solvers)
     out.mkdir(parents=True, exist_ok=True)
     rows: list[dict[str, Any]] = []
@@ -129,7 +142,9 @@ def run_compare(scenarios: str, laws: str, solvers: str | None, out: Path) -> in
     by_scenario: dict[str, list[RunResult]] = {}
     for i, (name, law, solver) in enumerate(runs):
         _progress(i, len(runs), f"{name} {law}{'/' + solver if solver else ''}")
-        result = run_scenario(load_scenario(name), law=law, solver=solver)
+        result = run_scenario(
+            load_scenario(name), law=law, solver=solver, safety_filter=safety_filter
+        )
         rows.append(compute_metrics(result))
         results.append(result)
         by_scenario.setdefault(name, []).append(result)

@@ -35,6 +35,10 @@ METRIC_KEYS: tuple[str, ...] = (
     "time_to_goal_s",
     "tick_time_us",
     "max_slack",
+    "safety_filter",
+    "filter_ticks",
+    "filter_max_correction_rad_s",
+    "protective_stop_longest_s",
     "supervisor_events",
 )
 
@@ -99,8 +103,17 @@ def compute_metrics(result: RunResult) -> dict[str, Any]:
             "max": float(np.max(tick)),
         },
         "max_slack": float(np.max(result.slack)),
+        "safety_filter": result.safety_filter,
+        "filter_ticks": int(np.count_nonzero(result.filter_correction > 0.0)),
+        "filter_max_correction_rad_s": float(np.max(result.filter_correction)),
+        "protective_stop_longest_s": _longest(result.events.spans, "PROTECTIVE_STOP"),
         "supervisor_events": list(result.events.spans),
     }
+
+
+def _longest(spans: list[dict], kind: str) -> float:
+    """Longest span of ``kind`` events, s (0 when there is none)."""
+    return max((s["t_end_s"] - s["t_start_s"] for s in spans if s["kind"] == kind), default=0.0)
 
 
 def ee_error_mm(result: RunResult) -> np.ndarray:

@@ -24,6 +24,7 @@ class RunResult:
     Attributes:
         scenario: The scenario as run (law, solver and mode as overridden).
         law: Law name; ``solver``: QP solver name or None.
+        safety_filter: Whether the supervisor's safety filter ran.
         t_s: (T,) tick times.
         q_rad, dq_rad_s: (T, n) measured positions and commanded velocities.
         ee_m, ref_m: (T, 3) tool position and reference position.
@@ -32,6 +33,8 @@ class RunResult:
         min_dist_m: (T,) smallest region–obstacle distance (inf without obstacles).
         closest_region: (T,) index of the closest region (-1 without obstacles).
         slack: (T,) largest constraint slack the law used.
+        filter_correction: (T,) how much the safety filter changed the law's command,
+            ``max |dq − dq_law|`` rad/s (0 when it passed unchanged or no filter ran).
         tick_us: (T,) wall time of the control tick (kinematics, distances, law, supervisor).
         events: Supervisor events.
         goal_m: (3,) goal position of the tool.
@@ -42,6 +45,7 @@ class RunResult:
     scenario: Scenario
     law: str
     solver: str | None
+    safety_filter: bool
     t_s: np.ndarray
     q_rad: np.ndarray
     dq_rad_s: np.ndarray
@@ -54,6 +58,7 @@ class RunResult:
     min_dist_m: np.ndarray
     closest_region: np.ndarray
     slack: np.ndarray
+    filter_correction: np.ndarray
     tick_us: np.ndarray
     events: EventLog
     goal_m: np.ndarray
@@ -77,6 +82,7 @@ def run_scenario(
     law: str | None = None,
     solver: str | None = None,
     mode: Mode | None = None,
+    safety_filter: bool = True,
     progress: Callable[[float], None] | None = None,
 ) -> RunResult:
     """Run ``scenario`` in closed loop with a kinematic plant, through the one tick
@@ -87,6 +93,8 @@ def run_scenario(
         law: Override the scenario's law (``dls``, ``qp``, ``hqp``, ``mink``).
         solver: Override the QP solver (a law that takes none refuses one).
         mode: Override the mode (``full`` or ``reduced``).
+        safety_filter: Pass every command through the supervisor's safety filter (False:
+            the law runs raw, with uniform scaling and the protective stop, for experiments).
         progress: Called with the fraction done, about every 5 % of the run.
 
     Raises:
@@ -100,6 +108,7 @@ def run_scenario(
         law=law_name,
         solver=solver_name,
         params=scenario.params,
+        safety_filter=safety_filter,
     )
     scenario = replace(scenario, law=config.law, solver=config.solver, mode=config.mode)
     robot = load_robot(scenario.robot, tool=scenario.tool)
@@ -136,6 +145,7 @@ def run_scenario(
     log_dist = np.full(n_ticks, np.inf)
     log_region = np.full(n_ticks, -1, dtype=int)
     log_slack = np.zeros(n_ticks)
+    log_correction = np.zeros(n_ticks)
     log_tick = np.zeros(n_ticks)
     events = EventLog()
     step_report = max(1, n_ticks // 20)
@@ -156,6 +166,7 @@ def run_scenario(
         log_dist[i] = out.min_dist_m
         log_region[i] = out.closest_region
         log_slack[i] = out.law_output.slack
+        log_correction[i] = cmd.correction_rad_s
         if cmd.events:
             events.record(t, cmd.events, dt)
         plant.step(cmd.dq, dt)
@@ -165,6 +176,7 @@ def run_scenario(
         scenario=scenario,
         law=config.law,
         solver=config.solver,
+        safety_filter=config.safety_filter,
         t_s=np.arange(n_ticks) * dt,
         q_rad=log_q,
         dq_rad_s=log_dq,
@@ -177,6 +189,7 @@ def run_scenario(
         min_dist_m=log_dist,
         closest_region=log_region,
         slack=log_slack,
+        filter_correction=log_correction,
         tick_us=log_tick,
         events=events,
         goal_m=np.asarray(goal, dtype=float),
