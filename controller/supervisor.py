@@ -29,6 +29,8 @@ LIMIT_SCALED = "LIMIT_SCALED"
 SLACK_ACTIVE = "SLACK_ACTIVE"
 #: The safety filter changed the law's command (detail: the largest correction).
 FILTERED = "FILTERED"
+#: The law failed or ran past its budget: the tick's command came from the DLS law.
+FALLBACK = "FALLBACK"
 #: A non-finite distance or obstacle datum: the world is unknown, so the arm stops.
 WORLD_UNKNOWN = "WORLD_UNKNOWN"
 #: Position error below which a joint counts as on its limit, rad.

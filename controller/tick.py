@@ -29,10 +29,10 @@ from typing import Any
 import numpy as np
 
 from controller.errors import ConfigError
-from controller.laws import Law, LawOutput, TickState, make_law, resolve_solver
+from controller.laws import Law, LawOutput, LawStatus, TickState, make_law, resolve_solver
 from controller.params import ControlParams, Mode, check_mode
 from controller.safety_filter import FilterParams, SafetyFilter
-from controller.supervisor import SupervisedCommand, Supervisor, World
+from controller.supervisor import FALLBACK, SupervisedCommand, Supervisor, World
 from robots import RobotModel
 from tasks.geometry import RegionDistances, region_distances
 from tasks.joint_limits import JointLimits
@@ -127,11 +127,16 @@ def filter_params_of(params: ControlParams) -> FilterParams:
 
 @dataclass(frozen=True)
 class PreparedConfig:
-    """A validated config and the law built for it, ready to swap in at a tick boundary."""
+    """A validated config and the law built for it, ready to swap in at a tick boundary.
+
+    ``fallback`` is the DLS law that replaces the law on a tick where it fails or runs past
+    the tick's budget (None when the law is DLS itself).
+    """
 
     config: ControllerConfig
     law: Law
     supervisor: Supervisor
+    fallback: Law | None = None
 
 
 @dataclass(frozen=True)
@@ -162,7 +167,8 @@ class TickTimings:
         reference_us: Sampling the controller's own reference (0 when given one).
         kinematics_us: ``RobotModel.update``.
         distances_us: Region–obstacle distances, the minimum and the closest pair.
-        law_us: The law, its solver included (``solve_us`` of it in the solver).
+        law_us: The law, its solver included (``solve_us`` of it in the solver), and the
+            DLS fallback when it ran.
         supervisor_us: The supervisor's checks and limits.
         total_us: The whole tick.
     """
@@ -191,6 +197,8 @@ class TickOutput:
         closest_region: Index of the region of the closest pair (-1 without obstacles).
         config: The configuration this tick ran with.
         timings: Phase timings.
+        fallback: Why the DLS fallback's command replaced the law's on this tick (the law
+            failed, or ran past the budget), or "" when it did not.
     """
 
     command: SupervisedCommand
@@ -202,6 +210,7 @@ class TickOutput:
     closest_region: int
     config: ControllerConfig
     timings: TickTimings
+    fallback: str = ""
 
 
 class Controller:
@@ -215,6 +224,10 @@ class Controller:
             robot's home pose.
         reference: Desired tool motion as a function of tick time; may be swapped later.
         obstacle_timeout_s: Obstacle data older than this stops the arm.
+        budget_s: Time the law may take in a tick, s; past it, the tick's command comes from
+            the DLS law instead (counted in :attr:`fallbacks`). None (the default, for
+            offline runs whose results must not depend on the machine's load) never
+            replaces a slow law; a failed one is replaced always.
 
     Thread safety: :meth:`tick` runs on one thread (the control loop); :meth:`request`,
     :meth:`submit` and :meth:`set_reference` may be called from any thread and take effect
@@ -230,9 +243,15 @@ class Controller:
         q_posture: np.ndarray | None = None,
         reference: ReferenceFn | None = None,
         obstacle_timeout_s: float = 0.05,
+        budget_s: float | None = None,
     ) -> None:
         if not dt_s > 0.0:
             raise ConfigError("dt_s", dt_s, "a period > 0 s")
+        if budget_s is not None and not budget_s > 0.0:
+            raise ConfigError("budget_s", budget_s, "None or a time > 0 s")
+        self.budget_ns = None if budget_s is None else int(budget_s * 1e9)
+        #: Ticks whose command came from the DLS fallback.
+        self.fallbacks = 0
         self.robot = robot
         self.dt_s = float(dt_s)
         self.obstacle_timeout_s = float(obstacle_timeout_s)
@@ -241,6 +260,7 @@ class Controller:
         self._config = prepared.config
         self._law = prepared.law
         self._supervisor = prepared.supervisor
+        self._fallback = prepared.fallback
         self._reference = reference
         self._dq_prev = np.zeros(robot.nq)
         self._lock = threading.Lock()
@@ -273,6 +293,7 @@ class Controller:
         """Build the law and supervisor for ``config`` (may take milliseconds: mink compiles
         a MuJoCo model). Safe on any thread; touches no state of the running loop."""
         law = make_law(config.law, self.robot, config.params, solver=config.solver)
+        fallback = None if config.law == "dls" else make_law("dls", self.robot, config.params)
         robot, params = self.robot, config.params
         safety_filter = None
         if config.safety_filter:
@@ -295,7 +316,7 @@ class Controller:
             safety_filter=safety_filter,
             repulsion=params.repulsion,
         )
-        return PreparedConfig(config, law, supervisor)
+        return PreparedConfig(config, law, supervisor, fallback)
 
     def submit(self, prepared: PreparedConfig) -> None:
         """Swap ``prepared`` in at the next tick boundary (a later submit replaces it)."""
@@ -334,6 +355,7 @@ class Controller:
             self._config = prepared.config
             self._law = prepared.law
             self._supervisor = prepared.supervisor
+            self._fallback = prepared.fallback
         if reference is not None:
             self._reference = reference
 
@@ -382,6 +404,16 @@ class Controller:
         )
         out = self._law.compute(state)
         t4 = time.perf_counter_ns()
+        fallback = ""
+        if self._fallback is not None:
+            if out.status is not LawStatus.OK:
+                fallback = f"{config.law} failed: {out.detail or out.status.value}"
+            elif self.budget_ns is not None and t4 - t3 > self.budget_ns:
+                fallback = f"{config.law} took {(t4 - t3) * 1e-3:.0f} µs, past the budget"
+            if fallback:
+                self.fallbacks += 1
+                out = self._fallback.compute(state)
+                t4 = time.perf_counter_ns()
         cmd = self._supervisor.check_law(
             out,
             dq_prev=dq_prev,
@@ -402,7 +434,11 @@ class Controller:
             supervisor_us=(t5 - t4) * 1e-3,
             total_us=(t5 - t0) * 1e-3,
         )
-        return TickOutput(cmd, out, state, ref, distances, min_dist, closest, config, timings)
+        if fallback:
+            cmd.events[FALLBACK] = fallback
+        return TickOutput(
+            cmd, out, state, ref, distances, min_dist, closest, config, timings, fallback
+        )
 
 
 def config_summary(config: ControllerConfig) -> dict[str, Any]:

@@ -27,7 +27,7 @@ from controller.laws.qp import (
 )
 from controller.params import ControlParams
 from controller.solvers import available_solvers
-from controller.supervisor import FILTERED, LAW_FAILURE, PROTECTIVE_STOP, SLACK_ACTIVE
+from controller.supervisor import FALLBACK, FILTERED, PROTECTIVE_STOP, SLACK_ACTIVE
 from controller.tick import Controller, ControllerConfig, TickInput, TickOutput
 from robots import RobotModel, load_robot
 from tasks.geometry import region_distances
@@ -341,7 +341,7 @@ def test_mink_respects_its_speed_and_position_limits(
     ("law_name", "solver", "robot_name", "tool"),
     _cases(
         ALL_LAWS,
-        xfail={**_D2_IIWA, ("mink", "proxqp", "iiwa14"): _D4_FILTERED},
+        xfail={("mink", "proxqp", "iiwa14"): _D4_FILTERED},
     ),
 )
 def test_commands_after_the_supervisor_respect_every_limit(
@@ -581,6 +581,8 @@ def _infeasible_for_mink(robot: RobotModel) -> tuple[np.ndarray, np.ndarray, Ref
 def test_a_failed_solve_never_reaches_the_command(
     robot_factory, law_name, solver, robot_name, tool
 ):
+    """The law's failure is replaced, for that tick, by the DLS law's command through the
+    same supervisor (a counted fallback), never by a non-finite value."""
     robot = robot_factory(robot_name, tool)
     params = ControlParams()
     q, dq_prev, ref, mode = (_infeasible_for_mink if law_name == "mink" else _infeasible_for_qp)(
@@ -588,19 +590,49 @@ def test_a_failed_solve_never_reaches_the_command(
     )
     controller = _controller(robot, law_name, solver, params, mode)
     controller.reset(dq_prev)
-    tick = _tick(controller, q, ref, ObstacleSet.empty())
     if law_name != "mink":
         # The problem itself is infeasible, not just hard for this backend.
-        problem = build_qp(controller.law.pieces(tick.state), params)
+        robot.update(q)
+        own = make_law(law_name, robot, params, solver=solver)
+        tick = _tick(_controller(robot, "dls", None, params, mode), q, ref, ObstacleSet.empty())
+        problem = build_qp(own.pieces(tick.state), params)
         assert not qpsolvers.solve_problem(problem, solver="daqp").found
+        controller.reset(dq_prev)
+    tick = _tick(controller, q, ref, ObstacleSet.empty())
     out, cmd = tick.law_output, tick.command
-    assert out.status is LawStatus.SOLVER_FAILED
-    assert not np.any(np.isfinite(out.dq))
-    assert LAW_FAILURE in cmd.events and cmd.stopping
+    assert tick.fallback.startswith(f"{law_name} failed")
+    assert FALLBACK in cmd.events and controller.fallbacks == 1
+    assert out.status is LawStatus.OK  # the DLS law's output made the command
     assert np.all(np.isfinite(cmd.dq))
-    # A decelerating stop: slower on every joint, within the acceleration limit.
-    assert np.all(np.abs(cmd.dq) <= np.abs(dq_prev) + TOL)
-    assert np.all(np.abs(cmd.dq - dq_prev) <= robot.ddq_max_rad_s2 * DT + TOL)
+    # A decelerating stop within the acceleration limit, or the filter's command within the
+    # speed limit; never faster than both.
+    assert np.all(np.abs(cmd.dq) <= np.maximum(np.abs(dq_prev), robot.dq_max_rad_s) + TOL)
+    if cmd.stopping:
+        assert np.all(np.abs(cmd.dq - dq_prev) <= robot.ddq_max_rad_s2 * DT + TOL)
+    else:
+        assert np.all(np.abs(cmd.dq) <= robot.dq_max_rad_s + TOL)
+    if law_name == "mink":
+        assert cmd.dq[1] <= 0.0  # joint 2 heads back into its range, never further out
+
+
+def test_a_law_past_the_tick_budget_is_replaced_by_dls(robot_factory):
+    """With a budget no solve can meet, every tick's command comes from the DLS law."""
+    robot = robot_factory("iiwa14", None)
+    q = robot.q_home_rad.copy()
+    config = ControllerConfig(law="qp", params=ControlParams())
+    controller = Controller(robot, config, dt_s=DT, budget_s=1e-9)
+    dls = _controller(robot, "dls", None, ControlParams())
+    ref = _line(_hold(robot, q), 0.3 * SIDE)
+    for i in range(5):
+        tick = _tick(controller, q, ref(i * DT), ObstacleSet.empty(), i * DT)
+        twin = _tick(dls, q, ref(i * DT), ObstacleSet.empty(), i * DT)
+        assert "past the budget" in tick.fallback
+        np.testing.assert_array_equal(tick.command.dq, twin.command.dq)
+        q = q + tick.command.dq * DT
+    assert controller.fallbacks == 5
+    # No budget: the law's own command.
+    plain = _controller(robot, "qp", None, ControlParams())
+    assert _tick(plain, q, ref(0.0), ObstacleSet.empty()).fallback == ""
 
 
 # ----------------------------------------------------------------------------- vs qpsolvers
