@@ -15,6 +15,7 @@ NON_FINITE = "NON_FINITE"
 PROTECTIVE_STOP = "PROTECTIVE_STOP"
 LIMIT_SCALED = "LIMIT_SCALED"
 SLACK_ACTIVE = "SLACK_ACTIVE"
+HOLD = "HOLD"
 #: Position error below which a joint counts as on its limit, rad.
 POSITION_TOL_RAD = 1e-9
 
@@ -194,16 +195,24 @@ class Supervisor:
         min_dist_m: float,
         obstacle_age_s: float = 0.0,
         detail: str = "",
+        hold: bool = False,
     ) -> SupervisedCommand:
-        """Turn a law's proposal into a command that is safe to send."""
+        """Turn a law's proposal into a command that is safe to send.
+
+        ``hold=True`` (the service is disabled or shutting down) always gives a decelerating
+        stop within the acceleration limit, reported as ``HOLD``.
+        """
         events: dict[str, str] = {}
         reason = None
+        if hold:
+            events[HOLD] = "hold requested"
+            reason = HOLD
         if status is not LawStatus.OK:
             events[LAW_FAILURE] = detail or status.value
-            reason = LAW_FAILURE
+            reason = reason or LAW_FAILURE
         elif not math.isfinite(float(dq_law.sum())):
             events[NON_FINITE] = "law returned a non-finite joint velocity"
-            reason = NON_FINITE
+            reason = reason or NON_FINITE
         if obstacle_age_s > self.obstacle_timeout_s:
             events[STALE_OBSTACLES] = f"obstacle data {obstacle_age_s * 1e3:.0f} ms old"
             reason = reason or STALE_OBSTACLES
@@ -228,6 +237,7 @@ class Supervisor:
         dt_s: float,
         min_dist_m: float,
         obstacle_age_s: float = 0.0,
+        hold: bool = False,
     ) -> SupervisedCommand:
         """:meth:`check` a law's whole output (its velocity, status and slack)."""
         return self.check(
@@ -240,4 +250,5 @@ class Supervisor:
             dt_s=dt_s,
             min_dist_m=min_dist_m,
             obstacle_age_s=obstacle_age_s,
+            hold=hold,
         )

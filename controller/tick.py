@@ -119,6 +119,8 @@ class TickInput:
             reference (:meth:`Controller.set_reference`) at ``t_s``.
         obstacles: Obstacles in the base frame.
         obstacle_age_s: Age of the obstacle data at the controller, s (arrival time).
+        hold: Decelerate to a stop within the acceleration limit whatever the law proposes
+            (the supervisor reports ``HOLD``); the law still runs, so it stays warm.
     """
 
     t_s: float
@@ -126,6 +128,7 @@ class TickInput:
     reference: ReferenceSample | None
     obstacles: ObstacleSet
     obstacle_age_s: float = 0.0
+    hold: bool = False
 
 
 @dataclass(frozen=True)
@@ -350,6 +353,7 @@ class Controller:
             dt_s=self.dt_s,
             min_dist_m=min_dist,
             obstacle_age_s=inp.obstacle_age_s,
+            hold=inp.hold,
         )
         t5 = time.perf_counter_ns()
         self._dq_prev = cmd.dq

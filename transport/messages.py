@@ -288,6 +288,8 @@ class Telemetry(Message, kw_only=True):
         dq: Commanded joint velocities, (n,) rad/s.
         tool_pose: Tool pose in the base frame, (7,): x, y, z (m), qw, qx, qy, qz.
         counters: Running totals since start, by name (see TELEMETRY_COUNTERS).
+        servo_angular_ignored: The last servo twist had an angular part that Reduced mode
+            ignored.
     """
 
     seq: Seq
@@ -311,6 +313,7 @@ class Telemetry(Message, kw_only=True):
         dict[Name, Annotated[int, msgspec.Meta(ge=0, le=MAX_SEQ)]],
         msgspec.Meta(max_length=MAX_COUNTERS),
     ]
+    servo_angular_ignored: bool = False
 
 
 class Plan(Message, kw_only=True):
