@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import sys
 from collections.abc import Sequence
@@ -58,7 +59,21 @@ def build_parser() -> argparse.ArgumentParser:
     cmp_.add_argument("--laws", default="dls,qp,hqp,mink", help="comma-separated laws")
     cmp_.add_argument("--solvers", default=None, help="comma-separated QP solvers (default: one)")
     cmp_.add_argument("--out", type=Path, required=True, help="output folder")
+    _add_nodes(sub)
     return parser
+
+
+def _add_nodes(sub: argparse._SubParsersAction) -> None:
+    """One sub-command per node runner of :data:`transport.nodes.NODES`."""
+    from transport.nodes import NODES
+
+    for command, module_path in NODES.items():
+        module = importlib.import_module(module_path)
+        doc = (module.__doc__ or "").strip().splitlines()
+        summary = doc[0].split("``: ", 1)[-1] if doc else command
+        node = sub.add_parser(command, help=summary, description=(module.__doc__ or None))
+        module.add_arguments(node)
+        node.set_defaults(_node=module)
 
 
 def _cmd_list() -> int:
@@ -139,6 +154,9 @@ def _cmd_compare(args: argparse.Namespace) -> int:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``veer`` console script."""
     args = build_parser().parse_args(argv)
+    node = getattr(args, "_node", None)
+    if node is not None:
+        return node.run(args)
     try:
         if args.command == "scenario":
             return _cmd_list() if args.action == "list" else _cmd_run(args)

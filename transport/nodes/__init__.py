@@ -1,0 +1,180 @@
+"""The node runners behind ``veer <node>`` and what they share.
+
+Convention: every node module in :data:`NODES` defines
+
+- ``add_arguments(parser: argparse.ArgumentParser) -> None``: its command-line options;
+- ``run(args: argparse.Namespace) -> int``: the node itself, returning the exit status.
+
+A node module imports only the standard library and the light parts of ``transport`` at
+its top; the heavy modules (zenoh, the controller, the robot models, mujoco) are imported
+inside ``run()``, so ``veer --help`` stays fast. ``controller/cli.py`` builds one
+sub-command per entry of :data:`NODES` and dispatches to ``run``.
+
+This module imports no zenoh either; the helpers that need it import it when called.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import threading
+import time
+from typing import Any
+
+from transport.keys import DEFAULT_PREFIX
+
+#: Sub-command → module path of its node runner.
+NODES: dict[str, str] = {
+    "controller": "transport.nodes.controller_node",
+    "sim": "transport.nodes.sim_node",
+    "obstacles": "transport.nodes.obstacles_node",
+    "run": "transport.nodes.run",
+}
+
+#: Instance name of the nodes when ``--name`` is not given.
+DEFAULT_NAME = "arm"
+#: Robot of a node when ``--robot`` is not given.
+ROBOTS = ("ur5", "iiwa14")
+
+
+def add_session_arguments(
+    parser: argparse.ArgumentParser, *, listen: str | None = None, connect: str | None = None
+) -> None:
+    """The options every node shares: instance name, key prefix and the zenoh session.
+
+    Args:
+        parser: The node's sub-parser.
+        listen, connect: Defaults of ``--listen`` / ``--connect`` (one endpoint, or None).
+    """
+    g = parser.add_argument_group("network")
+    g.add_argument("--name", default=DEFAULT_NAME, help=f"instance name (default {DEFAULT_NAME})")
+    g.add_argument(
+        "--prefix", default=DEFAULT_PREFIX, help=f"key prefix (default {DEFAULT_PREFIX})"
+    )
+    g.add_argument(
+        "--listen",
+        action="append",
+        default=None,
+        metavar="ENDPOINT",
+        help=f"zenoh endpoint to listen on, loopback only (default {listen or 'none'})",
+    )
+    g.add_argument(
+        "--connect",
+        action="append",
+        default=None,
+        metavar="ENDPOINT",
+        help=f"zenoh endpoint to connect to (default {connect or 'none'})",
+    )
+    g.add_argument(
+        "--zenoh-mode",
+        choices=("peer", "client", "router"),
+        default=None,
+        help="zenoh session mode (default peer; client needs --connect)",
+    )
+    g.add_argument("--zenoh-config", default=None, metavar="FILE", help="a zenoh config file")
+    parser.set_defaults(_listen_default=listen, _connect_default=connect)
+
+
+def session_config(args: argparse.Namespace) -> Any:
+    """The :class:`transport.session.SessionConfig` of the parsed session options."""
+    from pathlib import Path
+
+    from transport.session import SessionConfig
+
+    listen = args.listen if args.listen is not None else _one(args._listen_default)
+    connect = args.connect if args.connect is not None else _one(args._connect_default)
+    return SessionConfig(
+        listen=tuple(listen),
+        connect=tuple(connect),
+        config_file=None if args.zenoh_config is None else Path(args.zenoh_config),
+        mode=args.zenoh_mode,
+    )
+
+
+def _one(value: str | None) -> list[str]:
+    return [] if value is None else [value]
+
+
+def node_keys(args: argparse.Namespace) -> Any:
+    """The :class:`transport.keys.Keys` of ``--name`` and ``--prefix``."""
+    from transport.keys import Keys
+
+    return Keys(args.name, args.prefix)
+
+
+def stop_event() -> threading.Event:
+    """An event set by SIGINT or SIGTERM (handlers installed on the main thread)."""
+    event = threading.Event()
+
+    def _handler(signum: int, frame: object) -> None:
+        event.set()
+
+    signal.signal(signal.SIGINT, _handler)
+    signal.signal(signal.SIGTERM, _handler)
+    return event
+
+
+def parse_floats(text: str, field: str) -> list[float]:
+    """``"a,b,c"`` as floats, else argparse.ArgumentTypeError naming ``field``."""
+    try:
+        return [float(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{field}: expected comma-separated numbers") from None
+
+
+def sleep_until(deadline: float) -> None:
+    """Sleep until ``time.monotonic()`` reaches ``deadline`` (at most 1 s)."""
+    remaining = deadline - time.monotonic()
+    if remaining > 0.0:
+        time.sleep(min(remaining, 1.0))
+
+
+def reply(query: Any, key: str, payload: bytes) -> None:
+    """Answer ``query`` on ``key`` with ``payload`` and finish it."""
+    try:
+        query.reply(key, payload)
+    finally:
+        query.drop()
+
+
+def error_reply(field: str, value: Any, valid: str, message: str) -> bytes:
+    """The encoded refusal Reply naming ``field``."""
+    import json
+
+    from transport.messages import ErrorInfo, Reply, encode
+
+    scalar = value if isinstance(value, str | int | float | bool) or value is None else None
+    if scalar is None and value is not None:
+        scalar = json.dumps(value, default=str)
+    if isinstance(scalar, str) and len(scalar) > 1000:
+        scalar = scalar[:1000]
+    return encode(
+        Reply.new(
+            ok=False,
+            error=ErrorInfo(field=str(field)[:1000], value=scalar, valid=str(valid)[:1000]),
+            message=message[:1000],
+        )
+    )
+
+
+def ok_reply(data: dict[str, Any]) -> bytes:
+    """The encoded success Reply carrying ``data``."""
+    from transport.messages import Reply, encode
+
+    return encode(Reply.new(ok=True, data=data))
+
+
+__all__ = [
+    "DEFAULT_NAME",
+    "NODES",
+    "ROBOTS",
+    "add_session_arguments",
+    "error_reply",
+    "node_keys",
+    "ok_reply",
+    "parse_floats",
+    "reply",
+    "session_config",
+    "sleep_until",
+    "stop_event",
+]

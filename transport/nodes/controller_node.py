@@ -1,0 +1,341 @@
+"""``veer controller``: the control service on the network (docs/architecture.md §2).
+
+Ticks once per arriving joint state (the newest; skipped ones are counted), publishes the
+command and the telemetry of that tick, and answers the ``config``, ``goal`` and ``plan``
+queries on a worker thread (so building a law or planning never holds up a tick). While no
+joint state arrives it publishes telemetry only (STALE_STATE after ``state_timeout``, at
+50 Hz) and no command. SIGINT/SIGTERM: decelerate to zero, publish the zero command, exit 0.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import threading
+import time
+from typing import Any
+
+from transport.nodes import ROBOTS, add_session_arguments
+
+log = logging.getLogger("veer.controller")
+
+#: Fallback telemetry period while no joint state arrives, s (50 Hz).
+IDLE_PERIOD_S = 0.02
+#: Longest the shutdown waits for states to decelerate on, s.
+SHUTDOWN_S = 3.0
+#: Poll period of the query worker, s.
+QUERY_POLL_S = 0.002
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of ``veer controller``."""
+    parser.add_argument("--robot", choices=ROBOTS, required=True, help="the robot")
+    parser.add_argument("--scenario", required=True, help="a shipped scenario or a .toml path")
+    parser.add_argument("--law", default=None, help="override the scenario's law")
+    parser.add_argument("--mode", choices=("full", "reduced"), default=None, help="mode")
+    parser.add_argument("--solver", default=None, help="QP solver of qp/hqp/mink")
+    parser.add_argument(
+        "--no-obstacles",
+        action="store_true",
+        help="run without any obstacle source (warns: nothing is watched)",
+    )
+    parser.add_argument("--enable", action="store_true", help="start enabled (default: hold)")
+    parser.add_argument(
+        "--tracker-transform",
+        default=None,
+        metavar="FILE",
+        help="JSON/TOML 4x4 T_base_tracker: accept obstacles in frame 'tracker'",
+    )
+    parser.add_argument(
+        "--duration", type=float, default=None, help="exit 0 after this many seconds"
+    )
+    add_session_arguments(parser)
+
+
+class _Queries:
+    """Answers config / goal / plan queries on its own thread."""
+
+    def __init__(self, session: Any, keys: Any, service: Any, ratelog: Any) -> None:
+        import zenoh
+
+        self.keys = keys
+        self.service = service
+        self.ratelog = ratelog
+        self.rejected = 0
+        self._qs = {
+            "config": session.declare_queryable(keys.config, zenoh.handlers.RingChannel(32)),
+            "goal": session.declare_queryable(keys.goal, zenoh.handlers.RingChannel(32)),
+            "plan": session.declare_queryable(keys.plan, zenoh.handlers.RingChannel(32)),
+        }
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._loop, name="queries", daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=PLAN_JOIN_S)
+        for q in self._qs.values():
+            q.undeclare()
+
+    def _loop(self) -> None:
+        while not self._stop.is_set():
+            idle = True
+            for kind, q in self._qs.items():
+                query = q.try_recv()
+                if query is not None:
+                    idle = False
+                    self._answer(kind, query)
+            if idle:
+                time.sleep(QUERY_POLL_S)
+
+    def _answer(self, kind: str, query: Any) -> None:
+        from controller.errors import ConfigError, PlanningError
+        from controller.service import planning_error_text
+        from transport.messages import (
+            MessageError,
+            Plan,
+            decode_goal,
+            decode_json_object,
+            encode,
+        )
+        from transport.nodes import error_reply, ok_reply, reply
+
+        key = getattr(self.keys, kind)
+        payload = query.payload.to_bytes() if query.payload is not None else b""
+        try:
+            if kind == "config":
+                changes = decode_json_object(payload)
+                data = (
+                    self.service.get_config()
+                    if changes is None
+                    else self.service.apply_config(changes)
+                )
+                out = ok_reply(data)
+            elif kind == "goal":
+                out = ok_reply(self.service.request_goal(decode_goal(payload)))
+            else:
+                info = self.service.plan_info
+                if info is None:
+                    out = error_reply("plan", None, "a plan (none yet)", "no plan yet")
+                else:
+                    out = encode(
+                        Plan.new(
+                            raw=info.raw.tolist(),
+                            curve=info.curve.tolist(),
+                            duration_s=info.duration_s,
+                            length_m=info.length_m,
+                            goal=info.goal.tolist(),
+                        )
+                    )
+        except MessageError as e:
+            self.rejected += 1
+            self.ratelog.log(f"{kind}-bad", "refused %s query: %s", kind, e)
+            out = error_reply(e.field, None, e.reason, str(e))
+        except ConfigError as e:
+            self.ratelog.log(f"{kind}-config", "refused %s query: %s", kind, e)
+            out = error_reply(e.field, e.value, e.valid, str(e))
+        except PlanningError as e:
+            out = error_reply(
+                "position",
+                [round(float(x), 4) for x in e.position_m],
+                "a goal the planner reaches",
+                planning_error_text(e),
+            )
+        reply(query, key, out)
+
+
+PLAN_JOIN_S = 6.0
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the controller node until SIGINT/SIGTERM (or ``--duration``)."""
+    import math
+
+    import numpy as np
+
+    from controller.errors import ConfigError, VeerError
+    from controller.service import ControlService, ServiceInputError, load_tracker_transform
+    from transport.channels import (
+        FifoSubscriber,
+        LatestSubscriber,
+        Liveliness,
+        RateLimitedLog,
+        declare_alive,
+    )
+    from transport.errors import KeyExprError
+    from transport.messages import (
+        JointCommand,
+        MessageError,
+        Plan,
+        Telemetry,
+        decode_joint_state,
+        decode_obstacles,
+        decode_servo,
+        encode,
+    )
+    from transport.nodes import node_keys, session_config, stop_event
+    from transport.session import open_session
+
+    logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
+    stop = stop_event()
+    ratelog = RateLimitedLog(log, period_s=5.0)
+    if args.no_obstacles:
+        log.warning("--no-obstacles: no obstacle source is required, nothing is watched")
+    try:
+        T = (
+            None
+            if args.tracker_transform is None
+            else load_tracker_transform(args.tracker_transform)
+        )
+        service = ControlService(
+            args.robot,
+            args.scenario,
+            law=args.law,
+            mode=args.mode,
+            solver=args.solver,
+            enabled=args.enable,
+            no_obstacles=args.no_obstacles,
+            tracker_transform=T,
+        )
+    except VeerError as e:
+        log.error("%s", e)
+        return 2
+    keys = node_keys(args)
+    n = service.robot.nq
+    session = open_session(session_config(args))
+    token = declare_alive(session, keys, "controller")
+    state_sub = LatestSubscriber(session, keys.joint_state)
+    obs_sub = FifoSubscriber(session, keys.obstacles_wildcard, capacity=512)
+    servo_sub = FifoSubscriber(session, keys.servo, capacity=64)
+    live = Liveliness(session, keys)
+    cmd_pub = session.declare_publisher(keys.joint_command, express=True)
+    tel_pub = session.declare_publisher(keys.telemetry)
+    plan_pub = session.declare_publisher(keys.plan)
+    queries = _Queries(session, keys, service, ratelog)
+    queries.start()
+    seq = 0
+    tel_seq = 0
+    plan_version = 0
+    last_stamp = 0.0
+    t_end = math.inf if args.duration is None else time.monotonic() + args.duration
+    log.info(
+        "controller %s on %s: %s, %s",
+        args.robot,
+        keys.root,
+        service.scenario.name,
+        "enabled" if args.enable else "disabled (hold)",
+    )
+
+    def drain_inputs() -> None:
+        for ev in live.poll():
+            service.on_liveliness(ev.node, ev.alive, ev.arrival)
+        for rec in obs_sub.drain():
+            if rec.kind != "put":
+                continue
+            try:
+                source = keys.source_of(rec.key)
+            except KeyExprError:
+                continue  # a source's control key, matched by the wildcard
+            try:
+                service.on_obstacles(source, decode_obstacles(rec.payload), rec.arrival)
+            except MessageError as e:
+                service.reject()
+                ratelog.log("obstacles", "refused obstacles on %s: %s", rec.key, e)
+            except ServiceInputError as e:
+                ratelog.log("obstacles-frame", "refused obstacles on %s: %s", rec.key, e)
+        for rec in servo_sub.drain():
+            try:
+                service.on_servo(decode_servo(rec.payload), rec.arrival)
+            except MessageError as e:
+                service.reject()
+                ratelog.log("servo", "refused servo: %s", e)
+
+    def publish_telemetry(fields: dict[str, Any]) -> None:
+        nonlocal tel_seq
+        fields = dict(fields)
+        fields["counters"] = {
+            **fields["counters"],
+            "rejected_messages": fields["counters"]["rejected_messages"] + queries.rejected,
+        }
+        tel_pub.put(encode(Telemetry.new(seq=tel_seq, **fields)))
+        tel_seq += 1
+
+    def publish_command(dq: np.ndarray) -> None:
+        nonlocal seq
+        cfg = service.controller.config
+        if not np.isfinite(dq).all():  # never a non-finite command
+            dq = np.zeros(n)
+        cmd_pub.put(
+            encode(
+                JointCommand.new(
+                    seq=seq, dq=dq.tolist(), mode=cfg.mode, law=cfg.law, state_stamp=last_stamp
+                )
+            )
+        )
+        seq += 1
+
+    def tick_on(polled: Any) -> bool:
+        nonlocal last_stamp, plan_version
+        service.counters["skipped_states"] += polled.skipped
+        try:
+            msg = decode_joint_state(polled.sample.payload, n=n)
+            last_stamp = msg.stamp
+            out = service.on_joint_state(np.asarray(msg.q), polled.sample.arrival)
+        except MessageError as e:
+            service.reject()
+            ratelog.log("joint_state", "refused joint_state: %s", e)
+            return False
+        except ServiceInputError as e:
+            ratelog.log("joint_state-q", "refused joint_state: %s", e)
+            return False
+        publish_command(out.dq)
+        publish_telemetry(out.telemetry)
+        info = service.plan_info
+        if info is not None and info.version != plan_version:
+            plan_version = info.version
+            plan_pub.put(
+                encode(
+                    Plan.new(
+                        raw=info.raw.tolist(),
+                        curve=info.curve.tolist(),
+                        duration_s=info.duration_s,
+                        length_m=info.length_m,
+                        goal=info.goal.tolist(),
+                    )
+                )
+            )
+        return True
+
+    try:
+        while not stop.is_set() and time.monotonic() < t_end:
+            polled = state_sub.recv(IDLE_PERIOD_S)
+            drain_inputs()
+            if polled.sample is None:
+                publish_telemetry(service.idle_telemetry(time.monotonic()))
+                continue
+            tick_on(polled)
+        # Shutdown: decelerate on the states that still arrive, then a zero command.
+        service.stop()
+        deadline = time.monotonic() + SHUTDOWN_S
+        while time.monotonic() < deadline:
+            polled = state_sub.recv(0.1)
+            if polled.sample is None:
+                break
+            drain_inputs()
+            if tick_on(polled) and not service.dq_prev.any():
+                break
+        publish_command(np.zeros(n))
+        log.info("controller stopped after %d commands", seq)
+    except ConfigError as e:
+        log.error("%s", e)
+        return 1
+    finally:
+        queries.close()
+        service.close()
+        for closable in (state_sub, obs_sub, servo_sub, live):
+            closable.close()
+        token.undeclare()
+        session.close()
+    return 0
