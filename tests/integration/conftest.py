@@ -203,6 +203,15 @@ class Collector:
         self.update()
         return self.items[-1] if self.items else None
 
+    def latest_after(self, seconds: float) -> Telemetry:
+        """The newest item that arrives after waiting ``seconds`` (fails if none)."""
+        self.clear()
+        time.sleep(seconds)
+        item = self.latest
+        if item is None:
+            raise AssertionError(f"nothing on {self.sub.key} within {seconds} s")
+        return item
+
     def clear(self) -> None:
         self.update()
         self.items.clear()
