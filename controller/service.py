@@ -905,8 +905,8 @@ class ControlService:
             if not isinstance(name, str) or name not in names:
                 raise ConfigError("scenario", name, ", ".join(names))
             new_sc = load_scenario(name)
-            if new_sc.robot != self.robot_name or new_sc.tool != self.scenario.tool:
-                shipped = [n for n in names if load_scenario(n).robot == self.robot_name]
+            if not self._compatible(new_sc):
+                shipped = [n for n in names if self._compatible(load_scenario(n))]
                 raise ConfigError("scenario", name, ", ".join(shipped))
         drop = changes.get("drop_source")
         if drop is not None and drop not in self._sources:
@@ -967,6 +967,10 @@ class ControlService:
         if prepared is not None:
             out.update(config_summary(prepared.config))
         return out
+
+    def _compatible(self, sc: Scenario) -> bool:
+        """Whether ``sc`` runs on this robot and tool (the model is loaded once)."""
+        return sc.robot == self.robot_name and sc.tool == self.scenario.tool
 
     # ------------------------------------------------------------------ goals
 
