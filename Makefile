@@ -13,7 +13,7 @@ $(STAMP): pyproject.toml constraints.txt
 	touch $(STAMP)
 
 run: $(STAMP)
-	$(BIN)/veer scenario run paper-test1 --out out/paper-test1
+	$(BIN)/veer run
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

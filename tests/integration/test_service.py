@@ -216,3 +216,24 @@ def test_goal_beyond_reach_refused(service_factory) -> None:
     with pytest.raises(ConfigError) as err:
         s.request_goal(GoalRequest.new(position=[0.0, 0.0, 1.5]))
     assert err.value.field == "position"
+
+
+def test_supervisor_hold_is_a_decelerating_stop() -> None:
+    from controller.laws import LawStatus
+    from controller.supervisor import HOLD, Supervisor
+
+    n = 3
+    sup = Supervisor(-np.ones(n) * 3, np.ones(n) * 3, np.ones(n) * 2, np.ones(n) * 4, 0.03)
+    dq_prev = np.array([1.0, -0.5, 0.2])
+    cmd = sup.check(
+        np.array([2.0, 2.0, 2.0]),
+        status=LawStatus.OK,
+        slack=0.0,
+        dq_prev=dq_prev,
+        q=np.zeros(n),
+        dt_s=0.002,
+        min_dist_m=1.0,
+        hold=True,
+    )
+    assert cmd.stopping and HOLD in cmd.events
+    np.testing.assert_allclose(cmd.dq, dq_prev * (1 - 0.008 / 1.0))
