@@ -710,8 +710,13 @@ class ControlService:
             self._timed = None
             self._submit_plan(_Target(self._endpoints[self._leg], None, None, "demo"))
 
-    def on_joint_state(self, q: np.ndarray, now: float) -> ServiceTick:
+    def on_joint_state(
+        self, q: np.ndarray, now: float, dq_measured: np.ndarray | None = None
+    ) -> ServiceTick:
         """One control tick for the measured ``q`` (n,) rad arriving at ``now`` (monotonic s).
+
+        ``dq_measured`` (n,) rad/s, the robot's own velocity, is where the acceleration limit
+        starts from after a gap in the states (None: zero).
 
         Raises:
             ServiceInputError: ``q`` has the wrong length or is not finite (counted).
@@ -729,8 +734,14 @@ class ControlService:
         )
         self._last_state_arrival = now
         if resumed:
-            # After a gap the plant's watchdog has stopped the arm.
-            self.controller.reset()
+            # After a gap the last command is no longer what the arm does: start the
+            # acceleration limit from the measured velocity.
+            dq0 = None
+            if dq_measured is not None:
+                dq0 = np.asarray(dq_measured, float)
+                if dq0.shape != q.shape or not np.isfinite(dq0).all():
+                    dq0 = None
+            self.controller.reset(dq0)
         t = now - self._t0
         self._t_last = t
         self._q_last = q.copy()

@@ -282,7 +282,9 @@ def run(args: argparse.Namespace) -> int:
         try:
             msg = decode_joint_state(polled.sample.payload, n=n)
             last_stamp = msg.stamp
-            out = service.on_joint_state(np.asarray(msg.q), polled.sample.arrival)
+            out = service.on_joint_state(
+                np.asarray(msg.q), polled.sample.arrival, np.asarray(msg.dq)
+            )
         except MessageError as e:
             service.reject()
             ratelog.log("joint_state", "refused joint_state: %s", e)
