@@ -1,0 +1,70 @@
+"""The controller node alone, the test playing the robot: STALE_STATE telemetry at 50 Hz and
+no command without joint states; bad input counted; one command per state with its stamp;
+SIGTERM ends with a zero command and exit 0."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from conftest import Collector, wait_for
+
+from controller.sim.scenario import load_scenario
+from transport.keys import Keys
+from transport.messages import JointState, encode
+
+KEYS = Keys("arm")
+
+
+def test_controller_node_without_and_with_states(hub, procs) -> None:
+    tel = Collector(hub.session, KEYS.telemetry)
+    cmds = Collector(hub.session, KEYS.joint_command, kind="command")
+    try:
+        procs.start(
+            "controller",
+            "controller",
+            "--robot",
+            "ur5",
+            "--scenario",
+            "paper-test1",
+            "--enable",
+            "--no-obstacles",
+            *hub.client_args(),
+        )
+        wait_for(lambda: tel.latest is not None, 30.0, "telemetry", procs.alive)
+        tel.clear()
+        time.sleep(1.0)
+        tel.update()
+        stamps = [t.stamp for t in tel.items]
+        rate = (len(stamps) - 1) / (stamps[-1] - stamps[0])
+        assert 35.0 < rate < 55.0, rate
+        assert all(t.supervisor == "STALE_STATE" for t in tel.items)
+        cmds.update()
+        assert not cmds.items
+        pub = hub.session.declare_publisher(KEYS.joint_state)
+        q = load_scenario("paper-test1").q_start_rad.tolist()
+        pub.put(b"{not json")
+        time.sleep(0.1)  # the newest state wins: let each bad one be the newest
+        pub.put(encode(JointState.new(q=q[:5], dq=[0.0] * 5)))
+        time.sleep(0.1)
+        sent = []
+        for _ in range(40):
+            msg = JointState.new(q=q, dq=[0.0] * 6)
+            sent.append(msg.stamp)
+            pub.put(encode(msg))
+            time.sleep(0.005)
+        wait_for(lambda: cmds.update() is not None and len(cmds.items) >= 35, 5.0, "commands")
+        answered = [c.state_stamp for c in cmds.items]
+        assert set(answered) <= set(sent)
+        assert len(answered) >= 35  # one per state (a few may be skipped as stale-newest)
+        assert all(np.isfinite(c.dq).all() for c in cmds.items)
+        t = tel.latest
+        assert t.counters["rejected_messages"] == 2
+        pub.undeclare()
+        assert procs.stop("controller") == 0
+        time.sleep(0.2)
+        cmds.update()
+        assert not any(cmds.items[-1].dq)
+    finally:
+        tel.close()
+        cmds.close()
