@@ -7,7 +7,7 @@ from __future__ import annotations
 import time
 
 import numpy as np
-from conftest import Collector, wait_for
+from netharness import Collector, wait_for
 
 from controller.sim.scenario import load_scenario
 from transport.keys import Keys

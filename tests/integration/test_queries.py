@@ -9,7 +9,7 @@ from collections.abc import Iterator
 
 import numpy as np
 import pytest
-from conftest import Collector, Hub, Procs, wait_for
+from netharness import Collector, Hub, Procs, wait_for
 
 from transport.keys import Keys
 from transport.messages import Servo, encode
@@ -136,18 +136,20 @@ def test_goal_out_of_reach_refused_before_any_motion(system: Hub, tel: Collector
     assert np.abs(t.dq).max() < 1e-4  # a new plan would reach ~0.1 rad/s within 0.5 s
 
 
-def _servo(system: Hub, linear, angular, seconds: float, rate_hz: float = 100.0) -> float:
-    """Publish one twist for ``seconds``; returns time.time() of the last message."""
+def _servo(
+    system: Hub, linear, angular, seconds: float, rate_hz: float = 100.0
+) -> tuple[float, float]:
+    """Publish one twist for ``seconds``; (time.time() of the last message, longest gap s)."""
     pub = system.session.declare_publisher(KEYS.servo)
+    lin, ang = [float(x) for x in linear], [float(x) for x in angular]
     try:
         end = time.monotonic() + seconds
-        last = time.time()
+        sent = [time.time()]
         while time.monotonic() < end:
-            last = time.time()
-            lin, ang = [float(x) for x in linear], [float(x) for x in angular]
             pub.put(encode(Servo.new(frame="base", linear=lin, angular=ang)))
+            sent.append(time.time())
             time.sleep(1.0 / rate_hz)
-        return last
+        return sent[-1], float(np.diff(sent).max())
     finally:
         pub.undeclare()
 
@@ -157,19 +159,21 @@ def test_servo_moves_the_tool_at_the_commanded_velocity_then_halts(
 ) -> None:
     v_cmd = np.array([0.0, 0.04, 0.0])
     # A run in which the machine starved a process (a stale state or obstacle stops the arm,
-    # as it should) measures nothing about the servo: try again, at most three times.
+    # as it should; a servo gap past the timeout halts the reference) measures nothing about
+    # the servo: try again, at most three times.
     for _attempt in range(3):
         v_cmd = -v_cmd  # back and forth, so the arm stays in its workspace
         tel.clear()
-        t_last = _servo(system, v_cmd, [0.0, 0.0, 0.0], 2.0)
+        t_last, gap = _servo(system, v_cmd, [0.0, 0.0, 0.0], 2.0)
         time.sleep(1.5)
         tel.update()
         stamps = np.array([t.stamp for t in tel.items])
         pos = np.array([t.tool_pose[:3] for t in tel.items])
         t_first = stamps[0]
         steady = (stamps > t_first + 0.8) & (stamps < t_last - 0.1)
-        if all(t.supervisor == "OK" for t in tel.items):
+        if gap < 0.05 and all(t.supervisor == "OK" for t in tel.items):
             break
+        print(f"\nservo attempt {_attempt}: publisher gap {gap * 1e3:.0f} ms or a stale state")
     assert steady.sum() > 100
     v = np.polyfit(stamps[steady] - t_first, pos[steady], 1)[0]
     print(f"\nservo: commanded {v_cmd} m/s, measured {np.round(v, 4)} m/s")
@@ -189,6 +193,7 @@ def test_servo_angular_part_ignored_in_reduced_mode(system: Hub, tel: Collector)
     assert system.query(KEYS.config, {"mode": "reduced"}).ok
     tel.clear()
     _servo(system, [0.0, 0.0, 0.0], [0.0, 0.0, 0.3], 0.3)
+    time.sleep(0.1)
     tel.update()
     assert any(t.servo_angular_ignored for t in tel.items if t.mode == "reduced")
     assert system.query(KEYS.config, {"mode": "full"}).ok
