@@ -1,6 +1,6 @@
 """The controller node alone, the test playing the robot: STALE_STATE telemetry at 50 Hz and
-no command without joint states; bad input counted; one command per state with its stamp;
-SIGTERM ends with a zero command and exit 0."""
+no command without joint states; bad input counted; each state answered once (with its
+stamp), skipped or refused; SIGTERM ends with a zero command and exit 0."""
 
 from __future__ import annotations
 
@@ -53,13 +53,21 @@ def test_controller_node_without_and_with_states(hub, procs) -> None:
             sent.append(msg.stamp)
             pub.put(encode(msg))
             time.sleep(0.005)
-        wait_for(lambda: cmds.update() is not None and len(cmds.items) >= 35, 5.0, "commands")
+
+        def accounted():
+            # Every state is answered by one command, skipped (a newer one arrived before the
+            # controller polled) or refused: nothing is lost and nothing answered twice.
+            cmds.update()
+            last = tel.latest
+            c = last.counters
+            return len(cmds.items) + c["skipped_states"] + c["rejected_messages"] == 42 and last
+
+        last = wait_for(accounted, 10.0, "every state answered, skipped or refused")
         answered = [c.state_stamp for c in cmds.items]
-        assert set(answered) <= set(sent)
-        assert len(answered) >= 35  # one per state (a few may be skipped as stale-newest)
+        assert len(set(answered)) == len(answered) and set(answered) <= set(sent)
+        assert len(answered) >= 5
         assert all(np.isfinite(c.dq).all() for c in cmds.items)
-        t = tel.latest
-        assert t.counters["rejected_messages"] == 2
+        assert last.counters["rejected_messages"] == 2
         pub.undeclare()
         assert procs.stop("controller") == 0
         time.sleep(0.2)
