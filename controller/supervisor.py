@@ -33,6 +33,8 @@ FILTERED = "FILTERED"
 FALLBACK = "FALLBACK"
 #: A non-finite distance or obstacle datum: the world is unknown, so the arm stops.
 WORLD_UNKNOWN = "WORLD_UNKNOWN"
+#: The service holds the arm (disabled or shutting down): a decelerating stop.
+HOLD = "HOLD"
 #: Position error below which a joint counts as on its limit, rad.
 POSITION_TOL_RAD = 1e-9
 
@@ -247,20 +249,26 @@ class Supervisor:
         obstacle_age_s: float = 0.0,
         detail: str = "",
         world: World | None = None,
+        hold: bool = False,
     ) -> SupervisedCommand:
         """Turn a law's proposal into a command that is safe to send.
 
         ``world`` is what the safety filter reads; without it (or without a filter) the
-        proposal is only checked and scaled.
+        proposal is only checked and scaled. ``hold=True`` (the service is disabled or
+        shutting down) always gives a decelerating stop within the acceleration limit,
+        reported as ``HOLD``.
         """
         events: dict[str, str] = {}
         reason = None
+        if hold:
+            events[HOLD] = "hold requested"
+            reason = HOLD
         if status is not LawStatus.OK:
             events[LAW_FAILURE] = detail or status.value
-            reason = LAW_FAILURE
+            reason = reason or LAW_FAILURE
         elif not math.isfinite(float(dq_law.sum())):
             events[NON_FINITE] = "law returned a non-finite joint velocity"
-            reason = NON_FINITE
+            reason = reason or NON_FINITE
         if obstacle_age_s > self.obstacle_timeout_s:
             events[STALE_OBSTACLES] = f"obstacle data {obstacle_age_s * 1e3:.0f} ms old"
             reason = reason or STALE_OBSTACLES
@@ -326,6 +334,7 @@ class Supervisor:
         min_dist_m: float,
         obstacle_age_s: float = 0.0,
         world: World | None = None,
+        hold: bool = False,
     ) -> SupervisedCommand:
         """:meth:`check` a law's whole output (its velocity, status and slack)."""
         return self.check(
@@ -339,4 +348,5 @@ class Supervisor:
             min_dist_m=min_dist_m,
             obstacle_age_s=obstacle_age_s,
             world=world,
+            hold=hold,
         )

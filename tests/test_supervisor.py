@@ -132,3 +132,24 @@ def test_supervisor_keeps_the_acceleration_limit_when_one_joint_rests_on_its_lim
     )
     assert np.all(q + cmd.dq * DT <= q_max)
     assert np.all(np.abs(cmd.dq - dq_prev) <= 4.0 * DT + TOL)
+
+
+def test_supervisor_hold_is_a_decelerating_stop() -> None:
+    from controller.laws import LawStatus
+    from controller.supervisor import HOLD, Supervisor
+
+    n = 3
+    sup = Supervisor(-np.ones(n) * 3, np.ones(n) * 3, np.ones(n) * 2, np.ones(n) * 4, 0.03)
+    dq_prev = np.array([1.0, -0.5, 0.2])
+    cmd = sup.check(
+        np.array([2.0, 2.0, 2.0]),
+        status=LawStatus.OK,
+        slack=0.0,
+        dq_prev=dq_prev,
+        q=np.zeros(n),
+        dt_s=0.002,
+        min_dist_m=1.0,
+        hold=True,
+    )
+    assert cmd.stopping and HOLD in cmd.events
+    np.testing.assert_allclose(cmd.dq, dq_prev * (1 - 0.008 / 1.0))
