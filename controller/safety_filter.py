@@ -20,6 +20,13 @@ the law's tool motion last and its self-motion first. Subject to
 - in Reduced mode the orientation lock ``J_o q̇ = ω_d + k_o log3(R_d Rᵀ)``
   (``tasks.orientation_lock``, the QP law's rows) as an equality.
 
+The rows of pairs still outside ``d_s + margin`` share one slack ``s ≥ 0``, penalised heavily
+(linear and quadratic: an exact penalty, zero whenever the rows can hold), as in the QP
+laws: an obstacle that closes faster than the damper allows while it is still away makes
+the filter brake as hard as the bounds allow instead of failing. The rows of pairs inside
+``d_s + margin`` are hard: there the filter is infeasible when it cannot make the pair
+retreat, and only then does the supervisor stop.
+
 No stall on rounding: the damper rows use ``d_s + margin`` as their safety distance, so a
 command that holds them never takes the measured distance below ``d_s`` by rounding (the
 supervisor's protective stop fires below ``d_s``). Between ``d_s`` and ``d_s + margin`` the
@@ -115,6 +122,10 @@ class FilterParams:
         primal_tol: DAQP's primal feasibility tolerance (> 0, <= tol).
         iter_limit: DAQP's iteration limit (an active-set solve of this size needs a few
             dozen at most; more means cycling).
+        slack_weight: Penalty on the damper slack ``s`` (m/s), linear and quadratic (an exact
+            penalty: zero slack whenever the rows can hold). The slack relaxes only the rows
+            of pairs still outside ``d_s + margin``; the rows of pairs inside are hard.
+        slack_max_m_s: Largest slack (a finite box keeps DAQP happy), m/s.
     """
 
     xi_m_s: float = 0.5
@@ -129,6 +140,8 @@ class FilterParams:
     accept_tol: float = 1e-7
     primal_tol: float = 1e-10
     iter_limit: int = 1000
+    slack_weight: float = 1e4
+    slack_max_m_s: float = 10.0
 
     def __post_init__(self) -> None:
         checks = (
@@ -144,6 +157,8 @@ class FilterParams:
             ("accept_tol", self.accept_tol >= self.tol, f">= tol = {self.tol}"),
             ("primal_tol", 0.0 < self.primal_tol <= self.tol, f"in (0, tol = {self.tol}]"),
             ("iter_limit", self.iter_limit >= 1, "an integer >= 1"),
+            ("slack_weight", self.slack_weight > 0.0, "> 0"),
+            ("slack_max_m_s", self.slack_max_m_s >= 0.0, ">= 0"),
         )
         for name, ok, valid in checks:
             value = getattr(self, name)
@@ -171,6 +186,7 @@ class FilterResult:
         n_rows: Damper rows of the tick (pairs inside their influence radius, capped).
         reason: :data:`REASON_OK`, :data:`REASON_NON_FINITE`, :data:`REASON_INFEASIBLE`,
             :data:`REASON_SOLVER` or :data:`REASON_INACCURATE`.
+        slack_m_s: Damper slack in use (0 when every row holds), m/s.
     """
 
     dq: np.ndarray
@@ -179,6 +195,7 @@ class FilterResult:
     correction_rad_s: float
     n_rows: int
     reason: str
+    slack_m_s: float = 0.0
 
 
 def _finite(x: np.ndarray) -> bool:
@@ -207,15 +224,18 @@ class SafetyFilter:
         self.limits = limits
         self.n = n
         rows = params.max_rows + 3  # damper rows, then the orientation lock
-        m = n + rows
+        # Variables x = [q̇ (n); s]: simple bounds on all n + 1, then the rows.
+        m = n + 1 + rows
         self._w_rows = np.array([params.w_position] * 3 + [params.w_orientation] * 3)[:, None]
         self._Jw = np.empty((6, n))
-        self._H = np.empty((n, n))
-        self._f = np.empty(n)
-        self._C = np.zeros((rows, n))  # [damper rows; lock rows]
+        self._H = np.zeros((n + 1, n + 1))
+        self._H[n, n] = 2.0 * params.slack_weight
+        self._f = np.empty(n + 1)
+        self._f[n] = params.slack_weight
+        self._C = np.zeros((rows, n + 1))  # [damper rows; lock rows], last column: slack
         self._bupper = np.empty(m)
         self._blower = np.empty(m)
-        self._blower[n:] = -_DAQP_INF
+        self._blower[n + 1 :] = -_DAQP_INF
         self._sense = np.zeros(m, dtype=np.intc)
         self._Cx = np.empty(rows)
         self._settings = {
@@ -246,7 +266,8 @@ class SafetyFilter:
 
         Returns:
             (lower, upper, p, e): joint bounds (n,) rad/s, damper rows p (``C[:p]``,
-            ``bupper[n:n+p]``) and lock rows e (``C[p:p+e]``, ``bupper[n+p:n+p+e]``).
+            ``bupper[n+1:n+1+p]``) and lock rows e (``C[p:p+e]``, ``bupper[n+1+p:n+1+p+e]``);
+            ``C``'s last column is the slack's (−1 on the soft damper rows).
         """
         params = self.params
         n = self.n
@@ -264,6 +285,9 @@ class SafetyFilter:
         C, bupper = self._C, self._bupper
         bupper[:n] = bounds.upper
         self._blower[:n] = bounds.lower
+        bupper[n] = 0.0  # no damper row, no slack
+        self._blower[n] = 0.0
+        o = n + 1  # the rows' first index in bupper
         p = 0
         if distances is not None and obstacles is not None and len(obstacles) > 0:
             if r_eff_m is None:
@@ -288,12 +312,15 @@ class SafetyFilter:
                 kk, jj = np.divmod(flat, m_count)
                 jac = self.robot.region_point_jacobians(kk, distances.t.ravel().take(flat))
                 normal = distances.pair_normals(kk, jj)  # (P, 3) obstacle centre -> robot
-                G = C[:p]
+                G = C[:p, :n]
                 np.matmul(normal[:, None, :], jac, out=G[:, None, :])
                 np.negative(G, out=G)
                 d_m = params.d_margin_m
-                h = bupper[n : n + p]
-                np.subtract(dist.ravel().take(flat), d_m, out=h)
+                h = bupper[o : o + p]
+                pair_dist = dist.ravel().take(flat)
+                # The slack relaxes the rows of pairs outside d_s + margin only.
+                np.copyto(C[:p, n], np.where(pair_dist >= d_m, -1.0, 0.0))
+                np.subtract(pair_dist, d_m, out=h)
                 if np.ndim(r_eff_m):
                     span = np.asarray(r_eff_m, dtype=np.float64).ravel().take(flat)
                     span -= d_m
@@ -304,6 +331,15 @@ class SafetyFilter:
                     raise ConfigError("filter.r_eff_m", worst + d_m, f"> d_s + margin = {d_m} m")
                 h *= params.xi_m_s
                 h /= span
+                # The slack may relax a soft row only so far that its pair still cannot
+                # cross d_s + margin within this tick: ḋ ≥ −(d − d_m)/dt. Shared by the
+                # soft rows, it is capped by the tightest of them.
+                soft = pair_dist >= d_m
+                if soft.any():
+                    room = (pair_dist - d_m) / dt_s - h
+                    bupper[n] = min(params.slack_max_m_s, float(room[soft].min()))
+                else:
+                    bupper[n] = 0.0
                 h -= np.vecdot(normal, velocity.take(jj, axis=0))
                 if not _finite(h):
                     return None
@@ -316,20 +352,23 @@ class SafetyFilter:
             lock = orientation_lock(J[3:], T[:3, :3], reference.R, reference.w_rad_s, params.k_o)
             if not _finite(lock.b):
                 return None
-            C[p : p + 3] = lock.A
-            bupper[n + p : n + p + 3] = lock.b
+            C[p : p + 3, :n] = lock.A
+            C[p : p + 3, n] = 0.0
+            bupper[o + p : o + p + 3] = lock.b
             e = 3
         return bounds.lower, bounds.upper, p, e
 
     def _objective(self, dq_law: np.ndarray) -> None:
         """``H = 2 (J_toolᵀ W² J_tool + μ I)``, ``f = −H q̇_law`` into the buffers."""
-        Jw, H = self._Jw, self._H
+        n = self.n
+        Jw, H = self._Jw, self._H[:n, :n]
         np.multiply(self.robot.tool_jacobian(), self._w_rows, out=Jw)
         np.matmul(Jw.T, Jw, out=H)
-        H.flat[:: self.n + 1] += self.params.mu
+        H.flat[:: n + 2] += self.params.mu
         H *= 2.0
-        np.matmul(H, dq_law, out=self._f)
-        np.negative(self._f, out=self._f)
+        f = self._f[:n]
+        np.matmul(H, dq_law, out=f)
+        np.negative(f, out=f)
 
     def _fallback(self, q: np.ndarray, dq_prev: np.ndarray, dt_s: float) -> np.ndarray:
         """The joint box's point nearest to rest; zeros when the box cannot be computed."""
@@ -338,14 +377,17 @@ class SafetyFilter:
         bounds = self._limits_for(dt_s).velocity_bounds(q, dq_prev)
         return np.clip(0.0, bounds.lower, bounds.upper)
 
-    def _violation(self, dq: np.ndarray, p: int, e: int) -> float:
-        """Largest violation of the damper rows and the lock by ``dq``, m/s or rad/s."""
+    def _violation(self, dq: np.ndarray, p: int, e: int, slack: float = 0.0) -> float:
+        """Largest violation of the damper rows (with ``slack`` m/s) and the lock by ``dq``,
+        m/s or rad/s."""
         if not p + e:
             return 0.0
         n = self.n
         Cx = self._Cx[: p + e]
-        np.matmul(self._C[: p + e], dq, out=Cx)
-        Cx -= self._bupper[n : n + p + e]
+        np.matmul(self._C[: p + e, :n], dq, out=Cx)
+        if slack:
+            Cx += self._C[: p + e, n] * slack
+        Cx -= self._bupper[n + 1 : n + 1 + p + e]
         worst = float(Cx[:p].max()) if p else 0.0
         if e:
             worst = max(worst, float(np.abs(Cx[p:]).max()))
@@ -398,12 +440,13 @@ class SafetyFilter:
             return FilterResult(dq_law.copy(), True, False, 0.0, p, REASON_OK)
         self._objective(dq_law)
         n = self.n
-        m = n + p + e
+        o = n + 1
+        m = o + p + e
         sense = self._sense[:m]
-        sense[: n + p] = _SENSE_INEQUALITY
-        sense[n + p :] = _SENSE_EQUALITY
+        sense[: o + p] = _SENSE_INEQUALITY
+        sense[o + p :] = _SENSE_EQUALITY
         blower = self._blower[:m]
-        blower[n + p :] = self._bupper[n + p : m]  # equality: lower = upper = b
+        blower[o + p :] = self._bupper[o + p : m]  # equality: lower = upper = b
         x, _, exitflag, _ = daqp.solve(
             self._H,
             self._f,
@@ -413,17 +456,19 @@ class SafetyFilter:
             sense,
             **self._settings,
         )
-        blower[n + p :] = -_DAQP_INF
+        blower[o + p :] = -_DAQP_INF
         if exitflag != _DAQP_EXIT_OPTIMAL or not _finite(x):
             reason = REASON_INFEASIBLE if exitflag == _DAQP_EXIT_INFEASIBLE else REASON_SOLVER
             return FilterResult(self._fallback(q, dq_prev, dt_s), False, True, math.inf, p, reason)
-        np.clip(x, lower, upper, out=x)  # moves x by at most DAQP's primal tolerance
-        if self._violation(x, p, e) > self.params.accept_tol:
+        dq = x[:n]
+        slack = max(float(x[n]), 0.0)
+        np.clip(dq, lower, upper, out=dq)  # moves q̇ by at most DAQP's primal tolerance
+        if self._violation(dq, p, e, slack) > self.params.accept_tol:
             return FilterResult(
                 self._fallback(q, dq_prev, dt_s), False, True, math.inf, p, REASON_INACCURATE
             )
-        correction = float(np.abs(x - dq_law).max())
-        return FilterResult(x, True, True, correction, p, REASON_OK)
+        correction = float(np.abs(dq - dq_law).max())
+        return FilterResult(dq.copy(), True, True, correction, p, REASON_OK, slack)
 
 
 def build_filter_problem(
@@ -444,8 +489,10 @@ def build_filter_problem(
     """The filter's QP of one tick as a :class:`qpsolvers.Problem` (same arguments as
     :class:`SafetyFilter` and :meth:`SafetyFilter.apply`; the robot updated at ``q``).
 
-    ``P = 2 (J_toolᵀ W² J_tool + μ I)``, ``q = −P q̇_law``; ``G q̇ ≤ h`` the damper rows;
-    ``A q̇ = b`` the orientation lock (Reduced mode, else None); ``lb, ub`` the joint bounds.
+    Over ``x = [q̇; s]``: ``P = 2 diag(J_toolᵀ W² J_tool + μ I, w_s)``, ``q = [−P q̇_law; w_s]``;
+    ``G x ≤ h`` the damper rows (``−s`` on the rows of pairs outside ``d_s + margin``);
+    ``A x = b`` the orientation lock (Reduced mode, else None); ``lb, ub`` the joint bounds
+    and ``0 ≤ s ≤ slack_max_m_s``.
 
     Raises:
         FilterInputError: on a non-finite input.
@@ -457,17 +504,18 @@ def build_filter_problem(
     lower, upper, p, e = filled
     filt._objective(dq_law)
     n = filt.n
+    o = n + 1
     A = b = None
     if e:
         A = filt._C[p : p + e].copy()
-        b = filt._bupper[n + p : n + p + e].copy()
+        b = filt._bupper[o + p : o + p + e].copy()
     return qpsolvers.Problem(
         filt._H.copy(),
         filt._f.copy(),
         filt._C[:p].copy(),
-        filt._bupper[n : n + p].copy(),
+        filt._bupper[o : o + p].copy(),
         A,
         b,
-        lower.copy(),
-        upper.copy(),
+        filt._blower[:o].copy(),
+        filt._bupper[:o].copy(),
     )

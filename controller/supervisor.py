@@ -322,6 +322,8 @@ class Supervisor:
             return SupervisedCommand(self.decelerate(dq_prev, dt_s), events, True)
         if result.intervened:
             events[FILTERED] = f"command corrected by {result.correction_rad_s:.3g} rad/s"
+        if result.slack_m_s > self.slack_tolerance:
+            events[SLACK_ACTIVE] = f"filter damper slack {result.slack_m_s:.3g} m/s"
         return SupervisedCommand(result.dq, events, False, result.correction_rad_s)
 
     def check_law(

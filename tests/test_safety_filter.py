@@ -264,7 +264,7 @@ def test_safe_proposal_passes_bit_identical(name, robot_factory):
     for _ in range(20):
         dq_law = lower + rng.uniform(0.0, 1.0, robot.nq) * (upper - lower)
         problem = _problem(scene, dq_law)
-        if (problem.G @ dq_law > problem.h).any():
+        if (problem.G[:, :-1] @ dq_law > problem.h).any():
             continue  # this draw violates a damper row: not a safe proposal
         res = filt.apply(dq_law, **scene.kwargs())
         assert res.feasible and not res.intervened and res.correction_rad_s == 0.0
@@ -290,8 +290,11 @@ def test_damper_rows_are_the_velocity_damper_with_the_margin(name, robot_factory
             nq=robot.nq,
             r_eff_m=scene.r_eff,
         )
-        np.testing.assert_allclose(problem.G, rows.constraint.G, atol=1e-15)
+        np.testing.assert_allclose(problem.G[:, :-1], rows.constraint.G, atol=1e-15)
         np.testing.assert_allclose(problem.h, rows.constraint.h, atol=1e-15)
+        # The slack column: -1 on the rows of pairs outside d_s + margin, 0 inside.
+        outside = rows.dist_m >= PARAMS.d_margin_m
+        np.testing.assert_array_equal(problem.G[:, -1], np.where(outside, -1.0, 0.0))
 
 
 @pytest.mark.parametrize("name", ROBOTS)
@@ -311,7 +314,7 @@ def test_unsafe_proposal_becomes_the_closest_safe_command(name, robot_factory):
     res = _apply(scene, dq_law)
     assert res.feasible and res.intervened and res.n_rows >= 1
     problem = _problem(scene, dq_law)
-    assert (problem.G @ dq_law > problem.h + 1e-3).any()  # the proposal breaks the damper
+    assert (problem.G[:, :-1] @ dq_law > problem.h + 1e-3).any()  # it breaks the damper
     ref = qpsolvers.solve_qp(
         problem.P,
         problem.q,
@@ -319,12 +322,11 @@ def test_unsafe_proposal_becomes_the_closest_safe_command(name, robot_factory):
         problem.h,
         lb=problem.lb,
         ub=problem.ub,
-        solver="proxqp",
-        eps_abs=1e-12,
-        eps_rel=0.0,
+        solver="daqp",
     )
-    np.testing.assert_allclose(res.dq, ref, atol=1e-6)
-    assert (problem.G @ res.dq <= problem.h + TOL).all()
+    np.testing.assert_allclose(res.dq, ref[:-1], atol=1e-6)
+    assert res.slack_m_s <= 1e-9 and ref[-1] <= 1e-6  # the damper holds without slack
+    assert (problem.G[:, :-1] @ res.dq <= problem.h + TOL).all()
     assert res.correction_rad_s == pytest.approx(np.abs(res.dq - dq_law).max())
     assert _next_distances(scene, res.dq).min() >= D_S
 
@@ -375,8 +377,9 @@ def test_random_states_keep_d_s_one_tick_later_and_the_joint_bounds(name, robot_
         lower, upper = _bounds(scene)
         assert (res.dq >= lower - TOL).all() and (res.dq <= upper + TOL).all()
         problem = _problem(scene, dq_law)
-        assert (problem.G @ res.dq <= problem.h + PARAMS.accept_tol).all()
-        if (np.abs(problem.G @ res.dq - problem.h) < 1e-7).any():
+        x = np.append(res.dq, res.slack_m_s)
+        assert (problem.G @ x <= problem.h + PARAMS.accept_tol).all()
+        if (np.abs(problem.G @ x - problem.h) < 1e-7).any():
             damper_bound += 1
         keep = np.minimum(scene.distances.dist_m, PARAMS.d_margin_m)
         d_next = _next_distances(scene, res.dq)
