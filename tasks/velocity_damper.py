@@ -12,7 +12,8 @@ damper lets d shrink no faster than
     d_dot >= -xi (d - d_s) / (r_eff - d_s)
 
 so d approaches the safety distance d_s asymptotically and is pushed back above it when it is
-below (the right side turns positive). As ``G dq <= h``:
+below (the right side turns positive). With ``DamperParams.margin_m`` the damper holds
+``d_s + margin`` instead (d_s replaced by it below). As ``G dq <= h``:
 
     G = -n^T J_p(P_r)                        (1, n)
     h =  xi (d - d_s) / (r_eff - d_s) - n^T v_obs
@@ -53,6 +54,10 @@ class DamperParams:
         max_rows: keep at most this many rows (the closest pairs); None = no cap.
         pad: pad the constraint to exactly ``max_rows`` rows with inactive ``0 dq <= 1`` rows
             (requires ``max_rows``). Default False.
+        margin_m: the damper holds ``d`` at ``d_safe_m + margin_m`` instead of ``d_safe_m``
+            (``d_s`` is replaced by ``d_s + margin_m`` in both places of the damper law), m
+            (>= 0). A solver that meets the row only to round-off then never ends a tick below
+            ``d_safe_m`` itself, where the supervisor would stop the arm. Default 0.
     """
 
     xi_m_s: float = 0.5
@@ -60,20 +65,29 @@ class DamperParams:
     r_eff_m: float | np.ndarray = 0.15
     max_rows: int | None = None
     pad: bool = False
+    margin_m: float = 0.0
 
     def __post_init__(self) -> None:
         if not self.xi_m_s > 0.0:
             raise InputError(f"DamperParams.xi_m_s: must be > 0, got {self.xi_m_s}")
         if not self.d_safe_m >= 0.0:
             raise InputError(f"DamperParams.d_safe_m: must be >= 0, got {self.d_safe_m}")
-        if not (np.asarray(self.r_eff_m) > self.d_safe_m).all():
+        if not self.margin_m >= 0.0:
+            raise InputError(f"DamperParams.margin_m: must be >= 0, got {self.margin_m}")
+        if not (np.asarray(self.r_eff_m) > self.d_target_m).all():
             raise InputError(
-                f"DamperParams.r_eff_m: must be > d_safe_m = {self.d_safe_m} everywhere"
+                f"DamperParams.r_eff_m: must be > d_safe_m + margin_m = {self.d_target_m} "
+                "everywhere"
             )
         if self.max_rows is not None and self.max_rows < 0:
             raise InputError(f"DamperParams.max_rows: must be None or >= 0, got {self.max_rows}")
         if self.pad and self.max_rows is None:
             raise InputError("DamperParams.pad: padding needs max_rows (got None)")
+
+    @property
+    def d_target_m(self) -> float:
+        """Distance the damper holds, ``d_safe_m + margin_m``, m."""
+        return self.d_safe_m + self.margin_m
 
 
 @dataclass(frozen=True)
@@ -119,7 +133,7 @@ def velocity_damper(
         nq: number of joints n; needed only to shape an empty constraint. When None and no
             pair is close, ``jacobians_fn`` is called with empty arrays to learn n.
         r_eff_m: (K, M) influence distances of this tick, overriding ``params.r_eff_m``
-            (so one ``DamperParams`` serves every tick); must be > ``params.d_safe_m``.
+            (so one ``DamperParams`` serves every tick); must be > ``params.d_target_m``.
 
     Returns:
         DamperRows; the constraint has P rows (or ``max_rows`` with ``pad``).
@@ -164,8 +178,9 @@ def velocity_damper(
         # -n^T J_p, batched: (P, 1, 3) @ (P, 3, n) -> (P, 1, n)
         g_rows = np.matmul(normal[:, None, :], jac)[:, 0, :]
         np.negative(g_rows, out=g_rows)
-        h_rows = d_rows - params.d_safe_m
-        h_rows *= params.xi_m_s / (r_rows - params.d_safe_m)
+        d_target = params.d_target_m
+        h_rows = d_rows - d_target
+        h_rows *= params.xi_m_s / (r_rows - d_target)
         h_rows -= np.vecdot(normal, obstacles.velocity_m_s.take(jj, axis=0))
         if n_rows == p:
             G, h = g_rows, h_rows

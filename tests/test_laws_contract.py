@@ -24,6 +24,9 @@ from controller.laws.qp import (
     build_hqp_level2,
     build_hqp_level3,
     build_qp,
+    damper_params_of,
+    hqp_level3_basis,
+    hqp_slack_tolerance,
 )
 from controller.params import ControlParams
 from controller.solvers import available_solvers
@@ -51,14 +54,12 @@ pytestmark = [
     pytest.mark.filterwarnings("ignore:OSQP exited with status"),
 ]
 
-# Known defects D1-D6 are marked where they bite, with strict xfails (their reasons say what
-# was measured). D2: hqp with the proxqp backend on the 7-DOF iiwa: level 3 (posture inside
-# the tracked rows' ±1e-5 slab) is declared primal infeasible or hits max_iter (1-15 s per
-# tick) on problems DAQP solves. Since ProxQP's inner iterations are capped the closed loops
-# run in seconds. Each xfail below is pinned on the exact case that fails (every case was run
-# alone and in the suite, with the same outcome); the cases that pass carry no mark.
-_D2 = "D2: hqp/proxqp fails level 3 on the 7-DOF iiwa (see test_hqp_proxqp_level3_on_iiwa)"
-_D2_IIWA = {("hqp", "proxqp", "iiwa14"): _D2}
+# Known defects are marked where they bite, with strict xfails (their reasons say what was
+# measured). D1 (OSQP stopping far from hqp's optimum on the iiwa) and D2 (ProxQP declaring
+# hqp's level 3 infeasible) were fixed by the slab-free levels (see
+# test_hqp_every_backend_solves_every_level_on_the_iiwa). Each xfail below is pinned on the
+# exact case that fails (every case was run alone and in the suite, with the same outcome);
+# the cases that pass carry no mark.
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -235,11 +236,6 @@ def test_satisfied_task_gives_zero_velocity(
 
 # ----------------------------------------------------------------------------- limits
 
-_D1 = (
-    "D1: OSQP (eps 1e-7) on the 7-DOF iiwa's QP (Hessian eigenvalues down to ~1e-6 along the "
-    "tool task's null space) stops up to 1e-2 rad/s from the exact optimum, and hits max_iter "
-    "on feasible ticks (hqp level 3)"
-)
 #: D4 (remaining half): a law that ignores position limits (dls, mink) and drives a joint
 #: into one at speed. The supervisor's braking bound starts the stop early, but a uniform
 #: scaling cannot always give the braking joint its full deceleration when other joints
@@ -302,7 +298,7 @@ BOUND_TOL = {"daqp": TOL, "proxqp": TOL, "osqp": 2e-6}
 
 @pytest.mark.parametrize(
     ("law_name", "solver", "robot_name", "tool"),
-    _cases(QP_LAWS, xfail=_D2_IIWA),
+    _cases(QP_LAWS),
 )
 def test_qp_laws_respect_speed_acceleration_and_position_limits_themselves(
     robot_factory, law_name, solver, robot_name, tool
@@ -340,7 +336,6 @@ def test_mink_respects_its_speed_and_position_limits(
     _cases(
         ALL_LAWS,
         xfail={
-            **_D2_IIWA,
             ("dls", None, "iiwa14"): _D4_AT_SPEED,
             **{("mink", s, r): _D4_AT_SPEED for s in MINK_BACKENDS for r, _ in ROBOTS},
         },
@@ -384,7 +379,6 @@ def _through_an_obstacle(robot: RobotModel, q0: np.ndarray):
     _cases(
         (*QP_LAWS, *(("mink", s) for s in MINK_BACKENDS)),
         xfail={
-            **_D2_IIWA,
             **{("mink", s, r): _MINK_SUPERVISED for s in MINK_BACKENDS for r, _ in ROBOTS},
         },
     ),
@@ -482,8 +476,6 @@ def _inside(robot: RobotModel, q0: np.ndarray) -> Callable[[float], ObstacleSet]
 def test_an_obstacle_too_fast_to_flee_degrades_instead_of_failing(
     robot_factory, request, law_name, solver, robot_name, tool, case
 ):
-    if (law_name, solver, robot_name, case) == ("hqp", "proxqp", "iiwa14", "inside"):
-        request.applymarker(pytest.mark.xfail(strict=True, reason=_D2))
     robot = robot_factory(robot_name, tool)
     params = ControlParams()
     controller = _controller(robot, law_name, solver, params)
@@ -613,20 +605,18 @@ def _reference_dq(law: Law, state: TickState, params: ControlParams) -> tuple[np
     slack = 0.0
     if pieces.damper.n_active > 0:
         slack = max(float(_reference_solve(build_hqp_level1(pieces))[n]), 0.0)
-    dq = _reference_solve(build_hqp_level2(pieces, params, slack))[:n]
-    locked = 0 if pieces.A_eq is None else pieces.A_eq.shape[0]
-    if n > pieces.J_track.shape[0] + locked:
-        dq = _reference_solve(build_hqp_level3(pieces, slack, dq))[:n]
+    tol = hqp_slack_tolerance(slack, damper_params_of(params))
+    dq = _reference_solve(build_hqp_level2(pieces, params, slack, tol))
+    basis = hqp_level3_basis(pieces, slack, dq, tol)
+    if basis.shape[1] > 0:
+        dq = dq + basis @ _reference_solve(build_hqp_level3(pieces, slack, dq, basis, tol))
     return dq, pieces.damper.n_active
 
 
 @pytest.mark.parametrize("mode", ["full", "reduced"])
 @pytest.mark.parametrize(
     ("law_name", "solver", "robot_name", "tool"),
-    _cases(
-        QP_LAWS,
-        xfail={("hqp", "osqp", "iiwa14"): _D1, **_D2_IIWA},
-    ),
+    _cases(QP_LAWS),
 )
 def test_warm_started_solver_agrees_with_a_qpsolvers_reference(
     robot_factory, law_name, solver, robot_name, tool, mode
@@ -655,30 +645,64 @@ def test_warm_started_solver_agrees_with_a_qpsolvers_reference(
     assert max(errors) <= 1e-5
 
 
-# ----------------------------------------------------------------------------- known defects
+# ----------------------------------------------------------------------------- hqp levels
 
 
-@pytest.mark.skipif("proxqp" not in QP_SOLVERS, reason="proxqp not installed")
-@pytest.mark.xfail(
-    strict=True,
-    reason="D2: hqp/proxqp on the 7-DOF iiwa: level 3 (posture inside the ±1e-5 slab "
-    "around level 2's tracked rows) is declared primal infeasible on feasible ticks (DAQP "
-    "solves them); with obstacles it also hits max_iter after 1-15 s per tick",
-)
-def test_hqp_proxqp_level3_on_iiwa(robot_factory):
-    """No obstacle: a 0.3 m/s line from the home pose; states from an hqp/daqp loop."""
+@pytest.mark.parametrize("obstacle", [False, True], ids=["free", "obstacle"])
+@pytest.mark.parametrize("mode", ["full", "reduced"])
+@pytest.mark.parametrize("solver", QP_SOLVERS)
+def test_hqp_every_backend_solves_every_level_on_the_iiwa(robot_factory, solver, mode, obstacle):
+    """Formerly D1/D2 (OSQP stopped 1e-2 rad/s off, ProxQP declared level 3 infeasible).
+
+    States from an hqp/daqp loop along a 0.3 m/s line (towards a sphere 22 cm ahead, damper
+    rows active throughout, with ``obstacle``); on every 5th, the law with ``solver`` alone
+    (a law unit check, not a tick) must solve every level it runs and agree with the
+    qpsolvers/DAQP reference. Level 3 is skipped on ticks where level 2's answer leaves no
+    room along the redundancy (e.g. joints at their acceleration bounds while the arm
+    speeds up), so it must have run on at least a third of them.
+    """
     robot = robot_factory("iiwa14", None)
     params = ControlParams()
-    driver = _controller(robot, "hqp", "daqp", params)
-    law = make_law("hqp", robot, params, solver="proxqp")
+    driver = _controller(robot, "hqp", "daqp", params, mode)
+    law = make_law("hqp", robot, params, solver=solver)
     q = robot.q_home_rad.copy()
-    reference = _line(_hold(robot, q), 0.3 * SIDE)
-    failed = []
-    for i in range(25):
-        tick = _tick(driver, q, reference(i * DT), ObstacleSet.empty(), i * DT)
+    start = _hold(robot, q)
+    reference = _line(start, 0.3 * SIDE)
+    obstacles = (
+        ObstacleSet.from_points([start.p_m + 0.22 * SIDE], radius_m=0.05)
+        if obstacle
+        else ObstacleSet.empty()
+    )
+    failed, errors, level_times, active = [], [], [], 0
+    for i in range(300):
+        tick = _tick(driver, q, reference(i * DT), obstacles, i * DT)
         assert tick.law_output.status is LawStatus.OK
-        # The proxqp law alone on the driver's state: a law unit check, not a tick.
-        if law.compute(tick.state).status is not LawStatus.OK:
-            failed.append(i)
+        if i % 5 == 0:
+            out = law.compute(tick.state)
+            if out.status is not LawStatus.OK:
+                failed.append((i, out.detail))
+            else:
+                dq_ref, rows = _reference_dq(law, tick.state, params)
+                errors.append(float(np.abs(out.dq - dq_ref).max()))
+                level_times.append(out.info["level_times_s"])
+                active += rows > 0
         q = q + tick.command.dq * DT
+    times_us = np.array(level_times) * 1e6
+    ran = times_us > 0.0
+    print(
+        f"\nhqp-{solver} iiwa14 {mode} {'obstacle' if obstacle else 'free'}: max |dq - ref| "
+        f"{max(errors, default=np.nan):.2e}; level runs and p50/max us: "
+        + ", ".join(
+            f"L{k + 1} {ran[:, k].sum()}x "
+            + (
+                f"{np.median(times_us[ran[:, k], k]):.0f}/{times_us[:, k].max():.0f}"
+                if ran[:, k].any()
+                else "-"
+            )
+            for k in range(3)
+        )
+    )
     assert failed == []
+    assert max(errors) <= 1e-5
+    assert ran[:, 2].sum() >= len(level_times) / 3  # level 3 took part
+    assert (active == len(level_times)) if obstacle else (active == 0)

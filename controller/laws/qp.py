@@ -37,9 +37,18 @@ from tasks.velocity_damper import DamperParams, DamperRows, velocity_damper
 
 #: Largest slack the problem may use, m/s (a finite box keeps every backend happy).
 SLACK_MAX_M_S = 10.0
-#: Tolerance with which a lower HQP level keeps the optimum of the levels above.
-HQP_SLACK_TOL_M_S = 1e-6
-HQP_TRACKING_TOL = 1e-6
+#: Relative tolerance with which HQP levels 2 and 3 keep level 1's slack (see
+#: :func:`hqp_slack_tolerance`).
+HQP_SLACK_RTOL = 1e-4
+#: Weight of level 2's pull along the redundancy (see :func:`build_hqp_level2`).
+HQP_LEVEL2_PULL = 1e-2
+#: Room below which a level-3 row counts as tight at level 2's answer, rad/s (see
+#: :func:`hqp_level3_basis`).
+HQP_PIN_TOL = 1e-6
+#: Norm below which a level-3 row (m/rad or 1) is read as zero.
+_ZERO_ROW = 1e-10
+#: Margin the QP laws' velocity damper keeps outside d_s, m (see :func:`damper_params_of`).
+QP_DAMPER_MARGIN_M = 1e-3
 
 
 @dataclass(frozen=True)
@@ -73,13 +82,20 @@ class TickPieces:
 
 
 def damper_params_of(params: ControlParams) -> DamperParams:
-    """The velocity damper's fixed parameters (rows padded to ``max_damper_rows``)."""
+    """The QP laws' velocity damper parameters (rows padded to ``max_damper_rows``).
+
+    The damper holds ``d_s + QP_DAMPER_MARGIN_M`` (1 mm): a QP law that holds its damper
+    rows then keeps that margin against round-off and solver tolerances, so it is never
+    stopped by the supervisor's protective stop at ``d_s`` (measured before the margin: hqp
+    held 0.02999999965 m against d_s = 0.03 m and the stop fired).
+    """
     return DamperParams(
         xi_m_s=params.xi_m_s,
         d_safe_m=params.d_safe_m,
         r_eff_m=params.r0_m,
         max_rows=params.max_damper_rows,
         pad=True,
+        margin_m=QP_DAMPER_MARGIN_M,
     )
 
 
@@ -258,34 +274,191 @@ def build_hqp_level1(pieces: TickPieces) -> qpsolvers.Problem:
     return _assemble(pieces, H, c, 2.0, 1.0, SLACK_MAX_M_S)
 
 
+def hqp_slack_tolerance(slack_opt: float, damper_params: DamperParams) -> float:
+    """Relaxation with which levels 2 and 3 keep level 1's slack optimum ``s*``, m/s.
+
+    ``HQP_SLACK_RTOL · (s* + ξ)``: relative to the slack itself and to the damper's own speed
+    scale ξ (its approach speed at ``r_eff``), so it means the same on every robot and never
+    falls to the solvers' round-off, where a damper row held at exactly ``h + s*`` makes the
+    feasible set a point and level 2 was declared infeasible on feasible ticks. At the default
+    ξ = 0.5 m/s it is 5e-5 m/s; at a resting contact it moves the damper's equilibrium
+    ``tol (r_eff - d_t) / ξ`` ≈ 12 µm inside the damper's target ``d_t``, which
+    ``damper_params_of``'s margin keeps 1 mm outside ``d_s``.
+    """
+    return HQP_SLACK_RTOL * (slack_opt + damper_params.xi_m_s)
+
+
 def build_hqp_level2(
-    pieces: TickPieces, params: ControlParams, slack_opt: float
+    pieces: TickPieces,
+    params: ControlParams,
+    slack_opt: float,
+    slack_tol: float | None = None,
 ) -> qpsolvers.Problem:
-    """HQP level 2, task: tracking (and the lock, hard) with the slack held at its optimum."""
+    """HQP level 2, task: tracking (and the lock, hard) with level 1's slack fixed as data.
+
+    Decision variable q̇ (n,) only: the damper rows become ``G_d q̇ ≤ h + s* + tol``
+    (``tol`` from :func:`hqp_slack_tolerance`, or ``slack_tol``), bounds and the lock as in
+    level 1. No slab, no slack variable: a well-posed QP for every backend.
+
+    The tracking objective is flat along the redundancy N = :func:`hqp_null_basis` (only
+    ``qp.damping`` = 1e-7 there: Hessian eigenvalue 2e-7 on the iiwa, against ~2 for the
+    tracked rows), which left OSQP 1e-2 rad/s from the optimum, and the task-space part
+    ~5e-6 off (defect D1). Level 3 re-chooses the motion along N anyway, so level 2 adds a
+    pull ``ε ‖Nᵀ(q̇ − q̇_prev)‖²`` with ε = ``HQP_LEVEL2_PULL`` (1e-2, as level 1's): a
+    curvature of 2e-2 along N. It can only move the tracked rows where a bound couples
+    them to N, by at most what it costs: the acceleration bounds keep every
+    ``|q̇_i − q̇_prev,i| ≤ q̈_max·dt`` (0.01 rad/s at 500 Hz), so ≤ ~7e-6 against a tracking
+    objective of order 1e-1.
+
+    Args:
+        pieces: The tick's tasks.
+        params: Weights (``qp.damping``).
+        slack_opt: Level 1's optimal slack ``s* ≥ 0``, m/s (0 when no damper row is real).
+        slack_tol: Relaxation of the damper rows, m/s; default ``hqp_slack_tolerance(s*, ξ)``.
+    """
     w = params.qp
     n = pieces.n
+    if slack_tol is None:
+        slack_tol = hqp_slack_tolerance(slack_opt, damper_params_of(params))
     H = pieces.H_track + np.eye(n) * (2.0 * w.damping)
-    return _assemble(pieces, H, pieces.c_track, 2.0, 1.0, slack_opt + HQP_SLACK_TOL_M_S)
+    c = pieces.c_track
+    N = hqp_null_basis(pieces)
+    if N.shape[1]:
+        NNt = N @ N.T
+        H = H + (2.0 * HQP_LEVEL2_PULL) * NNt
+        c = c - (2.0 * HQP_LEVEL2_PULL) * (NNt @ pieces.dq_prev)
+    G_d, h_d = pieces.damper.constraint.G, pieces.damper.constraint.h
+    return qpsolvers.Problem(
+        H,
+        c,
+        G_d,
+        h_d + (slack_opt + slack_tol),
+        pieces.A_eq,
+        pieces.b_eq,
+        pieces.lower,
+        pieces.upper,
+    )
+
+
+def hqp_null_basis(pieces: TickPieces) -> np.ndarray:
+    """Orthonormal basis N (n, r) of ``null([J_track; A_eq])``, the redundancy left to level 3.
+
+    From the SVD of the stacked rows (m, n), with numpy's rank tolerance
+    ``max(m, n) · eps · σ_max``: r = n − rank, 0 on a 6-DOF arm away from exact singularities
+    (then level 3 is skipped), 1 on the 7-DOF iiwa (Full mode: 6 tool rows; Reduced: 3 + 3).
+    """
+    M = pieces.J_track if pieces.A_eq is None else np.vstack([pieces.J_track, pieces.A_eq])
+    _, sigma, Vt = np.linalg.svd(M, full_matrices=True)
+    tol = max(M.shape) * np.finfo(float).eps * (float(sigma[0]) if sigma.size else 0.0)
+    rank = int(np.count_nonzero(sigma > tol))
+    return Vt[rank:].T.copy()
+
+
+def _level3_rows(
+    pieces: TickPieces,
+    slack_opt: float,
+    dq_task: np.ndarray,
+    basis: np.ndarray,
+    slack_tol: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Level 3's inequalities ``G z ≤ h`` over z, (m, r) and (m,), right sides floored at 0.
+
+    Rows that N maps to (numerically) zero are written ``0 z ≤ 1``, like the damper's padding:
+    e.g. a damper row on the tool point lies in the tracked rows' span, so ``G_d N`` is
+    ~1e-16 with its right side at 0, a row that ProxQP's equilibration blows up into a
+    spurious bound (measured: declared primal infeasible).
+    """
+    N = basis
+    G_d, h_d = pieces.damper.constraint.G, pieces.damper.constraint.h
+    G = np.vstack([G_d @ N, N, -N])
+    h = np.concatenate(
+        [
+            h_d + (slack_opt + slack_tol) - G_d @ dq_task,
+            pieces.upper - dq_task,
+            dq_task - pieces.lower,
+        ]
+    )
+    np.maximum(h, 0.0, out=h)
+    null_rows = np.linalg.norm(G, axis=1) <= _ZERO_ROW
+    G[null_rows] = 0.0
+    h[null_rows] = 1.0
+    return G, h
+
+
+def hqp_level3_basis(
+    pieces: TickPieces, slack_opt: float, dq_task: np.ndarray, slack_tol: float
+) -> np.ndarray:
+    """Basis (n, r') of the motions left to level 3: :func:`hqp_null_basis` minus pinned ones.
+
+    Level 2's optimum often sits on a vertex of the box (e.g. a joint braking at its
+    position limit, where the acceleration window closes its box to a point): two of level
+    3's rows are then tight at z = 0 with opposite normals, and the direction they share
+    has no room left (a feasible set of zero width there, which ProxQP declared primal
+    infeasible or hit max_iter on, and OSQP converges on only slowly). Such directions are
+    removed from the basis, so level 3 works on a feasible set with a non-empty interior.
+    A row is tight when its room ``h_i / ‖G_i‖`` is at most ``HQP_PIN_TOL`` (rad/s along z);
+    opposite means ``u_i · u_j ≤ −1 + 1e-9`` for the unit normals. With one redundant DOF
+    (the iiwa) this detects every pinned case; with r ≥ 2 a point pinned by three or more
+    rows that are not pairwise opposite is left to the solver.
+
+    Returns:
+        (n, r') orthonormal columns, r' ≤ r; r' = 0 when level 3 has nothing to do.
+    """
+    N = hqp_null_basis(pieces)
+    if N.shape[1] == 0:
+        return N
+    G, h = _level3_rows(pieces, slack_opt, dq_task, N, slack_tol)
+    norms = np.linalg.norm(G, axis=1)
+    tight = (norms > 1e-12) & (h <= HQP_PIN_TOL * norms)
+    if np.count_nonzero(tight) < 2:
+        return N
+    U = G[tight] / norms[tight, None]
+    opposite = (U @ U.T) <= -1.0 + 1e-9
+    pinned = U[np.any(opposite, axis=1)]
+    if pinned.shape[0] == 0:
+        return N
+    _, sigma, Vt = np.linalg.svd(pinned, full_matrices=True)
+    rank = int(np.count_nonzero(sigma > 1e-6))
+    return N @ Vt[rank:].T
 
 
 def build_hqp_level3(
-    pieces: TickPieces, slack_opt: float, dq_task: np.ndarray
+    pieces: TickPieces,
+    slack_opt: float,
+    dq_task: np.ndarray,
+    basis: np.ndarray,
+    slack_tol: float,
 ) -> qpsolvers.Problem:
-    """HQP level 3, posture: regularisation while the tracked rows keep level 2's value."""
-    v = pieces.J_track @ dq_task
-    tol = HQP_TRACKING_TOL
-    extra_G = np.vstack([pieces.J_track, -pieces.J_track])
-    extra_h = np.concatenate([v + tol, -v + tol])
-    return _assemble(
-        pieces,
-        pieces.H_reg,
-        pieces.c_reg,
-        2.0,
-        1.0,
-        slack_opt + HQP_SLACK_TOL_M_S,
-        extra_G,
-        extra_h,
-    )
+    """HQP level 3, posture: regularisation in the null space of the levels above.
+
+    ``q̇ = q̇_task + N z`` with N = :func:`hqp_level3_basis` (n, r): the tracked rows and
+    the lock keep level 2's values exactly, by construction, with no slab. Decision variable
+    z (r,); the caller maps back ``q̇ = dq_task + basis @ z``. The objective, H_reg's
+    ``½ q̇ᵀH q̇ + cᵀq̇`` at ``q̇_task + N z``, is scaled to a unit largest diagonal (same
+    minimiser). Every inequality is mapped through N and written relative to ``q̇_task``:
+
+        damper  G_d N z ≤ h_d + s* + tol − G_d q̇_task
+        bounds  N z ≤ ub − q̇_task,   −N z ≤ q̇_task − lb
+
+    each right side floored at 0, so z = 0 (level 2's answer) is always feasible: a
+    backend that met a bound of level 2 only to its tolerance cannot make level 3
+    infeasible, and level 3 never moves a row further past its bound than level 2 did.
+
+    Args:
+        pieces: The tick's tasks.
+        slack_opt: Level 1's slack ``s*``, m/s.
+        dq_task: Level 2's solution, (n,) rad/s.
+        basis: N, (n, r) with r ≥ 1, orthonormal columns in ``null([J_track; A_eq])``.
+        slack_tol: The damper rows' relaxation used at level 2, m/s.
+    """
+    N = basis
+    H = N.T @ pieces.H_reg @ N
+    c = N.T @ (pieces.H_reg @ dq_task + pieces.c_reg)
+    # Unit curvature: the regulariser's is ~2e-2 along the null space, so a backend's
+    # absolute stationarity tolerance (OSQP: 1e-6) meant z up to 5e-5 rad/s off.
+    scale = 1.0 / float(np.max(np.diag(H)))
+    G, h = _level3_rows(pieces, slack_opt, dq_task, N, slack_tol)
+    return qpsolvers.Problem(H * scale, c * scale, G, h)
 
 
 class _QpLawBase(Law):
@@ -368,10 +541,15 @@ class QpLaw(_QpLawBase):
 class HqpLaw(_QpLawBase):
     """Law ``hqp``: lexicographic levels, each keeping the optimum of those above.
 
-    1. safety: minimise the damper slack under the hard constraints;
-    2. task: EE tracking (orientation lock hard in Reduced mode), slack held;
-    3. posture and smoothness in what remains (skipped when the tracked rows
-       leave no redundancy, e.g. a 6-DOF arm).
+    1. safety: minimise the damper slack under the hard constraints, over ``[q̇; s]``;
+    2. task: EE tracking (orientation lock hard in Reduced mode) over q̇, the slack fixed
+       at level 1's optimum as data (damper rows ``≤ h + s* + tol``, relative ``tol``);
+    3. posture and smoothness over z in ``q̇ = q̇_task + N z``, N an orthonormal basis of
+       ``null([J_track; A_eq])``: level 2's tracked rows are kept exactly, without the
+       ill-conditioned tolerance slabs of earlier versions (skipped when there is no
+       redundancy, e.g. a 6-DOF arm).
+
+    ``info["level_times_s"]`` holds the three levels' solve times, s (0 for a skipped level).
     """
 
     name = "hqp"
@@ -381,20 +559,27 @@ class HqpLaw(_QpLawBase):
         n = pieces.n
         total = 0.0
         slack = 0.0
+        times = [0.0, 0.0, 0.0]
         try:
             if pieces.damper.n_active > 0:
                 sol1 = self._solver(0).solve(build_hqp_level1(pieces))
-                total += sol1.solve_time_s
+                times[0] = sol1.solve_time_s
                 slack = float(max(sol1.x[n], 0.0))
-            sol2 = self._solver(1).solve(build_hqp_level2(pieces, self.params, slack))
-            total += sol2.solve_time_s
-            dq = sol2.x[:n].copy()
-            if n > pieces.J_track.shape[0] + (0 if pieces.A_eq is None else pieces.A_eq.shape[0]):
-                sol3 = self._solver(2).solve(build_hqp_level3(pieces, slack, dq))
-                total += sol3.solve_time_s
-                dq = sol3.x[:n].copy()
+            tol = hqp_slack_tolerance(slack, self._damper_params)
+            sol2 = self._solver(1).solve(build_hqp_level2(pieces, self.params, slack, tol))
+            times[1] = sol2.solve_time_s
+            dq = sol2.x.copy()
+            basis = hqp_level3_basis(pieces, slack, dq, tol)
+            if basis.shape[1] > 0:
+                sol3 = self._solver(2).solve(build_hqp_level3(pieces, slack, dq, basis, tol))
+                times[2] = sol3.solve_time_s
+                dq = dq + basis @ sol3.x
         except SolverError as exc:
-            return self._failed(exc, total)
+            return self._failed(exc, sum(times))
+        total = sum(times)
         return LawOutput(
-            dq, slack=slack, solve_time_s=total, info={"active_damper_rows": pieces.damper.n_active}
+            dq,
+            slack=slack,
+            solve_time_s=total,
+            info={"active_damper_rows": pieces.damper.n_active, "level_times_s": tuple(times)},
         )
