@@ -20,6 +20,7 @@ import qpsolvers
 from controller.laws import Law, LawStatus, TickState, make_law
 from controller.laws.mink_law import MINK_SOLVERS
 from controller.laws.qp import (
+    QP_DAMPER_MARGIN_M,
     build_hqp_level1,
     build_hqp_level2,
     build_hqp_level3,
@@ -400,6 +401,39 @@ def test_static_obstacle_on_the_straight_path_is_not_crossed(
     assert d_min >= params.d_safe_m - margin
     # Not vacuous: the arm was held at the obstacle, not kept away by luck.
     assert d_min < params.d_safe_m + 0.01
+
+
+@pytest.mark.parametrize(("law_name", "solver", "robot_name", "tool"), _cases(QP_LAWS))
+def test_qp_laws_rest_against_an_obstacle_with_their_margin_and_no_stop(
+    robot_factory, law_name, solver, robot_name, tool
+):
+    """A still sphere 5 mm outside d_s of the tool, the reference held 10 cm inside it, 1 s.
+
+    The damper converges on its target with a 0.24 s time constant ((r_0 − d_t)/ξ); its
+    target is d_s + QP_DAMPER_MARGIN_M, so the arm rests 1 mm outside d_s and round-off
+    never reaches the supervisor's protective stop (without the margin hqp rested at
+    0.02999999965 m against d_s = 0.03 m and the stop fired).
+    """
+    robot = robot_factory(robot_name, tool)
+    params = ControlParams()
+    controller = _controller(robot, law_name, solver, params)
+    q0 = robot.q_home_rad.copy()
+    here = _hold(robot, q0)
+    rho = 0.05
+    centre = here.p_m + (robot.region_radius_m[-1] + rho + params.d_safe_m + 0.005) * SIDE
+    obstacle = ObstacleSet.from_points([centre], radius_m=rho)
+    pushed = ReferenceSample(here.p_m + 0.1 * SIDE, here.R, np.zeros(3), np.zeros(3))
+    loop = _closed_loop(robot, controller, lambda t: pushed, lambda t: obstacle, 500, q0)
+    d_end = float(loop.min_dist_m[-1])
+    print(
+        f"\n{_id(law_name, solver)} {robot_name}: min distance "
+        f"{loop.min_dist_m.min() * 1e3:.4f} mm, at the end {d_end * 1e3:.4f} mm"
+    )
+    assert all(s is LawStatus.OK for s in loop.status)
+    assert PROTECTIVE_STOP not in loop.event_kinds
+    assert loop.min_dist_m.min() >= params.d_safe_m + 0.5 * QP_DAMPER_MARGIN_M
+    # Not vacuous: the arm came to rest on the damper's target.
+    assert abs(d_end - (params.d_safe_m + QP_DAMPER_MARGIN_M)) <= 2e-4
 
 
 @pytest.mark.parametrize(

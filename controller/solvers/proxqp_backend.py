@@ -6,8 +6,8 @@ constraints (``box_constraints=True``), so they are not stacked into ``C``. The 
 and ``init``-ed when the :class:`QPShape` changes (or after a failure); otherwise ``update`` +
 ``solve`` with ``InitialGuess.WARM_START_WITH_PREVIOUS_RESULT``. ``H`` and ``C`` are passed to
 ``update`` only when they differ from the previous tick's, since a matrix update refactorises.
-Two guards against warm-start pathologies measured on tick-like problems: proximal parameters
-that ProxQP "cold reset" are put back to their defaults, and a "solved" result with a
+Two guards against warm-start pathologies measured on tick-like problems: the proximal
+parameters are put back to their defaults before every warm start, and a "solved" result with a
 wrong-sign inequality multiplier is re-solved cold (see the methods' docstrings).
 """
 
@@ -126,11 +126,15 @@ class ProxQPSolver(QPSolver):
             self._G_last = qp.G.copy()
         b = qp.b if n_eq else None
         l_in, u_in = (self._l_in, qp.h) if n_in else (None, None)
-        # WARM_START_WITH_PREVIOUS_RESULT also inherits the proximal parameters. When ProxQP has
-        # "cold reset" them (mu ~ 0.9, after a stalled solve) every later warm start crawls
-        # (~250 iterations instead of ~5, measured); put them back to their defaults.
+        # WARM_START_WITH_PREVIOUS_RESULT also inherits the proximal parameters; every warm
+        # start gets the defaults back. When ProxQP has "cold reset" them (mu ~ 0.9, after a
+        # stalled solve) every later warm start crawls (~250 iterations instead of ~5,
+        # measured); and a tick inheriting the mu_in = 1e-5 its predecessor ended on hit
+        # max_iter (1000 iterations, 17 ms; qp on the iiwa, in some processes only) where the
+        # defaults solve it in 13. Cost measured on 400-tick iiwa loops: mean iterations per
+        # solve 20 -> 20 (qp), 6 -> 8 (hqp's levels).
         mu: dict[str, float] = {}
-        if self._qp.results.info.mu_in > self._qp.settings.default_mu_in:
+        if self._qp.results.info.mu_in != self._qp.settings.default_mu_in:
             mu = {
                 "mu_in": self._qp.settings.default_mu_in,
                 "mu_eq": self._qp.settings.default_mu_eq,
