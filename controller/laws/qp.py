@@ -8,7 +8,12 @@ problem degrade instead of fail, and the slack in use is reported.
 
 Hard constraints: joint velocity bounds (speed, position with braking,
 acceleration), the damper rows and, in Reduced mode, the orientation lock
-``J_o q̇ = ω_d + k_o log(R_d Rᵀ)`` as an equality.
+``J_o q̇ = ω_d + k_o log(R_d Rᵀ)`` as an equality. The damper targets
+``d_s + QP_DAMPER_MARGIN_M`` (see :func:`damper_params_of`).
+
+``hqp``'s levels hold the levels above without tolerance slabs: level 2 takes level 1's
+slack as data (relative tolerance, :func:`hqp_slack_tolerance`), level 3 works in the null
+space of the tracked rows and the lock (:func:`hqp_level3_basis`).
 
 The build steps return a :class:`qpsolvers.Problem` so a tick's problem can be
 saved, inspected and solved by any qpsolvers backend; the laws solve it with a
@@ -303,7 +308,7 @@ def build_hqp_level2(
     The tracking objective is flat along the redundancy N = :func:`hqp_null_basis` (only
     ``qp.damping`` = 1e-7 there: Hessian eigenvalue 2e-7 on the iiwa, against ~2 for the
     tracked rows), which left OSQP 1e-2 rad/s from the optimum, and the task-space part
-    ~5e-6 off (defect D1). Level 3 re-chooses the motion along N anyway, so level 2 adds a
+    ~5e-6 off. Level 3 re-chooses the motion along N anyway, so level 2 adds a
     pull ``ε ‖Nᵀ(q̇ − q̇_prev)‖²`` with ε = ``HQP_LEVEL2_PULL`` (1e-2, as level 1's): a
     curvature of 2e-2 along N. It can only move the tracked rows where a bound couples
     them to N, by at most what it costs: the acceleration bounds keep every
@@ -557,7 +562,6 @@ class HqpLaw(_QpLawBase):
     def compute(self, state: TickState) -> LawOutput:
         pieces = self.pieces(state)
         n = pieces.n
-        total = 0.0
         slack = 0.0
         times = [0.0, 0.0, 0.0]
         try:
@@ -576,10 +580,9 @@ class HqpLaw(_QpLawBase):
                 dq = dq + basis @ sol3.x
         except SolverError as exc:
             return self._failed(exc, sum(times))
-        total = sum(times)
         return LawOutput(
             dq,
             slack=slack,
-            solve_time_s=total,
+            solve_time_s=sum(times),
             info={"active_damper_rows": pieces.damper.n_active, "level_times_s": tuple(times)},
         )
