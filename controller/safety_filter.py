@@ -501,7 +501,7 @@ def build_filter_problem(
     filled = filt._fill(dq_law, q, dq_prev, dt_s, distances, obstacles, r_eff_m, mode, reference)
     if filled is None:
         raise FilterInputError("build_filter_problem: non-finite input, there is no QP to build")
-    lower, upper, p, e = filled
+    _, _, p, e = filled
     filt._objective(dq_law)
     n = filt.n
     o = n + 1

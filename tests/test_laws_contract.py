@@ -237,12 +237,6 @@ def test_satisfied_task_gives_zero_velocity(
 
 # ----------------------------------------------------------------------------- limits
 
-_D5 = (
-    "D5: MinkLaw calls mink.solve_ik with qpsolvers' default tolerances: with osqp (proxqp) "
-    "the returned velocity exceeds mink's own VelocityLimit by up to 26 % (0.3 %) and the "
-    "configuration limit by 9e-5 rad"
-)
-
 
 def _drive_past_joint_1_limit(robot_factory, law_name, solver, robot_name, tool) -> tuple:
     """Joint 1 starts 0.08 rad below its upper limit; the target, 0.6 m away along the tool
@@ -287,6 +281,11 @@ def _position_excess(robot: RobotModel, loop: Loop, dq: np.ndarray) -> float:
 #: eps_abs 1e-9 on its scaled residuals (measured up to 1.6e-8 rad/s on the position bound);
 #: OSQP (ADMM) meets constraints only to its eps_abs = 1e-7 residuals, which
 #: measured up to 9e-7 rad/s on the acceleration bound (the supervisor scales that away).
+_D5 = (
+    "D5: MinkLaw calls mink.solve_ik with ProxQP at its default tolerances: the returned "
+    "velocity exceeds mink's own VelocityLimit by up to 0.3 % and the configuration limit "
+    "by 9e-5 rad (tighter tolerances make it worse: 17 rad/s past the limit on the iiwa)"
+)
 BOUND_TOL = {"daqp": TOL, "proxqp": 5e-8, "osqp": 2e-6}
 
 
@@ -311,7 +310,7 @@ def test_qp_laws_respect_speed_acceleration_and_position_limits_themselves(
     ("law_name", "solver", "robot_name", "tool"),
     _cases(
         (("mink", s) for s in MINK_BACKENDS),
-        xfail={("mink", s, r): _D5 for s in ("osqp", "proxqp") for r, _ in ROBOTS},
+        xfail={("mink", "proxqp", r): _D5 for r, _ in ROBOTS},
     ),
 )
 def test_mink_respects_its_speed_and_position_limits(

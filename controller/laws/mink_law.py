@@ -68,6 +68,14 @@ MINK_SOLVERS: tuple[str, ...] = ("daqp", "osqp", "proxqp")
 """qpsolvers backends the peer accepts (those that are installed)."""
 
 DEFAULT_MINK_SOLVER = "daqp"
+
+#: Tolerances handed to qpsolvers with mink's problem: OSQP's defaults let it return a
+#: velocity 26 % past mink's own VelocityLimit (measured); tighter ones and polishing keep
+#: it. DAQP is exact. ProxQP keeps its defaults: tighter tolerances made it return
+#: velocities far past the limit on the iiwa (known defect D5 in the contract tests).
+MINK_SOLVER_SETTINGS: dict[str, dict[str, float | bool]] = {
+    "osqp": {"eps_abs": 1e-9, "eps_rel": 0.0, "polish": True},
+}
 """Fastest backend for mink's problems (benchmarks/README.md: daqp beats proxqp, osqp)."""
 
 LM_DAMPING = 1.0
@@ -276,6 +284,7 @@ class MinkLaw(Law):
                 damping=p.qp.damping,
                 limits=self._limits,
                 constraints=constraints,
+                **MINK_SOLVER_SETTINGS.get(self._solver, {}),
             )
         except (mink.NoSolutionFound, qpsolvers.SolverError, qpsolvers.ProblemError) as exc:
             solve_time = time.perf_counter() - start
