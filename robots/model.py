@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
+from robots import kernels as _kernels
 from robots.errors import InputError, RobotConfigError, join_names
 
 TOOL = "tool"
@@ -30,11 +31,6 @@ TOOL_FRAME = "veer_tool"
 
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 _isfinite = math.isfinite
-
-# p (3,) @ _MINUS_SKEW is -skew(p) = [[0, z, -y], [-z, 0, x], [y, -x, 0]], flattened row-major
-_MINUS_SKEW = np.zeros((3, 9))
-_MINUS_SKEW[2, 1] = _MINUS_SKEW[0, 5] = _MINUS_SKEW[1, 6] = 1.0
-_MINUS_SKEW[1, 2] = _MINUS_SKEW[2, 3] = _MINUS_SKEW[0, 7] = -1.0
 
 Endpoint = tuple[float, float, float] | str
 
@@ -249,8 +245,9 @@ class RobotModel:
         n_frames = model.nframes
         self._all_translations = _frame_translations_view(self._data, n_frames)
         self._endpoint_translations = [self._data.oMf[i].translation for i in self._endpoint_ids]
-        self._jac_cache: dict[int, np.ndarray] = {}
-        self._jac_all: np.ndarray | None = None
+        # data.J is a view of pinocchio's (6, n) joint Jacobian; its memory lives as long as
+        # the data, so one view serves every tick.
+        self._J_world = self._data.J
         self._segments: tuple[np.ndarray, np.ndarray] | None = None
         self._tool_jacobian: np.ndarray | None = None
         self.update(self.q_home_rad)
@@ -260,6 +257,13 @@ class RobotModel:
             if not np.array_equal(fast, slow):
                 self._all_translations = None
                 self._segments = None
+        # Region point Jacobians (robots.kernels): endpoint positions are read straight from
+        # the frame placements (the live view) or, without it, gathered per call.
+        if self._all_translations is not None:
+            self._kernel_frame_ids = self._endpoint_ids_arr.astype(np.int64)
+        else:
+            self._kernel_frame_ids = np.arange(len(self._endpoint_ids), dtype=np.int64)
+        _kernels.warmup_all()
 
     def __repr__(self) -> str:
         tool = None if self.tool is None else self.tool.name
@@ -401,7 +405,9 @@ class RobotModel:
             for joint in model.supports[model.frames[fid].parentJoint]:
                 if joint > 0:
                     support[e, 0, model.idx_vs[joint]] = 1.0
-        self._endpoint_support = support
+        self._endpoint_support = np.ascontiguousarray(support[:, 0, :])
+        self._ia64 = self._ia.astype(np.int64)
+        self._ib64 = self._ib.astype(np.int64)
 
     def _vector(
         self, values: np.ndarray | None, default: np.ndarray, field_name: str
@@ -514,8 +520,6 @@ class RobotModel:
         pin.updateFramePlacements(self._model, self._data)
         self._segments = None
         self._tool_jacobian = None
-        self._jac_all = None
-        self._jac_cache.clear()
 
     # ------------------------------------------------------------------ tool
 
@@ -601,45 +605,47 @@ class RobotModel:
             segments = self._segments = (a, b)
         return segments
 
-    def _endpoint_jacobian(self, e: int) -> np.ndarray:
-        """(3, n) linear Jacobian of endpoint e, world axes (cached until the next update)."""
-        if self._jac_all is not None:
-            return self._jac_all[e]
-        J = self._jac_cache.get(e)
-        if J is None:
-            J = pin.getFrameJacobian(self._model, self._data, self._endpoint_ids[e], _LWA)[:3]
-            self._jac_cache[e] = J
-        return J
-
-    def _endpoint_jacobians(self) -> np.ndarray:
-        """(E, 3, n) linear Jacobians of every endpoint (cached until the next update).
-
-        Vectorised shift of the world-frame joint Jacobian ``data.J`` (twists at the world
-        origin) to every endpoint p: ``J_p = (J_v − skew(p) J_ω)`` on the joints that carry
-        p — what ``getFrameJacobian(..., LOCAL_WORLD_ALIGNED)`` does, for all E at once.
-        """
-        J = self._jac_all
-        if J is None:
-            n_endpoints = len(self._endpoint_ids)
-            J_world = self._data.J
-            minus_skew = (self._endpoint_positions() @ _MINUS_SKEW).reshape(3 * n_endpoints, 3)
-            J = (minus_skew @ J_world[3:]).reshape(n_endpoints, 3, self.nq)
-            J += J_world[:3]
-            J *= self._endpoint_support
-            self._jac_all = J
-        return J
-
     def _endpoint_positions(self) -> np.ndarray:
         """(E, 3) world positions of every endpoint frame, m."""
         if self._all_translations is not None:
             return self._all_translations.take(self._endpoint_ids_arr, axis=0)
         return np.array(self._endpoint_translations).reshape(-1, 3)
 
+    def _kernel_positions(self) -> np.ndarray:
+        """Positions the Jacobian kernel indexes with ``_kernel_frame_ids``: (F, 3) or (E, 3)."""
+        if self._all_translations is not None:
+            return self._all_translations
+        return self._endpoint_positions()
+
+    def _point_jacobians(self, k: np.ndarray, t: np.ndarray, batched: bool) -> np.ndarray:
+        """(P, 3, n) axis point Jacobians from ``data.J`` (robots.kernels); k int64, t float64."""
+        out = np.empty((k.shape[0], 3, self.nq))
+        code = _kernels.kernels().point_jacobians(
+            self._J_world,
+            self._kernel_positions(),
+            self._kernel_frame_ids,
+            self._endpoint_support,
+            self._ia64,
+            self._ib64,
+            k,
+            t,
+            batched,
+            out,
+        )
+        if code == 1:
+            raise InputError(
+                f"k must be in [0, {self._n_regions}), got values {k.min()}..{k.max()}"
+            )
+        if code == 2:
+            raise InputError("t must be finite and in [0, 1]")
+        return out
+
     def region_point_jacobian(self, k: int, t: float) -> np.ndarray:
         """(3, n) linear Jacobian of the axis point ``a_k + t (b_k − a_k)``, world axes.
 
         Exact for a rigid link: ``(1 − t) J_a + t J_b``, with ``J_a``, ``J_b`` the
-        endpoints' Jacobians.
+        endpoints' Jacobians (``J_p = J_v − skew(p) J_ω`` of ``data.J`` on the joints that
+        carry the link).
 
         Args:
             k: Region index in [0, K).
@@ -651,12 +657,7 @@ class RobotModel:
         t = float(t)
         if not 0.0 <= t <= 1.0:
             raise InputError(f"t must be in [0, 1], got {t}")
-        e_a = self._ia_list[k]
-        e_b = self._ib_list[k]
-        Ja = self._endpoint_jacobian(e_a)
-        if e_b == e_a:
-            return Ja.copy()
-        return (1.0 - t) * Ja + t * self._endpoint_jacobian(e_b)
+        return self._point_jacobians(np.array([k], np.int64), np.array([t]), False)[0]
 
     def region_point_jacobians(self, k: np.ndarray, t: np.ndarray) -> np.ndarray:
         """Batched :meth:`region_point_jacobian`.
@@ -666,7 +667,7 @@ class RobotModel:
             t: (P,) positions along the axes in [0, 1].
 
         Returns:
-            (P, 3, n) linear Jacobians, world axes.
+            (P, 3, n) linear Jacobians, world axes (``J_a + t (J_b − J_a)``).
         """
         k = np.asarray(k)
         t = np.asarray(t, dtype=np.float64)
@@ -676,18 +677,8 @@ class RobotModel:
             return np.zeros((0, 3, self.nq))
         if k.dtype.kind not in "iu":
             raise InputError(f"k must hold integers, got dtype {k.dtype}")
-        if k.min() < 0 or k.max() >= self._n_regions:
-            raise InputError(
-                f"k must be in [0, {self._n_regions}), got values {k.min()}..{k.max()}"
-            )
-        if not (t.min() >= 0.0 and t.max() <= 1.0):
-            raise InputError("t must be finite and in [0, 1]")
-        stack = self._endpoint_jacobians()
-        Ja = stack.take(self._ia.take(k), axis=0)
-        if self._all_spheres:
-            return Ja
-        Jb = stack.take(self._ib.take(k), axis=0)
-        Jb -= Ja
-        Jb *= t[:, None, None]
-        Jb += Ja
-        return Jb
+        if k.dtype != np.int64 or not k.flags.c_contiguous:
+            k = np.ascontiguousarray(k, dtype=np.int64)
+        if not t.flags.c_contiguous:
+            t = np.ascontiguousarray(t)
+        return self._point_jacobians(k, t, True)

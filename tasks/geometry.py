@@ -8,7 +8,7 @@ centre ``P_o`` is ``P_r = a + t (b - a)``, ``t`` in [0, 1], and
     dist = |P_r - P_o| - r_k - rho_j          (surface distance, negative = penetration)
     n    = (P_r - P_o) / |P_r - P_o|          (unit, from the obstacle centre to the robot)
 
-Everything is vectorised over regions x obstacles (no Python loop over pairs).
+Every pair is computed in one compiled loop (tasks.kernels), with the formulas below.
 """
 
 from __future__ import annotations
@@ -17,13 +17,14 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from robots.errors import InputError
+from tasks.kernels import kernels
 from tasks.obstacles import ObstacleSet
 
 __all__ = ["RegionDistances", "region_distances", "segment_point_closest"]
 
 # Below these the segment is treated as a point and the pair as coincident (no division).
 _MIN_SEGMENT_SQ_M2 = 1e-20
-_MIN_CENTRE_DIST_M = 1e-12
+_MIN_CENTRE_DIST_M = 1e-12  # tasks.kernels.MIN_CENTRE_DIST_M
 
 
 #: Above this many (region, obstacle) pairs (a point cloud) only distances and axis
@@ -49,7 +50,18 @@ class RegionDistances:
     for a few pairs without that cost. Treat every array as read-only.
     """
 
-    __slots__ = ("_normal", "_obstacle_m", "_p_robot", "_seg_a", "_seg_ab", "dist_m", "t")
+    __slots__ = (
+        "_argmin",
+        "_n3",
+        "_normal",
+        "_obstacle_m",
+        "_p3",
+        "_p_robot",
+        "_seg_a",
+        "_seg_ab",
+        "dist_m",
+        "t",
+    )
 
     def __init__(
         self,
@@ -88,6 +100,37 @@ class RegionDistances:
         self._seg_a = seg_a_m
         self._seg_ab = seg_ab_m
         self._obstacle_m = obstacle_m
+        self._p3 = self._n3 = None
+        self._argmin = -1
+
+    @classmethod
+    def _from_kernel(
+        cls,
+        dist: np.ndarray,
+        t: np.ndarray,
+        p3: np.ndarray | None,
+        n3: np.ndarray | None,
+        a: np.ndarray,
+        ab: np.ndarray,
+        po: np.ndarray,
+        argmin: int,
+    ) -> RegionDistances:
+        """Trusted constructor of :func:`region_distances` (shapes are right by construction).
+
+        p3, n3: (3, K, M) component-major closest points and normals, or None (a cloud).
+        """
+        self = cls.__new__(cls)
+        self.dist_m = dist
+        self.t = t
+        self._p3 = p3
+        self._n3 = n3
+        self._p_robot = None if p3 is None else p3.transpose(1, 2, 0)
+        self._normal = None if n3 is None else n3.transpose(1, 2, 0)
+        self._seg_a = a
+        self._seg_ab = ab
+        self._obstacle_m = po
+        self._argmin = argmin
+        return self
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -112,25 +155,41 @@ class RegionDistances:
             self._normal = self.pair_normals(kk, jj).reshape(k_count, m_count, 3)
         return self._normal
 
+    def _normals3(self) -> np.ndarray:
+        """(3, K, M) normals, component-major (computed on first access for a cloud)."""
+        if self._n3 is None:
+            self._n3 = np.ascontiguousarray(self.normal.transpose(2, 0, 1))
+        return self._n3
+
+    def has_stored_normals(self) -> bool:
+        """True when every pair's normal is already computed (not a lazily filled cloud)."""
+        return self._normal is not None or self._seg_a is None
+
     def pair_points(self, kk: np.ndarray, jj: np.ndarray) -> np.ndarray:
         """(P, 3) closest points ``P_r`` of the pairs ``(kk[i], jj[i])``, metres."""
+        kk, jj = _indices(kk), _indices(jj)
+        out = np.empty((kk.shape[0], 3))
         if self._p_robot is not None:
-            return _gather_pairs(self._p_robot, kk * self.dist_m.shape[1] + jj)
-        t = self.t.ravel().take(kk * self.dist_m.shape[1] + jj)
-        return self._seg_a.take(kk, axis=0) + self._seg_ab.take(kk, axis=0) * t[:, None]
+            if self._p3 is None:
+                self._p3 = np.ascontiguousarray(self._p_robot.transpose(2, 0, 1))
+            kernels().gather3(self._p3, kk, jj, out)
+            return out
+        kernels().pair_geometry(
+            kk, jj, self.t, self._seg_a, self._seg_ab, self._obstacle_m, out, np.empty_like(out)
+        )
+        return out
 
     def pair_normals(self, kk: np.ndarray, jj: np.ndarray) -> np.ndarray:
         """(P, 3) unit normals of the pairs ``(kk[i], jj[i])``."""
-        if self._normal is not None:
-            return _gather_pairs(self._normal, kk * self.dist_m.shape[1] + jj)
-        diff = self.pair_points(kk, jj) - self._obstacle_m[jj]
-        norm = np.linalg.norm(diff, axis=1)
-        coincident = norm <= _MIN_CENTRE_DIST_M
-        if coincident.any():
-            diff[coincident] = _perpendicular_unit(self._seg_ab[kk[coincident]])
-            norm[coincident] = 1.0
-        diff /= norm[:, None]
-        return diff
+        kk, jj = _indices(kk), _indices(jj)
+        out = np.empty((kk.shape[0], 3))
+        if self.has_stored_normals():
+            kernels().gather3(self._normals3(), kk, jj, out)
+            return out
+        kernels().pair_geometry(
+            kk, jj, self.t, self._seg_a, self._seg_ab, self._obstacle_m, np.empty_like(out), out
+        )
+        return out
 
     def closest(self) -> tuple[int, int]:
         """(k, j) of the pair with the smallest surface distance.
@@ -142,26 +201,17 @@ class RegionDistances:
             raise InputError(
                 f"RegionDistances.closest: no (region, obstacle) pair, shape {self.dist_m.shape}"
             )
-        k, j = divmod(int(np.argmin(self.dist_m)), self.dist_m.shape[1])
-        return k, j
+        best = self._argmin
+        if best < 0:
+            best = self._argmin = int(np.argmin(self.dist_m))
+        return divmod(best, self.dist_m.shape[1])
 
 
-def _gather_pairs(field: np.ndarray, flat: np.ndarray) -> np.ndarray:
-    """(P, 3) rows ``flat`` (indices k M + j) of a (K, M, 3) array without copying it whole.
-
-    ``region_distances`` builds its (K, M, 3) results as transposed views of contiguous
-    (3, K, M) arrays; gathering from that base is a cheap ``take`` per component.
-    """
-    base = field.base
-    k_count, m_count, _ = field.shape
-    if (
-        base is not None
-        and base.shape == (3, k_count, m_count)
-        and base.flags.c_contiguous
-        and field.strides[2] == base.strides[0]
-    ):
-        return base.reshape(3, -1).take(flat, axis=1).T
-    return field.reshape(-1, 3).take(flat, axis=0)
+def _indices(index: np.ndarray) -> np.ndarray:
+    """``index`` as a C-contiguous int64 array (no copy when it is one)."""
+    if type(index) is np.ndarray and index.dtype == np.int64:
+        return index
+    return np.ascontiguousarray(index, dtype=np.int64)
 
 
 def segment_point_closest(
@@ -186,21 +236,6 @@ def segment_point_closest(
     t = np.where(degenerate, 0.0, num / np.where(degenerate, 1.0, ab_sq))
     t = np.clip(t, 0.0, 1.0)
     return t, a + t[..., None] * ab
-
-
-def _perpendicular_unit(axis: np.ndarray) -> np.ndarray:
-    """(K, 3) unit vectors perpendicular to each row of ``axis``; +z for a zero row."""
-    out = np.zeros_like(axis)
-    out[:, 2] = 1.0
-    norm = np.linalg.norm(axis, axis=1)
-    ok = norm > 0.0
-    if ok.any():
-        u = axis[ok] / norm[ok, None]
-        helper = np.zeros_like(u)
-        helper[np.arange(u.shape[0]), np.argmin(np.abs(u), axis=1)] = 1.0
-        perp = np.cross(u, helper)
-        out[ok] = perp / np.linalg.norm(perp, axis=1)[:, None]
-    return out
 
 
 def region_distances(
@@ -242,104 +277,18 @@ def region_distances(
             f"got {radius.shape}"
         )
     po = obstacles.position_m  # (M, 3)
-
+    pr = obstacles.radius_m
     m_count = po.shape[0]
+    spheres = seg_b_m is seg_a_m
+    kn = kernels()
+    ab = np.empty((k_count, 3))
+    dist = np.empty((k_count, m_count))
+    t = np.empty((k_count, m_count))
     if k_count * m_count > CLOUD_PAIRS:
-        return _cloud_distances(a, b, radius, obstacles, spheres=seg_b_m is seg_a_m)
-    if seg_b_m is seg_a_m:
-        # The same array for both ends (RobotModel does this when every region is a sphere):
-        # P_r = a, t = 0, no segment projection.
-        t = np.zeros((k_count, m_count))
-        p_robot = np.empty((3, k_count, m_count))
-        p_robot[...] = a.T[:, :, None]
-    else:
-        ab = b - a  # (K, 3)
-        # t = clip((P_o - a).ab / |ab|^2, 0, 1) as one (K, 3) x (3, M) product. A (near-)
-        # point region has |ab| ~ 0 and then |(P_o - a).ab| <= |P_o - a| |ab|, so with the
-        # floor on |ab|^2 the quotient stays finite and the clip maps it into [0, 1]; P_r ~ a
-        # either way.
-        inv_ab_sq = 1.0 / np.maximum(np.vecdot(ab, ab), _MIN_SEGMENT_SQ_M2)
-        t = ab @ po.T
-        t -= np.vecdot(a, ab)[:, None]
-        t *= inv_ab_sq[:, None]
-        np.maximum(t, 0.0, out=t)
-        np.minimum(t, 1.0, out=t)
-        # Component-major (3, K, M) work arrays: every pass is contiguous. The (K, M, 3)
-        # results are transposed views of them (no copy).
-        p_robot = np.multiply(ab.T[:, :, None], t)  # P_r = a + t ab
-        p_robot += a.T[:, :, None]
-    diff = np.subtract(p_robot, po.T[:, None, :])  # P_r - P_o
-    square = diff * diff
-    centre_dist = square[0] + square[1]
-    centre_dist += square[2]
-    np.sqrt(centre_dist, out=centre_dist)
-
-    coincident = centre_dist <= _MIN_CENTRE_DIST_M
-    if coincident.any():
-        np.divide(diff, np.where(coincident, 1.0, centre_dist), out=diff)
-        kk, jj = np.nonzero(coincident)
-        diff[:, kk, jj] = _perpendicular_unit(b - a)[kk].T
-    else:
-        np.divide(diff, centre_dist, out=diff)
-
-    dist = centre_dist  # reused in place: surface distance
-    dist -= radius[:, None]
-    dist -= obstacles.radius_m
-    return RegionDistances(
-        dist_m=dist, t=t, p_robot_m=p_robot.transpose(1, 2, 0), normal=diff.transpose(1, 2, 0)
-    )
-
-
-def _cloud_distances(
-    a: np.ndarray, b: np.ndarray, radius: np.ndarray, obstacles: ObstacleSet, *, spheres: bool
-) -> RegionDistances:
-    """Distances and axis parameters of every pair, from (K, M) products only.
-
-    With ``d = a − P_o`` the squared centre distance at parameter t is
-    ``|d|² + 2t ab·d + t²|ab|²``; every term is a (K, M) matrix built from one matrix
-    product, so no (K, M, 3) array is formed. Closest points and normals are left to
-    :meth:`RegionDistances.pair_normals` for the few pairs that need them.
-    """
-    po = obstacles.position_m
-    ab = b - a
-    # |a − P_o|² = |a|² − 2 a·P_o + |P_o|²
-    sq = a @ po.T
-    sq *= -2.0
-    sq += np.vecdot(a, a)[:, None]
-    sq += np.vecdot(po, po)[None, :]
-    if spheres:  # every region a sphere (a is b): t = 0
-        t = np.zeros_like(sq)
-        return _finish_cloud(sq, t, a, ab, radius, obstacles)
-    ab_sq = np.vecdot(ab, ab)
-    ab_po = ab @ po.T  # (K, M)
-    ab_a = np.vecdot(ab, a)
-    # t = clip((P_o − a)·ab / |ab|², 0, 1)
-    t = ab_po - ab_a[:, None]
-    t *= (1.0 / np.maximum(ab_sq, _MIN_SEGMENT_SQ_M2))[:, None]
-    np.clip(t, 0.0, 1.0, out=t)
-    # + 2t ab·(a − P_o) + t²|ab|²
-    cross = ab_a[:, None] - ab_po
-    cross *= t
-    cross *= 2.0
-    sq += cross
-    tt = t * t
-    tt *= ab_sq[:, None]
-    sq += tt
-    return _finish_cloud(sq, t, a, ab, radius, obstacles)
-
-
-def _finish_cloud(
-    sq: np.ndarray,
-    t: np.ndarray,
-    a: np.ndarray,
-    ab: np.ndarray,
-    radius: np.ndarray,
-    obstacles: ObstacleSet,
-) -> RegionDistances:
-    """Squared centre distances (K, M) → RegionDistances of a cloud, in place."""
-    po = obstacles.position_m
-    np.maximum(sq, 0.0, out=sq)  # rounding can leave a tiny negative
-    dist = np.sqrt(sq, out=sq)
-    dist -= radius[:, None]
-    dist -= obstacles.radius_m
-    return RegionDistances(dist, t, seg_a_m=a, seg_ab_m=ab, obstacle_m=po)
+        best = kn.cloud_distances(a, b, radius, po, pr, spheres, ab, dist, t)
+        return RegionDistances._from_kernel(dist, t, None, None, a, ab, po, best)
+    # Component-major (3, K, M) work arrays; the (K, M, 3) results are transposed views.
+    p3 = np.empty((3, k_count, m_count))
+    n3 = np.empty((3, k_count, m_count))
+    best = kn.dense_distances(a, b, radius, po, pr, spheres, ab, dist, t, p3, n3)
+    return RegionDistances._from_kernel(dist, t, p3, n3, a, ab, po, best)

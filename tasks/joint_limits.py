@@ -34,6 +34,7 @@ from numpy.typing import ArrayLike
 
 from robots.errors import InputError
 from tasks.base import Bounds
+from tasks.kernels import kernels
 
 __all__ = ["JointLimits", "joint_velocity_bounds", "scale_to_limits"]
 
@@ -112,14 +113,8 @@ class JointLimits:
             ("ddq_max_rad_s2", a_max),
         ):
             object.__setattr__(self, name, value)
-        # Plain-float copies for the per-tick loop.
-        for name, value in (
-            ("_q_min_l", q_min.tolist()),
-            ("_q_max_l", q_max.tolist()),
-            ("_v_max_l", v_max.tolist()),
-            ("_a_max_l", a_max.tolist()),
-        ):
-            object.__setattr__(self, name, value)
+        # The per-tick loop is a compiled kernel (tasks.kernels); compile it now, off the tick.
+        object.__setattr__(self, "_kernel", kernels().joint_bounds)
 
     @property
     def n(self) -> int:
@@ -138,33 +133,18 @@ class JointLimits:
                 f"JointLimits.velocity_bounds: q and dq_prev must have shape ({n},), "
                 f"got {q.shape}, {dq_prev.shape}"
             )
-        # Plain floats: for a handful of joints Python arithmetic beats numpy's per-call
-        # overhead several times over, and this runs every tick.
-        q_l, dq_l = q.tolist(), dq_prev.tolist()
-        q_min, q_max = self._q_min_l, self._q_max_l
-        v_max, a_max = self._v_max_l, self._a_max_l
-        k = self.gamma / self.dt_s
-        dt = self.dt_s
-        lower = [0.0] * n
-        upper = [0.0] * n
-        for i in range(n):
-            qi, prev = q_l[i], dq_l[i]
-            if qi != qi or prev != prev:
-                raise InputError("JointLimits.velocity_bounds: q or dq_prev holds NaN")
-            hi = max(q_max[i] - qi, 0.0)  # outside the range: no further out
-            lo = max(qi - q_min[i], 0.0)
-            reach_hi, reach_lo = hi * k, lo * k
-            if self.braking:
-                reach_hi = min(reach_hi, braking_speed(a_max[i], dt, hi))
-                reach_lo = min(reach_lo, braking_speed(a_max[i], dt, lo))
-            up = min(reach_hi, v_max[i])  # upper >= 0 >= -down
-            down = min(reach_lo, v_max[i])
-            a_dt = a_max[i] * dt
-            # Intersection with the acceleration window, or the point of [-down, up]
-            # closest to the window when they miss.
-            upper[i] = min(up, max(prev + a_dt, -down))
-            lower[i] = max(-down, min(prev - a_dt, up))
-        return Bounds(np.array(lower), np.array(upper))
+        if q.dtype != np.float64 or dq_prev.dtype != np.float64:
+            q = q.astype(np.float64)
+            dq_prev = dq_prev.astype(np.float64)
+        lower = np.empty(n)
+        upper = np.empty(n)
+        ok = self._kernel(
+            q, dq_prev, self.q_min_rad, self.q_max_rad, self.dq_max_rad_s, self.ddq_max_rad_s2,
+            self.gamma / self.dt_s, float(self.dt_s), bool(self.braking), lower, upper,
+        )  # fmt: skip
+        if not ok:
+            raise InputError("JointLimits.velocity_bounds: q or dq_prev holds NaN")
+        return Bounds(lower, upper)
 
 
 def joint_velocity_bounds(

@@ -32,6 +32,7 @@ from numpy.typing import ArrayLike
 from robots.errors import InputError
 from tasks.base import LeastSquares, Objective
 from tasks.geometry import RegionDistances
+from tasks.kernels import kernels
 from tasks.obstacles import ObstacleSet
 
 # Up to this many (region, obstacle) pairs closest_repulsion works on whole arrays.
@@ -104,23 +105,26 @@ def influence_radius(
     could make active (closer than ``min(r_max, r_0 + T_react |v_j|)``) get their own
     radius; the others get ``r_0``, which leaves them inactive as their own would.
     """
+    out = np.empty(distances.dist_m.shape)
+    gains = (float(params.r0_m), float(params.t_react_s), float(params.r_max_m))
+    vel = obstacles.velocity_m_s
+    kn = kernels()
     if distances.dist_m.size <= _DENSE_PAIRS:
-        return _speed_to_radius(approach_speed(distances, obstacles), params)
-    radius = np.full(distances.dist_m.shape, params.r0_m)
-    # A still obstacle (a depth camera's points) keeps r_0; a moving one can reach at most
-    # r_0 + T_react |v|, so only pairs closer than that need their approach speed.
-    reach = np.linalg.norm(obstacles.velocity_m_s, axis=1)
-    reach *= params.t_react_s
-    reach += params.r0_m
-    np.minimum(reach, params.r_max_m, out=reach)
-    moving = reach > params.r0_m
-    if not moving.any():
-        return radius
-    kk, jj = np.nonzero((distances.dist_m < reach) & moving)
-    if kk.size:
-        speed = np.vecdot(distances.pair_normals(kk, jj), obstacles.velocity_m_s[jj])
-        radius[kk, jj] = _speed_to_radius(speed, params)
-    return radius
+        kn.radius_dense(distances._normals3(), vel, *gains, out)
+    elif distances.has_stored_normals():
+        kn.radius_sparse_stored(distances.dist_m, distances._normals3(), vel, *gains, out)
+    else:
+        kn.radius_sparse(
+            distances.dist_m,
+            distances.t,
+            distances._seg_a,
+            distances._seg_ab,
+            distances._obstacle_m,
+            vel,
+            *gains,
+            out,
+        )
+    return out
 
 
 def _speed_to_radius(speed: np.ndarray, params: RepulsionParams) -> np.ndarray:
@@ -223,37 +227,36 @@ def closest_repulsion(
         raise InputError(
             f"closest_repulsion: {len(obstacles)} obstacles but distances has {m_count} columns"
         )
-    if dist.size == 0 or dist.min() >= params.r_max_m:
+    if dist.size == 0:
+        return None
+    k_min, j_min = distances.closest()
+    if dist[k_min, j_min] >= params.r_max_m:
         return None  # r_eff <= r_max: nothing can be active
     # a_v is a decreasing function of s = (d - d_crit) / (r_eff - d_crit): the most activated
     # pair has the smallest s; every pair with s <= 0 has a_v = 1 and the closest of them is
     # the overall closest pair.
     # Whole arrays (a cloud's radii are cheap: influence_radius only works on the pairs of
     # moving obstacles that could become active).
-    d_c = dist.ravel()
     r_c = influence_radius(distances, obstacles, params) if r_eff_m is None else r_eff_m
-    r_c = r_c.ravel()
-    s_c = d_c - params.d_crit_m
-    s_c /= r_c - params.d_crit_m
-    best = int(np.argmin(s_c))
-    s_best = float(s_c[best])
+    if r_c.shape != dist.shape:
+        raise InputError(
+            f"closest_repulsion: r_eff_m must have shape {dist.shape}, got {r_c.shape}"
+        )
+    best, s_best = kernels().pick(dist, r_c, float(params.d_crit_m))
     if s_best >= 1.0:
         return None
-    if s_best <= 0.0:
-        best = int(np.argmin(d_c))
-        a_v = 1.0
-    else:
-        a_v = 0.5 * (1.0 + math.cos(math.pi * s_best))
+    a_v = 1.0 if s_best <= 0.0 else 0.5 * (1.0 + math.cos(math.pi * s_best))
+    r_c = r_c.ravel()
     r_best = float(r_c[best])
     k, j = divmod(best, m_count)
     t = float(distances.t[k, j])
-    kj = (np.array([k]), np.array([j]))
-    normal = np.array(distances.pair_normals(*kj)[0])
+    kj = (np.array([k], dtype=np.int64), np.array([j], dtype=np.int64))
+    normal = distances.pair_normals(*kj)[0]
     return Repulsion(
         region=k,
         obstacle=j,
         t=t,
-        p_robot_m=np.array(distances.pair_points(*kj)[0]),
+        p_robot_m=distances.pair_points(*kj)[0],
         normal=normal,
         dist_m=float(dist[k, j]),
         r_eff_m=r_best,

@@ -34,6 +34,7 @@ import numpy as np
 from robots.errors import InputError
 from tasks.base import Constraint
 from tasks.geometry import RegionDistances
+from tasks.kernels import kernels
 from tasks.obstacles import ObstacleSet
 
 __all__ = ["DamperParams", "DamperRows", "velocity_damper"]
@@ -138,42 +139,39 @@ def velocity_damper(
             f"got {r_eff_all.shape}"
         )
 
-    # Flat pair indices k M + j, ascending: gathers by ``take`` on raveled arrays are
-    # several times cheaper than 2-D fancy indexing at these sizes.
-    flat = np.flatnonzero(dist < r_eff_all)
-    dist_flat = dist.ravel()
-    p = flat.size
+    # Selection and rows are compiled loops (tasks.kernels); real rows in ascending flat
+    # pair index k M + j, the closest ``max_rows`` when capped.
+    kn = kernels()
     cap = params.max_rows
-    if cap is not None and p > cap:
-        if cap == 0:
-            flat = flat[:0]
-        else:
-            keep = np.argpartition(dist_flat.take(flat), cap - 1)[:cap]
-            keep.sort()
-            flat = flat.take(keep)
-        p = cap
-    kk, jj = np.divmod(flat, m_count)
-    d_rows = dist_flat.take(flat)
-    r_rows = r_eff_all.ravel().take(flat) if per_pair else np.full(p, float(r_eff_all))
+    room = dist.size if cap is None else min(cap, dist.size)
+    flat = np.empty(room, dtype=np.int64)
+    kk = np.empty(room, dtype=np.int64)
+    jj = np.empty(room, dtype=np.int64)
+    d_rows = np.empty(room)
+    r_rows = np.empty(room)
+    t_rows = np.empty(room)
+    if per_pair and r_eff_all.dtype != np.float64:
+        r_eff_all = r_eff_all.astype(np.float64)
+    r_mat = r_eff_all if per_pair else dist
+    r_scalar = 0.0 if per_pair else float(r_eff_all)
+    p = kn.damper_select(
+        dist, distances.t, r_mat, r_scalar, per_pair, -1 if cap is None else cap,
+        flat, kk, jj, d_rows, r_rows, t_rows,
+    )  # fmt: skip
+    if p < room:
+        kk, jj, d_rows, r_rows, t_rows = kk[:p], jj[:p], d_rows[:p], r_rows[:p], t_rows[:p]
     pairs = np.stack((kk, jj), axis=1)
 
     n_rows = cap if params.pad else p
     if p:
-        jac = jacobians_fn(kk, distances.t.ravel().take(flat))  # (P, 3, n)
+        jac = jacobians_fn(kk, t_rows)  # (P, 3, n)
         normal = distances.pair_normals(kk, jj)  # (P, 3)
-        # -n^T J_p, batched: (P, 1, 3) @ (P, 3, n) -> (P, 1, n)
-        g_rows = np.matmul(normal[:, None, :], jac)[:, 0, :]
-        np.negative(g_rows, out=g_rows)
-        h_rows = d_rows - params.d_safe_m
-        h_rows *= params.xi_m_s / (r_rows - params.d_safe_m)
-        h_rows -= np.vecdot(normal, obstacles.velocity_m_s.take(jj, axis=0))
-        if n_rows == p:
-            G, h = g_rows, h_rows
-        else:
-            G = np.zeros((n_rows, g_rows.shape[1]))
-            G[:p] = g_rows
-            h = np.ones(n_rows)
-            h[:p] = h_rows
+        G = np.empty((n_rows, jac.shape[2]))
+        h = np.empty(n_rows)
+        kn.damper_rows(
+            jac, normal, d_rows, r_rows, jj, obstacles.velocity_m_s,
+            float(params.xi_m_s), float(params.d_safe_m), G, h,
+        )  # fmt: skip
     else:
         if nq is None:
             nq = jacobians_fn(np.zeros(0, dtype=np.intp), np.zeros(0)).shape[2]
