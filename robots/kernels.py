@@ -125,10 +125,16 @@ def kernels() -> SimpleNamespace:
         ro = lambda x: _general(np.asarray(x), False)  # noqa: E731
         ids = ro(np.zeros(2, dtype=np.int64))
         for batched in (False, True):
-            fn(
-                ro(np.zeros((6, 2))), ro(np.zeros((1, 3))), ids, ro(np.ones((1, 2))), ids, ids,
+            args = (
+                ro(np.zeros((6, 2))), ro(np.zeros((2, 3))), ids, ro(np.ones((2, 2))), ids, ids,
                 ids, ro(np.zeros(2)), batched, _general(np.zeros((2, 3, 2)), True),
             )  # fmt: skip
+            fn(*args)  # general: any layout, read-only inputs
+            # and exact for the model's own arrays: data.J (F), the frame positions (strided,
+            # writable), the rest C-contiguous writable
+            rest = tuple(np.array(x) if isinstance(x, np.ndarray) else x for x in args[2:])
+            fn(np.zeros((6, 2)), np.zeros((2, 3)), *rest)
+            fn(np.asfortranarray(np.zeros((6, 2))), _general(np.zeros((2, 3)), True), *rest)
         fn.disable_compile()
         space["_point_jacobians"] = fn
         _compiled = SimpleNamespace(point_jacobians=fn)

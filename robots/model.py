@@ -261,6 +261,12 @@ class RobotModel:
         # the frame placements (the live view) or, without it, gathered per call.
         if self._all_translations is not None:
             self._kernel_frame_ids = self._endpoint_ids_arr.astype(np.int64)
+            # A writable twin of the read-only view, for the kernel only (numba types a
+            # read-only argument in Python, ~1 µs per call); the kernel only reads it.
+            view = self._all_translations
+            self._kernel_all_translations = np.lib.stride_tricks.as_strided(
+                self._data.oMf[0].translation, shape=view.shape, strides=view.strides
+            )
         else:
             self._kernel_frame_ids = np.arange(len(self._endpoint_ids), dtype=np.int64)
         _kernels.warmup_all()
@@ -614,7 +620,7 @@ class RobotModel:
     def _kernel_positions(self) -> np.ndarray:
         """Positions the Jacobian kernel indexes with ``_kernel_frame_ids``: (F, 3) or (E, 3)."""
         if self._all_translations is not None:
-            return self._all_translations
+            return self._kernel_all_translations
         return self._endpoint_positions()
 
     def _point_jacobians(self, k: np.ndarray, t: np.ndarray, batched: bool) -> np.ndarray:

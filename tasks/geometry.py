@@ -207,6 +207,13 @@ class RegionDistances:
         return divmod(best, self.dist_m.shape[1])
 
 
+def _writable(x: np.ndarray) -> np.ndarray:
+    """``x``, or a C-contiguous copy when it is read-only or strided and small (<= 1024)."""
+    if (x.flags.writeable and x.flags.c_contiguous) or x.size > 1024:
+        return x
+    return np.array(x)
+
+
 def _indices(index: np.ndarray) -> np.ndarray:
     """``index`` as a C-contiguous int64 array (no copy when it is one)."""
     if type(index) is np.ndarray and index.dtype == np.int64:
@@ -276,6 +283,9 @@ def region_distances(
             f"region_distances: region_radius_m must be a scalar or shape ({k_count},), "
             f"got {radius.shape}"
         )
+    # Read-only inputs (RobotModel's arrays) are copied when small: numba types a read-only
+    # argument in Python (~1 µs each), a copy of a few rows costs less.
+    a, b, radius = _writable(a), _writable(b), _writable(radius)
     po = obstacles.position_m  # (M, 3)
     pr = obstacles.radius_m
     m_count = po.shape[0]
@@ -285,8 +295,8 @@ def region_distances(
     dist = np.empty((k_count, m_count))
     t = np.empty((k_count, m_count))
     if k_count * m_count > CLOUD_PAIRS:
-        best = kn.cloud_distances(a, b, radius, po, pr, spheres, ab, dist, t)
-        return RegionDistances._from_kernel(dist, t, None, None, a, ab, po, best)
+        kn.cloud_distances(a, b, radius, po, pr, spheres, ab, dist, t)
+        return RegionDistances._from_kernel(dist, t, None, None, a, ab, po, -1)
     # Component-major (3, K, M) work arrays; the (K, M, 3) results are transposed views.
     p3 = np.empty((3, k_count, m_count))
     n3 = np.empty((3, k_count, m_count))

@@ -115,6 +115,9 @@ class JointLimits:
             object.__setattr__(self, name, value)
         # The per-tick loop is a compiled kernel (tasks.kernels); compile it now, off the tick.
         object.__setattr__(self, "_kernel", kernels().joint_bounds)
+        # Writable contiguous copies for it (numba's fast dispatch path).
+        copies = tuple(np.array(x) for x in (q_min, q_max, v_max, a_max))
+        object.__setattr__(self, "_kernel_limits", copies)
 
     @property
     def n(self) -> int:
@@ -133,13 +136,16 @@ class JointLimits:
                 f"JointLimits.velocity_bounds: q and dq_prev must have shape ({n},), "
                 f"got {q.shape}, {dq_prev.shape}"
             )
-        if q.dtype != np.float64 or dq_prev.dtype != np.float64:
-            q = q.astype(np.float64)
+        if not (q.flags.writeable and q.flags.c_contiguous and q.dtype == np.float64):
+            q = np.array(q, dtype=np.float64)
+        if not (dq_prev.flags.writeable and dq_prev.flags.c_contiguous):
+            dq_prev = np.array(dq_prev, dtype=np.float64)
+        elif dq_prev.dtype != np.float64:
             dq_prev = dq_prev.astype(np.float64)
         lower = np.empty(n)
         upper = np.empty(n)
         ok = self._kernel(
-            q, dq_prev, self.q_min_rad, self.q_max_rad, self.dq_max_rad_s, self.ddq_max_rad_s2,
+            q, dq_prev, *self._kernel_limits,
             self.gamma / self.dt_s, float(self.dt_s), bool(self.braking), lower, upper,
         )  # fmt: skip
         if not ok:

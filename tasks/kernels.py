@@ -117,7 +117,7 @@ def _dense_distances(a, b, radius, po, pr, spheres, ab, dist, t, p3, n3):
 
 
 def _cloud_distances(a, b, radius, po, pr, spheres, ab, dist, t):
-    """Every (k, j): dist and t only (a point cloud); returns the flat argmin of dist.
+    """Every (k, j): dist and t only (a point cloud; branch-free inner loop, no argmin).
 
     The centre distance is taken from ``P_r - P_o`` itself, as in the dense case.
     """
@@ -126,8 +126,6 @@ def _cloud_distances(a, b, radius, po, pr, spheres, ab, dist, t):
     ab_a = np.empty(k_count)
     inv_ab_sq = np.empty(k_count)
     _segment_terms(a, b, ab, ab_a, inv_ab_sq)
-    best = -1
-    best_d = np.inf
     for k in range(k_count):
         ax, ay, az = a[k, 0], a[k, 1], a[k, 2]
         abx, aby, abz = ab[k, 0], ab[k, 1], ab[k, 2]
@@ -143,13 +141,8 @@ def _cloud_distances(a, b, radius, po, pr, spheres, ab, dist, t):
                 dx = abx * tk + ax - ox
                 dy = aby * tk + ay - oy
                 dz = abz * tk + az - oz
-            d = math.sqrt(dx * dx + dy * dy + dz * dz) - rk - pr[j]
-            dist[k, j] = d
+            dist[k, j] = math.sqrt(dx * dx + dy * dy + dz * dz) - rk - pr[j]
             t[k, j] = tk
-            if d < best_d:
-                best_d = d
-                best = k * m_count + j
-    return best
 
 
 def _pair_geometry(kk, jj, t, a, ab, po, points, normals):
@@ -257,16 +250,20 @@ def _pick(dist, r_eff, d_crit):
     """The most activated pair: (flat index, s) with ``s = (d - d_crit) / (r - d_crit)``.
 
     The first pair of least s; when s <= 0 (full activation) the first pair of least d.
+    s = inf when no pair has d < r (every activation 0). Needs r > d_crit everywhere.
     """
     m_count = dist.shape[1]
     best = 0
     s_best = np.inf
     for k in range(dist.shape[0]):
         for j in range(m_count):
-            s = (dist[k, j] - d_crit) / (r_eff[k, j] - d_crit)
-            if s < s_best:
-                s_best = s
-                best = k * m_count + j
+            d = dist[k, j]
+            r = r_eff[k, j]
+            if d < r:  # else s >= 1 (r > d_crit): inactive, and only the least s matters
+                s = (d - d_crit) / (r - d_crit)
+                if s < s_best:
+                    s_best = s
+                    best = k * m_count + j
     if s_best <= 0.0:
         best_d = np.inf
         for k in range(dist.shape[0]):
@@ -285,59 +282,44 @@ def _damper_select(dist, t, r_mat, r_scalar, per_pair, cap, flat, kk, jj, d_rows
     them, the closest (ties: the lower flat index); returns their count P.
 
     r_mat: (K, M) radii when ``per_pair``, else ignored for ``r_scalar``.
-    Out (length >= P): flat, kk, jj (int64), d_rows, r_rows, t_rows (float64).
+    Out (length >= P, >= cap): flat, kk, jj (int64), d_rows, r_rows, t_rows (float64).
     """
     m_count = dist.shape[1]
     p = 0
-    for k in range(dist.shape[0]):
-        for j in range(m_count):
-            r = r_mat[k, j] if per_pair else r_scalar
-            if dist[k, j] < r:
-                if p < flat.shape[0]:
-                    flat[p] = k * m_count + j
-                    kk[p] = k
-                    jj[p] = j
-                    d_rows[p] = dist[k, j]
-                    r_rows[p] = r
-                    t_rows[p] = t[k, j]
-                p += 1
-    if p > flat.shape[0]:
-        # More close pairs than room (only with a cap): collect them all, keep the closest.
-        all_flat = np.empty(p, dtype=np.int64)
-        all_d = np.empty(p)
-        q = 0
+    if cap < 0:
         for k in range(dist.shape[0]):
             for j in range(m_count):
                 r = r_mat[k, j] if per_pair else r_scalar
                 if dist[k, j] < r:
-                    all_flat[q] = k * m_count + j
-                    all_d[q] = dist[k, j]
-                    q += 1
-        kept = np.sort(all_flat[np.argsort(all_d, kind="mergesort")[: flat.shape[0]]])
-        p = flat.shape[0]
-        for i in range(p):
-            f = kept[i]
-            k = f // m_count
-            j = f % m_count
-            flat[i] = f
-            kk[i] = k
-            jj[i] = j
-            d_rows[i] = dist[k, j]
-            r_rows[i] = r_mat[k, j] if per_pair else r_scalar
-            t_rows[i] = t[k, j]
-    elif cap >= 0 and p > cap:
-        kept = np.sort(flat[:p][np.argsort(d_rows[:p], kind="mergesort")[:cap]])
-        for i in range(cap):
-            f = kept[i]
-            k = f // m_count
-            j = f % m_count
-            flat[i] = f
-            kk[i] = k
-            jj[i] = j
-            d_rows[i] = dist[k, j]
-            r_rows[i] = r_mat[k, j] if per_pair else r_scalar
-            t_rows[i] = t[k, j]
-        p = cap
+                    flat[p] = k * m_count + j
+                    p += 1
+    elif cap > 0:
+        # The cap closest, kept sorted by (d, flat) in flat[:p] / d_rows[:p] (insertion: a
+        # scan in ascending flat index, so a tie never displaces an earlier pair).
+        for k in range(dist.shape[0]):
+            for j in range(m_count):
+                r = r_mat[k, j] if per_pair else r_scalar
+                d = dist[k, j]
+                if d < r and (p < cap or d < d_rows[p - 1]):
+                    i = p if p < cap else cap - 1
+                    while i > 0 and d_rows[i - 1] > d:
+                        d_rows[i] = d_rows[i - 1]
+                        flat[i] = flat[i - 1]
+                        i -= 1
+                    d_rows[i] = d
+                    flat[i] = k * m_count + j
+                    if p < cap:
+                        p += 1
+        flat[:p] = np.sort(flat[:p])
+    for i in range(p):
+        f = flat[i]
+        k = f // m_count
+        j = f % m_count
+        kk[i] = k
+        jj[i] = j
+        d_rows[i] = dist[k, j]
+        r_rows[i] = r_mat[k, j] if per_pair else r_scalar
+        t_rows[i] = t[k, j]
     return p
 
 
@@ -450,12 +432,19 @@ def _warm_calls() -> list[tuple[str, tuple]]:
     return calls
 
 
+def _contiguous(args: tuple) -> tuple:
+    """The same call with every array C-contiguous and writable (the tick's usual types)."""
+    return tuple(np.array(x) if isinstance(x, np.ndarray) else x for x in args)
+
+
 def kernels() -> SimpleNamespace:
     """The compiled kernels, by name without the leading underscore.
 
     The first call imports numba, compiles every kernel (or loads it from numba's cache)
-    for general array types, runs it once and closes it to further compilation, so that a
-    later call never compiles.
+    for general array types (any layout, read-only inputs) and for C-contiguous writable
+    arrays (vectorisable, and numba's fast dispatch path: a read-only array costs ~1 µs of
+    Python-level typing per argument), runs each once and closes it to further
+    compilation, so that a later call never compiles.
     """
     global _compiled
     if _compiled is None:
@@ -471,7 +460,8 @@ def kernels() -> SimpleNamespace:
             fn = compiled.get(name)
             if fn is None:
                 fn = compiled[name] = numba.njit(**options)(space["_" + name])
-            fn(*args)
+            fn(*args)  # general types: any layout, read-only inputs
+            fn(*_contiguous(args))  # exact match for C-contiguous writable arrays (fast path)
         for name, fn in compiled.items():
             fn.disable_compile()
             space["_" + name] = fn

@@ -143,7 +143,7 @@ def velocity_damper(
     # pair index k M + j, the closest ``max_rows`` when capped.
     kn = kernels()
     cap = params.max_rows
-    room = dist.size if cap is None else min(cap, dist.size)
+    room = dist.size if cap is None else cap
     flat = np.empty(room, dtype=np.int64)
     kk = np.empty(room, dtype=np.int64)
     jj = np.empty(room, dtype=np.int64)
