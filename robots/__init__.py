@@ -18,7 +18,7 @@ from robots.errors import InputError, RobotConfigError, VeerError
 
 if TYPE_CHECKING:
     from robots.loader import NO_TOOL, available_robots, load_robot
-    from robots.model import TOOL, RegionSpec, RobotModel, ToolSpec
+    from robots.model import TOOL, RegionSpec, RobotModel, ToolBody, ToolSpec
 
 _LAZY = {
     "NO_TOOL": "robots.loader",
@@ -27,6 +27,7 @@ _LAZY = {
     "TOOL": "robots.model",
     "RegionSpec": "robots.model",
     "RobotModel": "robots.model",
+    "ToolBody": "robots.model",
     "ToolSpec": "robots.model",
 }
 
@@ -45,6 +46,7 @@ __all__ = [
     "RegionSpec",
     "RobotConfigError",
     "RobotModel",
+    "ToolBody",
     "ToolSpec",
     "VeerError",
     "available_robots",

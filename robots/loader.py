@@ -21,6 +21,18 @@
     rpy_deg = [0, 0, 0]                   # optional
     description = "..."
 
+    [[tools.gripper_210mm.bodies]]        # optional: the tool's physical geometry, in the
+    name = "body"                         # flange frame: a flat-ended cylinder a_m -> b_m
+    a_m = [0, 0, 0]                       # ("tool" = the tool point), or a sphere
+    b_m = "tool"                          # (center_m); radius_m > 0
+    radius_m = 0.05
+
+    [[tools.gripper_210mm.regions]]       # the tool's safety regions, in the flange frame,
+    name = "gripper"                      # appended after the robot's [[regions]]; keys as
+    a_m = [0, 0, 0]                       # in [[regions]] without "frame". Every body must
+    b_m = "tool"                          # lie inside the regions riding on the flange's
+    radius_m = 0.08                       # link, else the tool does not load.
+
     [[regions]]                           # safety regions (capsules or spheres)
     name = "F-G"
     frame = "wrist_3_link"                # the link both endpoints are given in
@@ -28,6 +40,10 @@
     b_m = "tool"                          # "tool" = the tool point (flange without tool)
     radius_m = 0.06
     # a sphere: center_m = [x, y, z] (or "tool") instead of a_m / b_m
+
+The last region is the tool region: veer reads ``region_radius_m[-1]`` as the radius
+around the tool point (the shipped robots' regions end at the flange, their tools'
+regions at the tool point).
 """
 
 from __future__ import annotations
@@ -43,7 +59,7 @@ import numpy as np
 import pinocchio as pin
 
 from robots.errors import RobotConfigError, join_names
-from robots.model import TOOL, RegionSpec, RobotModel, ToolSpec
+from robots.model import TOOL, Endpoint, RegionSpec, RobotModel, ToolBody, ToolSpec
 
 ROBOT_PACKAGES: Mapping[str, str] = {"iiwa14": "robots.iiwa14", "ur5": "robots.ur5"}
 """Robots shipped with veer: name -> package holding robot.toml and the URDF."""
@@ -76,8 +92,12 @@ _LIMIT_KEYS = (
     "ddq_max_deg_s2",
     "ddq_max_rad_s2",
 )
-_TOOL_KEYS = ("description", "xyz_m", "rpy_deg", "rpy_rad")
+_TOOL_KEYS = ("description", "xyz_m", "rpy_deg", "rpy_rad", "bodies", "regions")
 _REGION_KEYS = ("name", "frame", "a_m", "b_m", "center_m", "radius_m")
+_TOOL_REGION_KEYS = ("name", "a_m", "b_m", "center_m", "radius_m")
+_TOOL_BODY_KEYS = ("name", "a_m", "b_m", "center_m", "radius_m")
+_COVER_TOL_M = 1e-9
+"""A tool body's point may lie this far outside every region (rounding only), m."""
 _DEG = math.pi / 180.0
 
 
@@ -275,14 +295,24 @@ def _build(
             field="limits.ddq_max_rad_s2",
         )
 
-    tool_spec = _select_tool(tools, tool, name, read)
-    regions = [_region(i, raw, read) for i, raw in enumerate(regions_raw)]
-    return RobotModel(
+    regions = [_region(f"regions[{i}]", raw, read) for i, raw in enumerate(regions_raw)]
+    tool_spec, tool_regions = _select_tool(tools, tool, name, flange_frame, read)
+    taken = {r.name for r in regions}
+    for i, spec in enumerate(tool_regions):
+        if spec.name in taken:
+            where = f"tools.{tool}.regions[{i}].name"
+            raise read.error(
+                f"{where}: region name {spec.name!r} is already used; region names must be "
+                f"unique (taken: {join_names(sorted(taken))})",
+                field=where,
+                value=spec.name,
+            )
+        taken.add(spec.name)
+    robot = RobotModel(
         model,
         name=name,
         base_frame=base_frame,
         flange_frame=flange_frame,
-        regions=regions,
         q_min_rad=read.in_units(limits, "q_min", angle, n, "limits"),
         q_max_rad=read.in_units(limits, "q_max", angle, n, "limits"),
         dq_max_rad_s=read.in_units(limits, "dq_max", {"rad_s": 1.0, "deg_s": _DEG}, n, "limits"),
@@ -292,7 +322,11 @@ def _build(
         tool_names=tuple(sorted(tools)),
         urdf_path=Path(str(urdf_file)) if isinstance(urdf_file, Path) else None,
         source=source,
+        regions=[*regions, *tool_regions],
     )
+    if tool_spec is not None:
+        _check_tool_covered(robot, tool_spec, read)
+    return robot
 
 
 def _select_joints(model: pin.Model, joints: object, read: _Reader) -> pin.Model:
@@ -325,10 +359,11 @@ def _select_joints(model: pin.Model, joints: object, read: _Reader) -> pin.Model
 
 
 def _select_tool(
-    tools: Mapping[str, object], tool: str | None, robot: str, read: _Reader
-) -> ToolSpec | None:
+    tools: Mapping[str, object], tool: str | None, robot: str, flange_frame: str, read: _Reader
+) -> tuple[ToolSpec | None, list[RegionSpec]]:
+    """The selected tool and its safety regions (in the flange frame), or (None, [])."""
     if tool is None or tool == NO_TOOL:
-        return None
+        return None, []
     valid = (*sorted(tools), NO_TOOL)
     if tool not in tools:
         raise RobotConfigError(
@@ -349,36 +384,191 @@ def _select_tool(
     T[:3, :3] = pin.rpy.rpyToMatrix(*(np.zeros(3) if rpy is None else rpy))
     T[:3, 3] = xyz
     description = raw.get("description", "")
-    return ToolSpec(name=tool, T_flange_tool=T, description=str(description))
+
+    bodies = []
+    for i, body in enumerate(_array_of_tables(raw, "bodies", where, read)):
+        at = f"{where}.bodies[{i}]"
+        read.check_keys(body, _TOOL_BODY_KEYS, at)
+        a, b = _axis(body, at, read)
+        a, b = (tuple(xyz) if p == TOOL else p for p in (a, b))
+        radius = _radius(body, at, read, positive=True)
+        bodies.append(ToolBody(name=read.string(body, "name", at), a_m=a, b_m=b, radius_m=radius))
+    _check_unique([b.name for b in bodies], f"{where}.bodies", read)
+
+    regions = []
+    for i, region in enumerate(_array_of_tables(raw, "regions", where, read)):
+        at = f"{where}.regions[{i}]"
+        read.check_keys(region, _TOOL_REGION_KEYS, at)
+        regions.append(_region(at, {**region, "frame": flange_frame}, read))
+    _check_unique([r.name for r in regions], f"{where}.regions", read)
+    if bodies and not regions:
+        raise read.error(
+            f"{where}.regions: missing; a tool with bodies needs safety regions that cover "
+            "them ([[" + where + ".regions]])",
+            field=f"{where}.regions",
+        )
+    spec = ToolSpec(
+        name=tool,
+        T_flange_tool=T,
+        description=str(description),
+        bodies=tuple(bodies),
+        region_names=tuple(r.name for r in regions),
+    )
+    return spec, regions
 
 
-def _endpoint(raw: Mapping[str, object], key: str, where: str, read: _Reader) -> object:
+def _array_of_tables(
+    raw: Mapping[str, object], key: str, where: str, read: _Reader
+) -> list[Mapping[str, object]]:
+    value = raw.get(key, [])
+    if not isinstance(value, list) or not all(isinstance(x, dict) for x in value):
+        raise read.error(
+            f"{where}.{key} must be an array of tables ([[{where}.{key}]])",
+            field=f"{where}.{key}",
+            value=value,
+        )
+    return value
+
+
+def _check_unique(names: list[str], where: str, read: _Reader) -> None:
+    repeated = sorted({x for x in names if names.count(x) > 1})
+    if repeated:
+        raise read.error(
+            f"{where}: names must be unique; repeated: {join_names(repeated)}",
+            field=where,
+            value=tuple(repeated),
+        )
+
+
+def _check_tool_covered(robot: RobotModel, tool: ToolSpec, read: _Reader) -> None:
+    """Every tool body lies inside the regions that ride on the flange's link.
+
+    Those regions move rigidly with the tool, so one pose decides it for every pose.
+
+    Raises:
+        RobotConfigError: ``tools.<name>.bodies[i]`` sticks out; the message gives the
+            first uncovered point in the flange frame and by how much it sticks out.
+    """
+    model = robot.model
+    flange_joint = model.frames[model.getFrameId(robot.flange_frame)].parentJoint
+    rigid = [
+        k
+        for k, frame in enumerate(robot.region_frames)
+        if model.frames[model.getFrameId(frame)].parentJoint == flange_joint
+    ]
+    T_flange_world = np.linalg.inv(robot.T_world_frame(robot.flange_frame))
+    a_w, b_w = robot.region_segments()
+    a = a_w[rigid] @ T_flange_world[:3, :3].T + T_flange_world[:3, 3]
+    b = b_w[rigid] @ T_flange_world[:3, :3].T + T_flange_world[:3, 3]
+    radius = robot.region_radius_m[rigid]
+    for i, body in enumerate(tool.bodies):
+        points = body_surface_points(body)
+        outside = np.full(len(points), np.inf)
+        for k in range(len(rigid)):
+            outside = np.minimum(outside, segment_distance(points, a[k], b[k]) - radius[k])
+        worst = int(np.argmax(outside))
+        if outside[worst] > _COVER_TOL_M:
+            where = f"tools.{tool.name}.bodies[{i}]"
+            names = [robot.region_names[k] for k in rigid]
+            raise read.error(
+                f"{where} ({body.name!r}): point {np.round(points[worst], 4).tolist()} m "
+                f"(flange frame) lies {outside[worst] * 1e3:.1f} mm outside every region on "
+                f"the flange's link ({join_names(names)}); add {where.rsplit('.', 1)[0]}"
+                ".regions or grow their radius_m",
+                field=where,
+                value=body.name,
+                valid=names,
+            )
+
+
+def segment_distance(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(P,) distance of each point to the segment a -> b (a point when a == b), m.
+
+    Args:
+        points: (P, 3) points, m.
+        a, b: (3,) segment endpoints, m.
+    """
+    ab = b - a
+    length2 = float(ab @ ab)
+    if length2 == 0.0:
+        return np.linalg.norm(points - a, axis=1)
+    t = np.clip((points - a) @ ab / length2, 0.0, 1.0)
+    return np.linalg.norm(points - (a + t[:, None] * ab), axis=1)
+
+
+def body_surface_points(body: ToolBody, n_around: int = 48, n_along: int = 41) -> np.ndarray:
+    """(P, 3) points on a tool body's surface and axis, in the body's frame, m.
+
+    Cylinder: rings at ``n_along`` stations along the axis (ends included), the two end
+    discs (rings at 1/4, 1/2, 3/4 of the radius) and the axis itself. Sphere: a
+    latitude-longitude grid. Enough for a covering check of capsules and spheres, whose
+    distance to the body surface varies smoothly between the samples.
+    """
+    theta = np.linspace(0.0, 2.0 * np.pi, n_around, endpoint=False)
+    a = np.asarray(body.a_m)
+    b = np.asarray(body.b_m)
+    r = body.radius_m
+    if body.is_sphere:
+        phi = np.linspace(0.0, np.pi, n_along)
+        ring = np.stack(np.meshgrid(theta, phi), axis=-1).reshape(-1, 2)
+        unit = np.column_stack(
+            [
+                np.sin(ring[:, 1]) * np.cos(ring[:, 0]),
+                np.sin(ring[:, 1]) * np.sin(ring[:, 0]),
+                np.cos(ring[:, 1]),
+            ]
+        )
+        return a + r * unit
+    axis = (b - a) / np.linalg.norm(b - a)
+    helper = np.array([1.0, 0.0, 0.0]) if abs(axis[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    u = np.cross(axis, helper)
+    u /= np.linalg.norm(u)
+    v = np.cross(axis, u)
+    circle = np.outer(np.cos(theta), u) + np.outer(np.sin(theta), v)  # (n_around, 3)
+    s = np.linspace(0.0, 1.0, n_along)
+    centres = a + s[:, None] * (b - a)  # (n_along, 3)
+    side = (centres[:, None, :] + r * circle[None]).reshape(-1, 3)
+    discs = [c + f * r * circle for c in (a, b) for f in (0.25, 0.5, 0.75)]
+    return np.vstack([side, *discs, centres])
+
+
+def _endpoint(raw: Mapping[str, object], key: str, where: str, read: _Reader) -> Endpoint:
     value = read.require(raw, key, where)
     if value == TOOL:
         return TOOL
-    return tuple(read.numbers(value, f"{where}.{key}", 3))
+    return tuple(read.numbers(value, f"{where}.{key}", 3))  # type: ignore[return-value]
 
 
-def _region(index: int, raw: Mapping[str, object], read: _Reader) -> RegionSpec:
-    where = f"regions[{index}]"
-    read.check_keys(raw, _REGION_KEYS, where)
-    name = read.string(raw, "name", where)
-    frame = read.string(raw, "frame", where)
+def _axis(raw: Mapping[str, object], where: str, read: _Reader) -> tuple[Endpoint, Endpoint]:
+    """(a, b) of a capsule / cylinder, or (c, c) of a sphere (``center_m``)."""
     if "center_m" in raw:
         if "a_m" in raw or "b_m" in raw:
             raise read.error(
-                f"{where} ({name!r}): give either center_m (sphere) or a_m and b_m (capsule)",
+                f"{where}: give either center_m (sphere) or a_m and b_m (capsule)",
                 field=f"{where}.center_m",
+                valid=("center_m", "a_m and b_m"),
             )
-        a = b = _endpoint(raw, "center_m", where, read)
-    else:
-        a = _endpoint(raw, "a_m", where, read)
-        b = _endpoint(raw, "b_m", where, read)
+        a = _endpoint(raw, "center_m", where, read)
+        return a, a
+    return _endpoint(raw, "a_m", where, read), _endpoint(raw, "b_m", where, read)
+
+
+def _radius(raw: Mapping[str, object], where: str, read: _Reader, *, positive: bool) -> float:
     radius = read.require(raw, "radius_m", where)
+    field_name = f"{where}.radius_m"
     if not isinstance(radius, int | float) or isinstance(radius, bool) or not math.isfinite(radius):
-        raise read.error(
-            f"{where}.radius_m must be a finite number, got {radius!r}", field=f"{where}.radius_m"
-        )
+        raise read.error(f"{field_name} must be a finite number, got {radius!r}", field=field_name)
+    if positive and radius <= 0.0:
+        raise read.error(f"{field_name} must be > 0, got {radius}", field=field_name, value=radius)
     if radius < 0.0:
-        raise read.error(f"{where}.radius_m must be >= 0, got {radius}", field=f"{where}.radius_m")
-    return RegionSpec(name=name, frame=frame, a_m=a, b_m=b, radius_m=float(radius))  # type: ignore[arg-type]
+        raise read.error(f"{field_name} must be >= 0, got {radius}", field=field_name, value=radius)
+    return float(radius)
+
+
+def _region(where: str, raw: Mapping[str, object], read: _Reader) -> RegionSpec:
+    read.check_keys(raw, _REGION_KEYS, where)
+    name = read.string(raw, "name", where)
+    frame = read.string(raw, "frame", where)
+    a, b = _axis(raw, where, read)
+    radius = _radius(raw, where, read, positive=False)
+    return RegionSpec(name=name, frame=frame, a_m=a, b_m=b, radius_m=radius)

@@ -40,6 +40,43 @@ Endpoint = tuple[float, float, float] | str
 
 
 @dataclass(frozen=True)
+class ToolBody:
+    """One primitive of a tool's physical (collision) geometry, in the flange frame.
+
+    A flat-ended cylinder of axis ``a -> b`` and radius ``radius_m``, or a sphere of
+    centre ``a`` when ``a == b``. Used to check that the tool's safety regions cover it
+    (see ``docs/architecture.md``, safety regions); the controller never reads it.
+
+    Attributes:
+        name: Body name (unique per tool).
+        a_m: (3,) first axis endpoint in the flange frame, m.
+        b_m: (3,) second axis endpoint in the flange frame, m.
+        radius_m: Radius, m (> 0).
+    """
+
+    name: str
+    a_m: tuple[float, float, float]
+    b_m: tuple[float, float, float]
+    radius_m: float
+
+    def __post_init__(self) -> None:
+        for label in ("a_m", "b_m"):
+            point = tuple(float(x) for x in getattr(self, label))
+            if len(point) != 3 or not all(math.isfinite(x) for x in point):
+                raise InputError(f"tool body {self.name!r}: {label} must be 3 finite numbers")
+            object.__setattr__(self, label, point)
+        radius = float(self.radius_m)
+        if not math.isfinite(radius) or radius <= 0.0:
+            raise InputError(f"tool body {self.name!r}: radius_m must be finite and > 0")
+        object.__setattr__(self, "radius_m", radius)
+
+    @property
+    def is_sphere(self) -> bool:
+        """True when both endpoints are the same point."""
+        return self.a_m == self.b_m
+
+
+@dataclass(frozen=True)
 class ToolSpec:
     """A tool rigidly mounted on the flange.
 
@@ -47,11 +84,16 @@ class ToolSpec:
         name: Tool name, as selected in :func:`robots.load_robot`.
         T_flange_tool: (4, 4) pose of the tool point in the flange frame, m.
         description: Free text.
+        bodies: The tool's physical geometry, in the flange frame (may be empty).
+        region_names: Names of the safety regions the tool brings (appended after the
+            robot's own regions, in the flange frame; the last one reaches the tool point).
     """
 
     name: str
     T_flange_tool: np.ndarray = field(repr=False)
     description: str = ""
+    bodies: tuple[ToolBody, ...] = ()
+    region_names: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         T = np.array(self.T_flange_tool, dtype=float)
