@@ -181,11 +181,16 @@ def test_home_poses_are_the_documented_ones(ur5, iiwa) -> None:
 @pytest.mark.parametrize("tool", [None, "gripper_210mm"])
 def test_ur5_capsules_form_a_chain_from_base_to_tool(tool: str | None) -> None:
     robot = load_robot("ur5", tool=tool)
-    assert robot.region_names == ("A-B", "B-C", "C-C1", "C1-D", "D-E", "E-F", "F-G")
+    chain = ("A-B", "B-C", "C-C1", "C1-D", "D-E", "E-F", "F-G")  # the paper's Fig. 5
+    gripper = () if tool is None else ("gripper",)  # the tool's region, flange to tool
+    # A0, B0: the shoulder housings (not in the paper; see robot.toml)
+    assert robot.region_names == ("A-B", "A0", "B0", *chain[1:], *gripper)
+    chain_index = [robot.region_names.index(n) for n in (*chain, *gripper)]
     rng = np.random.default_rng(3)
     for q in [*UR5_CONFIGS, *(rng.uniform(-np.pi, np.pi, 6) for _ in range(20))]:
         robot.update(q)
-        a, b = robot.region_segments()
+        a_all, b_all = robot.region_segments()
+        a, b = a_all[chain_index], b_all[chain_index]
         np.testing.assert_allclose(a[0], 0.0, atol=1e-15)  # A: base origin
         np.testing.assert_allclose(b[:-1], a[1:], atol=1e-12)  # shared control points
         np.testing.assert_allclose(b[-1], robot.T_world_tool()[:3, 3], atol=1e-12)  # G: tool
@@ -194,31 +199,40 @@ def test_ur5_capsules_form_a_chain_from_base_to_tool(tool: str | None) -> None:
         np.testing.assert_allclose(
             lengths[1:6], [0.425, 0.1197, 0.39225, 0.093, 0.09465], atol=1e-12
         )
-        np.testing.assert_allclose(a[-1], T[:3, 3] - 0.0823 * T[:3, 2], atol=1e-12)  # F
+        np.testing.assert_allclose(a[6], T[:3, 3] - 0.0823 * T[:3, 2], atol=1e-12)  # F
+        np.testing.assert_allclose(b[6], T[:3, 3], atol=1e-12)  # G: the flange
 
 
 @pytest.mark.parametrize("tool", [None, "gripper_210mm"])
 def test_iiwa_spheres_sit_on_the_arm_axis_equidistant(tool: str | None) -> None:
     robot = load_robot("iiwa14", tool=tool)
     names = robot.region_names
-    assert len(names) == 14
-    assert set(names) == {"A", "B", "C", "A1", "A2", "A3", "A4", "B1", "B2", "B3", "B4"} | {
-        "C1",
-        "C2",
-        "E",
-    }
+    # A0: link 1's capsule (not in the paper); gripper: the tool's capsule, flange to tool
+    extra = {"A0"} | (set() if tool is None else {"gripper"})
+    assert len(names) == 14 + len(extra)
+    assert (
+        set(names)
+        == {"A", "B", "C", "A1", "A2", "A3", "A4", "B1", "B2", "B3", "B4"}
+        | {
+            "C1",
+            "C2",
+            "E",
+        }
+        | extra
+    )
+    spheres = [i for i, n in enumerate(names) if n not in extra]
     index = {n: i for i, n in enumerate(names)}
     rng = np.random.default_rng(4)
     for _ in range(20):
         q = rng.uniform(robot.q_min_rad, robot.q_max_rad)
         robot.update(q)
         a, b = robot.region_segments()
-        np.testing.assert_array_equal(a, b)  # spheres
+        np.testing.assert_array_equal(a[spheres], b[spheres])  # the paper's 14 spheres
         A, B, C, E = (a[index[n]] for n in "ABCE")
         np.testing.assert_allclose(A, [0.0, 0.0, 0.36], atol=1e-12)
         np.testing.assert_allclose(np.linalg.norm(B - A), 0.42, atol=1e-12)
         np.testing.assert_allclose(np.linalg.norm(C - B), 0.40, atol=1e-12)
-        np.testing.assert_allclose(E, robot.T_world_tool()[:3, 3], atol=1e-12)
+        np.testing.assert_allclose(E, robot.T_world_frame("iiwa_link_ee")[:3, 3], atol=1e-12)
         for start, end, inner in [(A, B, "A"), (B, C, "B")]:
             for i in range(1, 5):
                 expected = start + i / 5 * (end - start)

@@ -120,7 +120,7 @@ def test_shipped_robots_load_by_name() -> None:
     assert ur5.joint_names[0] == "shoulder_pan_joint" and iiwa.joint_names[-1] == "iiwa_joint_7"
     assert ur5.tool_names == ("gripper_210mm",) and iiwa.tool_names == ("gripper_210mm",)
     assert ur5.urdf_path is not None and ur5.urdf_path.is_file()
-    assert len(ur5.region_radius_m) == 7 and len(iiwa.region_radius_m) == 14
+    assert len(ur5.region_radius_m) == 9 and len(iiwa.region_radius_m) == 15
 
 
 def test_tool_none_is_the_flange() -> None:
@@ -133,7 +133,7 @@ def test_tool_none_is_the_flange() -> None:
 def test_shipped_robot_loads_from_a_copied_directory(tmp_path: Path) -> None:
     directory = copy_shipped("iiwa14", tmp_path)
     from_dir = load_robot(directory, tool="gripper_210mm")
-    from_file = load_robot(str(directory / "robot.toml"))
+    from_file = load_robot(str(directory / "robot.toml"), tool="gripper_210mm")
     shipped = load_robot("iiwa14", tool="gripper_210mm")
     assert from_dir.name == "iiwa14" and from_file.region_names == shipped.region_names
     q = np.deg2rad([10, 20, 30, -40, 50, 60, 70])
@@ -225,9 +225,9 @@ def test_region_on_a_missing_link_lists_valid_frames(tmp_path: Path) -> None:
     with pytest.raises(RobotConfigError) as info:
         load_robot(directory)
     message = str(info.value)
-    assert "regions[1] ('B-C'): unknown frame 'upper_arm'" in message
+    assert "regions[3] ('B-C'): unknown frame 'upper_arm'" in message
     assert "upper_arm_link" in message and "wrist_3_link" in message
-    assert info.value.field == "regions[1].frame"
+    assert info.value.field == "regions[3].frame"
     assert "upper_arm_link" in info.value.valid
     assert info.value.source == directory / "robot.toml"
 

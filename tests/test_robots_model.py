@@ -115,12 +115,13 @@ def test_batched_region_jacobians_match_finite_differences(robot: RobotModel) ->
 def test_single_jacobian_after_batched_reads_the_same_tick(robot: RobotModel) -> None:
     rng = np.random.default_rng(13)
     q1, q2 = random_q(robot, rng), random_q(robot, rng)
+    k = len(robot.region_names) - 1  # the tool region (region 1 may sit on joint 1's axis)
     robot.update(q1)
-    before = robot.region_point_jacobians(np.array([0, 1]), np.array([0.5, 0.5]))
+    before = robot.region_point_jacobians(np.array([0, k]), np.array([0.5, 0.5]))
     robot.update(q2)
-    single = robot.region_point_jacobian(1, 0.5)  # must not reuse q1's cache
+    single = robot.region_point_jacobian(k, 0.5)  # must not reuse q1's cache
     robot.update(q2)
-    fresh = robot.region_point_jacobians(np.array([1]), np.array([0.5]))[0]
+    fresh = robot.region_point_jacobians(np.array([k]), np.array([0.5]))[0]
     np.testing.assert_allclose(single, fresh, atol=1e-14)
     assert not np.allclose(before[1], single)
 
@@ -157,7 +158,8 @@ def test_region_segments_follow_the_spec_frames(robot: RobotModel) -> None:
     T = robot.T_world_frame(robot.region_frames[k])
     if robot.name == "ur5":
         np.testing.assert_allclose(a[k], T[:3, 3], atol=1e-14)
-        np.testing.assert_allclose(b[k], robot.T_world_tool()[:3, 3], atol=1e-14)
+        np.testing.assert_allclose(b[k], T[:3, :3] @ [0, 0, 0.0823] + T[:3, 3], atol=1e-14)
+        np.testing.assert_allclose(b[k], robot.T_world_frame("tool0")[:3, 3], atol=1e-14)
     else:
         np.testing.assert_allclose(a[k], T[:3, :3] @ [0, 0, 0.168] + T[:3, 3], atol=1e-14)
 
