@@ -26,7 +26,6 @@ never returned.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -34,20 +33,9 @@ from numpy.typing import ArrayLike
 
 from robots.errors import InputError
 from tasks.base import Bounds
-from tasks.kernels import kernels
+from tasks.kernels import braking_speed, kernels
 
-__all__ = ["JointLimits", "joint_velocity_bounds", "scale_to_limits"]
-
-
-def braking_speed(a_max: float, dt_s: float, room: float) -> float:
-    """Largest speed towards a position limit ``room`` away (rad, >= 0) from which a stop
-    within ``a_max`` (rad/s²) at period ``dt_s`` still ends at the limit: the discrete
-    braking distance, ``√(a²dt² + 2a·room) − a·dt`` (docs/architecture.md §7).
-
-    Plain floats: it runs per joint every tick, in the QP bounds and in the supervisor.
-    """
-    a_dt = a_max * dt_s
-    return math.sqrt(a_dt * a_dt + 2.0 * a_max * room) - a_dt
+__all__ = ["JointLimits", "braking_speed", "joint_velocity_bounds", "scale_to_limits"]
 
 
 def _limit_vector(name: str, value: ArrayLike, n: int) -> np.ndarray:

@@ -344,9 +344,19 @@ def _damper_rows(jac, normals, d_rows, r_rows, jj, vel, xi, d_safe, G, h):
 # --------------------------------------------------------------------------- joint bounds
 
 
-def _braking(a_max, dt, room):
-    a_dt = a_max * dt
+def braking_speed(a_max: float, dt_s: float, room: float) -> float:
+    """Largest speed towards a position limit ``room`` away (rad, >= 0) from which a stop
+    within ``a_max`` (rad/s²) at period ``dt_s`` still ends at the limit: the discrete
+    braking distance, ``√(a²dt² + 2a·room) − a·dt`` (docs/architecture.md §7).
+
+    Written once: plain Python here for the supervisor, compiled (``_braking``) for the
+    joint-bounds kernel.
+    """
+    a_dt = a_max * dt_s
     return math.sqrt(a_dt * a_dt + 2.0 * a_max * room) - a_dt
+
+
+_braking = braking_speed
 
 
 def _joint_bounds(q, dq_prev, q_min, q_max, v_max, a_max, k, dt, braking, lower, upper):
