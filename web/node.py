@@ -1,0 +1,92 @@
+"""``veer web``: serve the web UI (docs/architecture.md), a Zenoh client of the controller.
+
+Register with ``add_arguments(sub.add_parser("web", ...))`` and dispatch to :func:`run`.
+The viser app and the robot model are imported inside :func:`run`, so ``veer --help``
+stays fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+import threading
+
+DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the ``veer web`` options to ``parser``."""
+    parser.add_argument(
+        "--connect",
+        action="append",
+        default=None,
+        help=f"Zenoh endpoint of the controller (repeatable; default {DEFAULT_CONNECT})",
+    )
+    parser.add_argument("--name", default="ur5", help="instance name: veer/<name>/... keys")
+    parser.add_argument("--robot", default="ur5", help="robot name or directory (ur5, iiwa14)")
+    parser.add_argument("--tool", default=None, help="robot tool (default: none, the flange)")
+    parser.add_argument("--prefix", default="veer", help="key prefix (default veer)")
+    parser.add_argument("--host", default="127.0.0.1", help="address to serve the page on")
+    parser.add_argument("--port", type=int, default=8080, help="port to serve the page on")
+    parser.add_argument(
+        "--token", default=None, help="access token the page asks for; required off loopback"
+    )
+    parser.add_argument(
+        "--scripted-source", default="scripted", help="obstacle source of the scripted node"
+    )
+    parser.add_argument(
+        "--max-runtime-s", type=float, default=None, help="stop after this long (tests)"
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    """Serve the page until SIGINT/SIGTERM (or ``--max-runtime-s``); returns the exit code."""
+    from robots.errors import VeerError
+    from web.app import WebApp, WebConfig
+
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    try:
+        cfg = WebConfig(
+            robot=args.robot,
+            name=args.name,
+            connect=tuple(args.connect or (DEFAULT_CONNECT,)),
+            host=args.host,
+            port=args.port,
+            token=args.token,
+            prefix=args.prefix,
+            tool=args.tool,
+            scripted_source=args.scripted_source,
+        )
+        app = WebApp(cfg)
+    except VeerError as e:
+        print(f"veer web: error: {e}", file=sys.stderr)
+        return 2
+    if not cfg.loopback:
+        print(
+            f"veer web: WARNING: serving on {cfg.host}, reachable from other machines; "
+            "the page asks for the token before showing controls",
+            file=sys.stderr,
+        )
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    app.start()
+    try:
+        print(f"veer web: serving {app.url}", flush=True)
+        stop.wait(args.max_runtime_s)
+    finally:
+        app.stop()
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Stand-alone entry point (``python -m web.node``) until the CLI registers ``web``."""
+    parser = argparse.ArgumentParser(prog="veer web", description=__doc__.splitlines()[0])
+    add_arguments(parser)
+    return run(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
