@@ -86,7 +86,7 @@ MAX_CLOUD_DRAWN = 20_000
 MAX_EVENTS_PER_STEP = 500
 DEFAULT_D_SAFE_M = 0.03
 DEFAULT_R0_M = 0.15
-OBSTACLE_START_M = (0.3, 0.6, 0.9)
+OBSTACLE_START_M = (-0.3, -0.8, 0.9)
 """Where the page's obstacle starts: out of reach of both shipped arms at their home poses."""
 REGION_OPACITY = 0.45
 
@@ -121,6 +121,8 @@ class WebConfig:
         scripted_source: Obstacle source name of the scripted obstacles node.
         query_timeout_s: Timeout of each Zenoh query, s.
         scene_hz: Update thread rate, Hz (scene, GUI, obstacle publishing).
+        lite: Cheap rendering for software WebGL (no environment map, no shadows); the
+            browser tests use it.
     """
 
     robot: str
@@ -134,6 +136,7 @@ class WebConfig:
     scripted_source: str = "scripted"
     query_timeout_s: float = 2.0
     scene_hz: float = 30.0
+    lite: bool = False
 
     def __post_init__(self) -> None:
         if not 1.0 <= self.scene_hz <= 120.0:
@@ -269,10 +272,13 @@ class WebApp:
         self._server = server
         server.gui.configure_theme(control_width="large", show_logo=False)
         server.scene.set_up_direction("+z")
+        if self.cfg.lite:
+            server.scene.configure_environment_map(hdri=None)
+            server.scene.configure_default_lights(enabled=True, cast_shadow=False)
+            server.scene.add_light_ambient("/ambient", intensity=1.5)
         self._build_scene(server)
         server.on_client_connect(lambda client: self._put_event(("connect", client)))
         server.on_client_disconnect(lambda client: self._put_event(("disconnect", client)))
-        self._requests.put(("config_get", None))
         self._publish_state()
         for target, name in ((self._work, "web-zenoh"), (self._update, "web-update")):
             thread = threading.Thread(target=target, name=name, daemon=True)
@@ -370,8 +376,8 @@ class WebApp:
         reply = self._query(self.keys.config, None)
         if reply.ok and reply.data is not None:
             self._put_event(("config", reply.data))
-        elif not reply.ok:
-            self._put_event(("error", f"reading config: {_reply_text(reply)}"))
+        elif not reply.ok:  # shown as status: the update thread retries while it has none
+            self._put_event(("info", f"reading config: {_reply_text(reply)}"))
 
     def _control(self, key: str, body: dict[str, Any], what: str) -> None:
         reply = self._query(key, json.dumps(body).encode())
@@ -689,6 +695,9 @@ class WebApp:
                 break
             self._handle_event(event)
         self._poll(now)
+        if not self._config and now - self._last_config_refresh > 1.0:
+            self._last_config_refresh = now
+            self._enqueue(("config_get", None))
         a, b = self._update_robot_scene()
         spheres, clouds = self._obstacle_spheres(now)
         self._update_obstacles_scene(spheres, clouds)
@@ -769,10 +778,14 @@ class WebApp:
         now = time.monotonic()
         if stale and now - self._last_config_refresh > 1.0:
             self._last_config_refresh = now
-            try:
-                self._requests.put_nowait(("config_get", None))
-            except queue.Full:
-                pass
+            self._enqueue(("config_get", None))
+
+    def _enqueue(self, request: tuple[str, Any]) -> None:
+        """Queue a request for the Zenoh worker (dropped with a log line when full)."""
+        try:
+            self._requests.put_nowait(request)
+        except queue.Full:
+            log.warning("web UI request queue full, dropped %s", request[0])
 
     def _new_run(self) -> None:
         tel = self._telemetry

@@ -37,6 +37,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--scripted-source", default="scripted", help="obstacle source of the scripted node"
     )
     parser.add_argument(
+        "--lite",
+        action="store_true",
+        help="cheap rendering (no environment map, no shadows) for software WebGL",
+    )
+    parser.add_argument(
         "--max-runtime-s", type=float, default=None, help="stop after this long (tests)"
     )
 
@@ -58,6 +63,7 @@ def run(args: argparse.Namespace) -> int:
             prefix=args.prefix,
             tool=args.tool,
             scripted_source=args.scripted_source,
+            lite=args.lite,
         )
         app = WebApp(cfg)
     except VeerError as e:

@@ -70,7 +70,13 @@ class FakeController:
         }
         self.q = np.array(self.robot.q_home_rad, dtype=float)
         self.plan: Plan | None = None
-        self.log: dict[str, list[Any]] = {"config": [], "goal": [], "sim": [], "source": []}
+        self.log: dict[str, Any] = {
+            "config": [],
+            "goal": [],
+            "sim": [],
+            "source": [],
+            "obstacles": {},
+        }
         self.obstacles: dict[str, tuple[float, np.ndarray, np.ndarray]] = {}
 
     # -------------------------------------------------------------- validation
@@ -231,6 +237,8 @@ class FakeController:
                     continue
                 for o in msg.obstacles:
                     self.obstacles[f"{source}/{o.id}"] = (now, np.array(o.position), o.radius)
+                    with self.lock:
+                        self.log["obstacles"][f"{source}/{o.id}"] = list(o.position)
             with self.lock:
                 cfg = dict(self.config)
                 if cfg["enabled"]:
