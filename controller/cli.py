@@ -12,8 +12,6 @@ from typing import NoReturn
 
 from controller.errors import VeerError
 from controller.params import MODES
-from controller.solvers.errors import UnknownSolverError
-from robots.errors import RobotConfigError
 
 
 class _Parser(argparse.ArgumentParser):
@@ -69,11 +67,15 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+#: Node runners outside ``transport`` (nothing else may import ``web``; this module may).
+_OTHER_NODES: dict[str, str] = {"web": "web.node"}
+
+
 def _add_nodes(sub: argparse._SubParsersAction) -> None:
-    """One sub-command per node runner of :data:`transport.nodes.NODES`."""
+    """One sub-command per node runner of :data:`transport.nodes.NODES`, and the web page."""
     from transport.nodes import NODES
 
-    for command, module_path in NODES.items():
+    for command, module_path in {**NODES, **_OTHER_NODES}.items():
         module = importlib.import_module(module_path)
         doc = (module.__doc__ or "").strip().splitlines()
         summary = doc[0].split("``: ", 1)[-1] if doc else command
@@ -165,15 +167,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``veer`` console script."""
     args = build_parser().parse_args(argv)
     node = getattr(args, "_node", None)
-    if node is not None:
-        return node.run(args)
     try:
+        if node is not None:
+            return node.run(args)
         if args.command == "scenario":
             return _cmd_list() if args.action == "list" else _cmd_run(args)
         if args.command == "plan":
             return _cmd_plan(args)
         return _cmd_compare(args)
-    except (VeerError, RobotConfigError, UnknownSolverError) as exc:
+    except VeerError as exc:
         print(f"veer: error: {exc}", file=sys.stderr)
         return 1
 
