@@ -36,8 +36,9 @@ NODES: dict[str, str] = {
     "router": "transport.nodes.router",
 }
 
-#: Instance name of the nodes when ``--name`` is not given.
-DEFAULT_NAME = "arm"
+#: Instance name of a node without ``--robot`` when ``--name`` is not given (with a robot,
+#: the default name is the robot's).
+DEFAULT_NAME = "ur5"
 #: Robot of a node when ``--robot`` is not given.
 ROBOTS = ("ur5", "iiwa14")
 
@@ -52,7 +53,9 @@ def add_session_arguments(
         listen, connect: Defaults of ``--listen`` / ``--connect`` (one endpoint, or None).
     """
     g = parser.add_argument_group("network")
-    g.add_argument("--name", default=DEFAULT_NAME, help=f"instance name (default {DEFAULT_NAME})")
+    g.add_argument(
+        "--name", default=None, help="instance name (default: the robot's name, else ur5)"
+    )
     g.add_argument(
         "--prefix", default=DEFAULT_PREFIX, help=f"key prefix (default {DEFAULT_PREFIX})"
     )
@@ -104,7 +107,12 @@ def node_keys(args: argparse.Namespace) -> Any:
     """The :class:`transport.keys.Keys` of ``--name`` and ``--prefix``."""
     from transport.keys import Keys
 
-    return Keys(args.name, args.prefix)
+    return Keys(instance_name(args), args.prefix)
+
+
+def instance_name(args: argparse.Namespace) -> str:
+    """``--name``, else the robot's name (``--robot``), else :data:`DEFAULT_NAME`."""
+    return args.name or getattr(args, "robot", None) or DEFAULT_NAME
 
 
 def stop_event() -> threading.Event:
@@ -175,6 +183,7 @@ __all__ = [
     "ROBOTS",
     "add_session_arguments",
     "error_reply",
+    "instance_name",
     "node_keys",
     "ok_reply",
     "parse_floats",

@@ -18,7 +18,7 @@ import subprocess
 import sys
 import time
 
-from transport.nodes import DEFAULT_NAME, ROBOTS
+from transport.nodes import ROBOTS, instance_name
 
 #: Scenario of each robot when ``--scenario`` is not given.
 DEFAULT_SCENARIO = {"ur5": "paper-test1", "iiwa14": "paper-test5"}
@@ -40,7 +40,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--listen", default=DEFAULT_LISTEN, help=f"the simulator's endpoint ({DEFAULT_LISTEN})"
     )
-    parser.add_argument("--name", default=DEFAULT_NAME, help=f"instance ({DEFAULT_NAME})")
+    parser.add_argument("--name", default=None, help="instance name (default: the robot's)")
     parser.add_argument("--duration", type=float, default=None, help="stop after S seconds")
 
 
@@ -96,6 +96,7 @@ def run(args: argparse.Namespace) -> int:
     scenario = args.scenario or DEFAULT_SCENARIO[args.robot]
     endpoint = args.listen
     host, port = _host_port(endpoint)
+    args.name = instance_name(args)
     keys = Keys(args.name)
     veer = [sys.executable, "-m", "controller.cli"]
     client = ["--connect", endpoint, "--zenoh-mode", "client", "--name", args.name]
