@@ -364,7 +364,7 @@ class SafetyFilter:
         Jw, H = self._Jw, self._H[:n, :n]
         np.multiply(self.robot.tool_jacobian(), self._w_rows, out=Jw)
         np.matmul(Jw.T, Jw, out=H)
-        H.flat[:: n + 2] += self.params.mu
+        H[np.diag_indices(n)] += self.params.mu
         H *= 2.0
         f = self._f[:n]
         np.matmul(H, dq_law, out=f)

@@ -500,3 +500,24 @@ def _timing() -> None:  # pragma: no cover - run by hand
 
 if __name__ == "__main__":  # pragma: no cover
     _timing()
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+def test_objective_is_the_weighted_tool_space_distance_to_the_proposal(name, robot_factory):
+    """P and q against the formula, computed apart from the filter's buffers:
+    ``½xᵀPx + qᵀx`` over ``x = [q̇; s]`` is ``‖W J (q̇ − q̇_law)‖² + μ‖q̇ − q̇_law‖²`` + the
+    slack's penalty, up to a constant."""
+    robot = robot_factory(name)
+    rng = np.random.default_rng(5)
+    scene = _random_scene(robot, rng)
+    dq_law = rng.uniform(-0.2, 0.2, robot.nq)
+    problem = _problem(scene, dq_law)
+    n = robot.nq
+    robot.update(scene.q)
+    W = np.diag([PARAMS.w_position] * 3 + [PARAMS.w_orientation] * 3)
+    WJ = W @ robot.tool_jacobian()
+    H = 2.0 * (WJ.T @ WJ + PARAMS.mu * np.eye(n))
+    np.testing.assert_allclose(problem.P[:n, :n], H, rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(problem.q[:n], -H @ dq_law, rtol=1e-12, atol=1e-14)
+    assert problem.P[n, n] == 2.0 * PARAMS.slack_weight and problem.q[n] == PARAMS.slack_weight
+    np.testing.assert_array_equal(problem.P[:n, n], 0.0)
