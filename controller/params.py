@@ -38,6 +38,9 @@ class QpWeights:
         position: Weight on the EE linear rows, 1/(m/s).
         orientation: Weight on the EE angular rows, 1/(rad/s).
         repulsion: Weight of the paper-faithful soft repulsion task (0 disables it).
+        null_repulsion: Weight of the same repulsion in hqp's last level, in the tracked
+            rows' null space (0 disables it): the redundant arm yields before the damper
+            has to act, at no cost to the tool's motion.
         damping: Constant floor of λ² in the regulariser ‖q̇‖²; the law adds the DLS
             laws' variable damping on top, so it is damped like DLS near a singularity.
         posture: Weight of the posture task, which acts in the tool task's null space
@@ -49,6 +52,7 @@ class QpWeights:
     position: float = 1.0
     orientation: float = 0.5
     repulsion: float = 0.0
+    null_repulsion: float = 1.0
     damping: float = 1e-7
     posture: float = 1e-2
     smoothness: float = 1e-6

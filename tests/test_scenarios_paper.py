@@ -109,6 +109,20 @@ def test_test5_tracks_the_tool_while_an_inner_link_dodges(scenario_runs):
     assert res.min_dist_m[i] < res.scenario.params.r0_m
 
 
+def test_test5_hqp_avoids_in_the_null_space_first(scenario_runs):
+    """hqp's last level carries the paper's repulsion in the tracked rows' null space: the
+    elbow yields before the damper has to act, so the tool keeps its line as dls does."""
+    hqp = scenario_runs.get("paper-test5", law="hqp").metrics
+    dls = scenario_runs.get("paper-test5", law="dls").metrics
+    print(
+        f"\nTest 5 EE max: hqp {hqp['ee_position_error_max_mm']:.2f} mm, "
+        f"dls {dls['ee_position_error_max_mm']:.2f} mm"
+    )
+    assert hqp["ee_position_error_max_mm"] <= 6.0
+    assert hqp["time_inside_safety_s"] == 0.0
+    assert hqp["min_distance_m"] > hqp["safety_distance_m"]
+
+
 def _reference_tool_distance(res: RunResult, tool_radius_m: float) -> np.ndarray:
     """(T,) distance of a sphere of the tool region's radius at the reference tool point, m.
 

@@ -70,6 +70,11 @@ class TickPieces:
         lower, upper: Joint velocity bounds, (n,) rad/s.
         A_eq, b_eq: Orientation lock (Reduced mode) or None.
         dq_prev: Previous command, (n,) rad/s.
+        H_rep, c_rep: The paper's repulsion of the closest control point as a soft task
+            ``‖J_0p q̇ − ẋ_0‖²`` weighted by ``qp.null_repulsion`` (n, n), (n,); None when
+            not built (no obstacle near, or a law that does not use it). hqp puts it in its
+            last level, in the tracked rows' null space: the redundant arm moves away before
+            the damper has to act, without touching the tool's motion.
     """
 
     n: int
@@ -84,6 +89,8 @@ class TickPieces:
     A_eq: np.ndarray | None
     b_eq: np.ndarray | None
     dq_prev: np.ndarray
+    H_rep: np.ndarray | None = None
+    c_rep: np.ndarray | None = None
 
 
 def damper_params_of(params: ControlParams) -> DamperParams:
@@ -111,6 +118,7 @@ def build_pieces(
     damper_params: DamperParams,
     *,
     posture_weight: float,
+    null_repulsion: bool = False,
 ) -> TickPieces:
     """Build every task of the tick from the state's one kinematic update.
 
@@ -150,6 +158,7 @@ def build_pieces(
     posture = null_space_posture_objective(J, state.q, q_posture, params.k_p, posture_weight)
     H_reg = reg.H + posture.H
     c_reg = reg.c + posture.c
+    H_rep = c_rep = None
     if state.distances is not None and len(state.obstacles) > 0:
         r_eff = influence_radius(state.distances, state.obstacles, params.repulsion)
         damper = velocity_damper(
@@ -160,7 +169,8 @@ def build_pieces(
             nq=n,
             r_eff_m=r_eff,
         )
-        if w.repulsion > 0.0:
+        want_null = null_repulsion and w.null_repulsion > 0.0
+        if w.repulsion > 0.0 or want_null:
             rep = closest_repulsion(
                 state.distances,
                 state.obstacles,
@@ -168,10 +178,13 @@ def build_pieces(
                 params.repulsion,
                 r_eff_m=r_eff,
             )
-            if rep is not None:
+            if rep is not None and w.repulsion > 0.0:
                 rep_obj = rep.objective(float(np.sqrt(w.repulsion)))
                 H_track = H_track + rep_obj.H
                 c_track = c_track + rep_obj.c
+            if rep is not None and want_null and rep.activation > 0.0:
+                null_obj = rep.objective(float(np.sqrt(w.null_repulsion)))
+                H_rep, c_rep = null_obj.H, null_obj.c
     else:
         damper = _empty_damper(n, params.max_damper_rows)
     bounds = limits.velocity_bounds(state.q, state.dq_prev)
@@ -188,6 +201,8 @@ def build_pieces(
         A_eq,
         b_eq,
         state.dq_prev,
+        H_rep,
+        c_rep,
     )
 
 
@@ -457,8 +472,12 @@ def build_hqp_level3(
         slack_tol: The damper rows' relaxation used at level 2, m/s.
     """
     N = basis
-    H = N.T @ pieces.H_reg @ N
-    c = N.T @ (pieces.H_reg @ dq_task + pieces.c_reg)
+    H_obj, c_obj = pieces.H_reg, pieces.c_reg
+    if pieces.H_rep is not None:
+        H_obj = H_obj + pieces.H_rep
+        c_obj = c_obj + pieces.c_rep
+    H = N.T @ H_obj @ N
+    c = N.T @ (H_obj @ dq_task + c_obj)
     # Unit curvature: the regulariser's is ~2e-2 along the null space, so a backend's
     # absolute stationarity tolerance (OSQP: 1e-6) meant z up to 5e-5 rad/s off.
     scale = 1.0 / float(np.max(np.diag(H)))
@@ -467,6 +486,9 @@ def build_hqp_level3(
 
 
 class _QpLawBase(Law):
+    #: Build the null-space repulsion task (hqp's last level uses it).
+    _null_repulsion = False
+
     def __init__(
         self, robot: RobotModel, params: ControlParams, *, solver: str | None = None
     ) -> None:
@@ -510,6 +532,7 @@ class _QpLawBase(Law):
             self.limits(state.dt_s),
             self._damper_params,
             posture_weight=self._posture_weight,
+            null_repulsion=self._null_repulsion,
         )
 
     def _failed(self, exc: SolverError, solve_time: float) -> LawOutput:
@@ -558,6 +581,7 @@ class HqpLaw(_QpLawBase):
     """
 
     name = "hqp"
+    _null_repulsion = True
 
     def compute(self, state: TickState) -> LawOutput:
         pieces = self.pieces(state)
