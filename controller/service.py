@@ -382,8 +382,14 @@ class ControlService:
         config = ControllerConfig(
             mode=check_mode(mode or sc.mode), law=law_name, solver=solver_name, params=sc.params
         )
+        # Each tick's law has half the control period; past it the DLS law's command is
+        # used for that tick (a counted fallback), never a late one.
         self.controller = Controller(
-            self.robot, config, dt_s=sc.dt_s, obstacle_timeout_s=self.obstacle_timeout_s
+            self.robot,
+            config,
+            dt_s=sc.dt_s,
+            obstacle_timeout_s=self.obstacle_timeout_s,
+            budget_s=0.5 * sc.dt_s,
         )
         self.reach_m = self._estimate_reach()
         self._lock = threading.RLock()
@@ -784,7 +790,7 @@ class ControlService:
                 self.counters["stale_periods"] += 1
             if state == PROTECTIVE_STOP:
                 self.counters["protective_stops"] += 1
-        if state == LAW_FAILURE:
+        if out is not None and out.fallback:
             self.counters["fallbacks"] += 1
         self._prev_state = state
 

@@ -10,6 +10,7 @@ joint state arrives it publishes telemetry only (STALE_STATE after ``state_timeo
 from __future__ import annotations
 
 import argparse
+import gc
 import logging
 import threading
 import time
@@ -19,6 +20,8 @@ from transport.nodes import ROBOTS, add_session_arguments
 
 log = logging.getLogger("veer.controller")
 
+#: Allocations after which the young generation is collected between two ticks.
+GC_YOUNG_THRESHOLD = 700
 #: Fallback telemetry period while no joint state arrives, s (50 Hz).
 IDLE_PERIOD_S = 0.02
 #: Longest the shutdown waits for states to decelerate on, s.
@@ -310,14 +313,23 @@ def run(args: argparse.Namespace) -> int:
             )
         return True
 
+    # The garbage collector stays out of the ticks: what start-up built is frozen (never
+    # scanned again), automatic collection is off, and the young generation is collected
+    # right after a command went out, or in full while no joint state arrives.
+    gc.collect()
+    gc.freeze()
+    gc.disable()
     try:
         while not stop.is_set() and time.monotonic() < t_end:
             polled = state_sub.recv(IDLE_PERIOD_S)
             drain_inputs()
             if polled.sample is None:
                 publish_telemetry(service.idle_telemetry(time.monotonic()))
+                gc.collect()
                 continue
             tick_on(polled)
+            if gc.get_count()[0] > GC_YOUNG_THRESHOLD:
+                gc.collect(0)
         # Shutdown: decelerate on the states that still arrive, then a zero command.
         service.stop()
         deadline = time.monotonic() + SHUTDOWN_S
@@ -334,6 +346,7 @@ def run(args: argparse.Namespace) -> int:
         log.error("%s", e)
         return 1
     finally:
+        gc.enable()
         queries.close()
         service.close()
         for closable in (state_sub, obs_sub, servo_sub, live):
