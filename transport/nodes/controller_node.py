@@ -146,6 +146,79 @@ class _Queries:
         reply(query, key, out)
 
 
+def take_obstacles(
+    service: Any, keys: Any, key: str, payload: bytes, arrival: float, ratelog: Any
+) -> bool:
+    """Decode one sample of the obstacles wildcard and hand it to ``service``.
+
+    The node's whole input path for obstacles, zenoh-free so that a lockstep test runs the
+    very same code. A source's control key (matched by the wildcard) is ignored; a payload
+    that does not decode is counted (``service.reject``) and logged, as is a frame the
+    service refuses (counted by the service).
+
+    Returns:
+        Whether the service took the message.
+    """
+    from controller.service import ServiceInputError
+    from transport.errors import KeyExprError
+    from transport.messages import MessageError, decode_obstacles
+
+    try:
+        source = keys.source_of(key)
+    except KeyExprError:
+        return False  # a source's control key, matched by the wildcard
+    try:
+        service.on_obstacles(source, decode_obstacles(payload), arrival)
+    except MessageError as e:
+        service.reject()
+        ratelog.log("obstacles", "refused obstacles on %s: %s", key, e)
+        return False
+    except ServiceInputError as e:
+        ratelog.log("obstacles-frame", "refused obstacles on %s: %s", key, e)
+        return False
+    return True
+
+
+def take_servo(service: Any, payload: bytes, arrival: float, ratelog: Any) -> bool:
+    """Decode one servo payload and hand it to ``service`` (refusals counted and logged)."""
+    from transport.messages import MessageError, decode_servo
+
+    try:
+        service.on_servo(decode_servo(payload), arrival)
+    except MessageError as e:
+        service.reject()
+        ratelog.log("servo", "refused servo: %s", e)
+        return False
+    return True
+
+
+def take_state(
+    service: Any, payload: bytes, arrival: float, ratelog: Any
+) -> tuple[Any, float] | None:
+    """Decode one joint_state payload and tick ``service`` on it.
+
+    Returns:
+        (the :class:`controller.service.ServiceTick`, the state's ``stamp`` s), or None when
+        the payload was refused (counted and logged).
+    """
+    import numpy as np
+
+    from controller.service import ServiceInputError
+    from transport.messages import MessageError, decode_joint_state
+
+    try:
+        msg = decode_joint_state(payload, n=service.robot.nq)
+        out = service.on_joint_state(np.asarray(msg.q), arrival, np.asarray(msg.dq))
+    except MessageError as e:
+        service.reject()
+        ratelog.log("joint_state", "refused joint_state: %s", e)
+        return None
+    except ServiceInputError as e:
+        ratelog.log("joint_state-q", "refused joint_state: %s", e)
+        return None
+    return out, msg.stamp
+
+
 PLAN_JOIN_S = 6.0
 
 
@@ -156,7 +229,7 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from controller.errors import ConfigError, VeerError
-    from controller.service import ControlService, ServiceInputError, load_tracker_transform
+    from controller.service import ControlService, load_tracker_transform
     from transport.channels import (
         FifoSubscriber,
         LatestSubscriber,
@@ -164,17 +237,7 @@ def run(args: argparse.Namespace) -> int:
         RateLimitedLog,
         declare_alive,
     )
-    from transport.errors import KeyExprError
-    from transport.messages import (
-        JointCommand,
-        MessageError,
-        Plan,
-        Telemetry,
-        decode_joint_state,
-        decode_obstacles,
-        decode_servo,
-        encode,
-    )
+    from transport.messages import JointCommand, Plan, Telemetry, encode
     from transport.nodes import node_keys, session_config, stop_event
     from transport.session import open_session
 
@@ -232,25 +295,10 @@ def run(args: argparse.Namespace) -> int:
         for ev in live.poll():
             service.on_liveliness(ev.node, ev.alive, ev.arrival)
         for rec in obs_sub.drain():
-            if rec.kind != "put":
-                continue
-            try:
-                source = keys.source_of(rec.key)
-            except KeyExprError:
-                continue  # a source's control key, matched by the wildcard
-            try:
-                service.on_obstacles(source, decode_obstacles(rec.payload), rec.arrival)
-            except MessageError as e:
-                service.reject()
-                ratelog.log("obstacles", "refused obstacles on %s: %s", rec.key, e)
-            except ServiceInputError as e:
-                ratelog.log("obstacles-frame", "refused obstacles on %s: %s", rec.key, e)
+            if rec.kind == "put":
+                take_obstacles(service, keys, rec.key, rec.payload, rec.arrival, ratelog)
         for rec in servo_sub.drain():
-            try:
-                service.on_servo(decode_servo(rec.payload), rec.arrival)
-            except MessageError as e:
-                service.reject()
-                ratelog.log("servo", "refused servo: %s", e)
+            take_servo(service, rec.payload, rec.arrival, ratelog)
 
     def publish_telemetry(fields: dict[str, Any]) -> None:
         nonlocal tel_seq
@@ -279,19 +327,10 @@ def run(args: argparse.Namespace) -> int:
     def tick_on(polled: Any) -> bool:
         nonlocal last_stamp, plan_version
         service.counters["skipped_states"] += polled.skipped
-        try:
-            msg = decode_joint_state(polled.sample.payload, n=n)
-            last_stamp = msg.stamp
-            out = service.on_joint_state(
-                np.asarray(msg.q), polled.sample.arrival, np.asarray(msg.dq)
-            )
-        except MessageError as e:
-            service.reject()
-            ratelog.log("joint_state", "refused joint_state: %s", e)
+        taken = take_state(service, polled.sample.payload, polled.sample.arrival, ratelog)
+        if taken is None:
             return False
-        except ServiceInputError as e:
-            ratelog.log("joint_state-q", "refused joint_state: %s", e)
-            return False
+        out, last_stamp = taken
         publish_command(out.dq)
         publish_telemetry(out.telemetry)
         info = service.plan_info
