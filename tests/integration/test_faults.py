@@ -41,6 +41,7 @@ t_hold_s = 0.2
 DT_S = 0.002  # the controller's tick period (the scenario's dt), s
 COMMAND_TIMEOUT_S = 0.05  # the sim's watchdog (its default)
 MOVING_RAD_S = 0.02
+OBSTACLE_RATE_HZ = 120.0  # the obstacle source's default rate
 TOL = 1e-9
 
 
@@ -144,7 +145,8 @@ def test_obstacle_stream_stops_then_resumes(running: Hub, module_procs: Procs) -
                 f"{peak:.3f} rad/s; {pairs} command pairs within ddq_max*dt)"
             )
             assert peak > MOVING_RAD_S  # it was moving when the data went stale
-            assert stale.stamp - t_stop >= 0.05  # not before the timeout
+            # Not before the timeout after the last message, sent up to one period before.
+            assert stale.stamp - t_stop >= 0.05 - 1.0 / OBSTACLE_RATE_HZ - 0.002
             cmds.clear()
         finally:
             _signal(module_procs, "obstacles", signal.SIGCONT)
