@@ -814,6 +814,7 @@ class ControlService:
             "tool_pose": [*T[:3, 3].tolist(), *_quat_wxyz(T[:3, :3])],
             "counters": dict(self.counters),
             "servo_angular_ignored": self._servo_angular_ignored,
+            "ref_pose": [*np.asarray(ref.p_m).tolist(), *_quat_wxyz(ref.R)],
         }
 
     def idle_telemetry(self, now: float) -> dict[str, Any]:

@@ -290,6 +290,8 @@ class Telemetry(Message, kw_only=True):
         counters: Running totals since start, by name (see TELEMETRY_COUNTERS).
         servo_angular_ignored: The last servo twist had an angular part that Reduced mode
             ignored.
+        ref_pose: The reference pose the tick tracked, (7,) as ``tool_pose``, or None when
+            no tick ran (idle telemetry).
     """
 
     seq: Seq
@@ -314,6 +316,7 @@ class Telemetry(Message, kw_only=True):
         msgspec.Meta(max_length=MAX_COUNTERS),
     ]
     servo_angular_ignored: bool = False
+    ref_pose: _vector(MAX_POSITION_M, 7) | None = None
 
 
 class Plan(Message, kw_only=True):

@@ -24,6 +24,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=None,
         help=f"Zenoh endpoint of the controller (repeatable; default {DEFAULT_CONNECT})",
     )
+    parser.add_argument(
+        "--zenoh-mode",
+        choices=("peer", "client"),
+        default="peer",
+        help="zenoh session mode (default peer; client of a hub that routes, as veer run uses)",
+    )
     parser.add_argument("--name", default="ur5", help="instance name: veer/<name>/... keys")
     parser.add_argument("--robot", default="ur5", help="robot name or directory (ur5, iiwa14)")
     parser.add_argument("--tool", default=None, help="robot tool (default: none, the flange)")
@@ -49,6 +55,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Serve the page until SIGINT/SIGTERM (or ``--max-runtime-s``); returns the exit code."""
     from robots.errors import VeerError
+    from transport.session import SessionConfig
     from web.app import WebApp, WebConfig
 
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
@@ -65,14 +72,14 @@ def run(args: argparse.Namespace) -> int:
             scripted_source=args.scripted_source,
             lite=args.lite,
         )
-        app = WebApp(cfg)
+        app = WebApp(cfg, SessionConfig(connect=cfg.connect, mode=args.zenoh_mode))
     except VeerError as e:
         print(f"veer web: error: {e}", file=sys.stderr)
         return 2
     if not cfg.loopback:
         print(
             f"veer web: WARNING: serving on {cfg.host}, reachable from other machines; "
-            "the page asks for the token before showing controls",
+            "the page can move a robot: it asks for the token before showing controls",
             file=sys.stderr,
         )
     stop = threading.Event()

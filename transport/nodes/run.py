@@ -1,8 +1,11 @@
 """``veer run``: the whole demo on this machine, as separate processes.
 
-Starts ``veer sim`` (listening on ``--listen``), ``veer controller --enable`` and
-``veer obstacles`` (zenoh clients of the simulator's session), each in its own process group;
-prints what it started and the keys, then one status line a second from the telemetry.
+Starts ``veer sim`` (listening on ``--listen``), ``veer controller --enable``,
+``veer obstacles`` and ``veer web`` (the page, on ``http://127.0.0.1:8080`` unless
+``--web-host/--web-port``; ``--no-web`` leaves it out), the last three zenoh clients of the
+simulator's session, each in its own process group; prints what it started, the keys and the
+page's address, then one status line a second from the telemetry. Serving the page off
+loopback needs ``--web-token`` (the page can move a robot) and prints a warning.
 Ctrl-C / SIGTERM stops everything (SIGTERM, then SIGKILL after a timeout). A child that dies
 stops the rest and ``veer run`` exits 1 naming it. ``--duration S``: stop after S s, exit 0.
 """
@@ -27,6 +30,10 @@ DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
 TERM_TIMEOUT_S = 5.0
 #: How long to wait for the simulator's port to open, s.
 START_TIMEOUT_S = 30.0
+DEFAULT_WEB_HOST = "127.0.0.1"
+DEFAULT_WEB_PORT = 8080
+#: Shortest web token accepted (as ``web.app.WebConfig``).
+MIN_TOKEN_CHARS = 8
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -42,6 +49,63 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--name", default=None, help="instance name (default: the robot's)")
     parser.add_argument("--duration", type=float, default=None, help="stop after S seconds")
+    web = parser.add_argument_group("web page")
+    web.add_argument("--no-web", action="store_true", help="do not start the web page")
+    web.add_argument(
+        "--web-host",
+        default=DEFAULT_WEB_HOST,
+        help=f"address to serve the page on ({DEFAULT_WEB_HOST}; off loopback needs --web-token)",
+    )
+    web.add_argument(
+        "--web-port", type=int, default=DEFAULT_WEB_PORT, help=f"page port ({DEFAULT_WEB_PORT})"
+    )
+    web.add_argument(
+        "--web-token",
+        default=None,
+        help=f"access token the page asks for (at least {MIN_TOKEN_CHARS} characters)",
+    )
+    web.add_argument(
+        "--web-lite",
+        action="store_true",
+        help="cheap page rendering (no environment map, no shadows) for software WebGL",
+    )
+
+
+def web_url(host: str, port: int) -> str:
+    """``http://host:port/`` of the page (IPv6 hosts in brackets)."""
+    shown = f"[{host}]" if ":" in host else host
+    return f"http://{shown}:{port}/"
+
+
+def web_on_loopback(args: argparse.Namespace) -> bool:
+    """Whether ``--web-host`` only reaches this machine (a malformed host counts as not)."""
+    from transport.errors import EndpointError
+    from transport.session import is_loopback_endpoint
+
+    host = f"[{args.web_host}]" if ":" in args.web_host else args.web_host
+    try:
+        return is_loopback_endpoint(f"tcp/{host}:{args.web_port}")
+    except EndpointError:
+        return False
+
+
+def check_web_options(args: argparse.Namespace) -> str | None:
+    """Why the web options are refused (a message naming the option), or None.
+
+    Off loopback the page is reachable from other machines and can move a robot: it needs
+    ``--web-token``.
+    """
+    if not 0 <= args.web_port <= 65535:
+        return f"--web-port={args.web_port}: expected 0..65535"
+    token = args.web_token
+    if token is not None and len(token) < MIN_TOKEN_CHARS:
+        return f"--web-token: expected at least {MIN_TOKEN_CHARS} characters"
+    if token is None and not web_on_loopback(args):
+        return (
+            f"--web-host={args.web_host} is not loopback: serving the page there needs "
+            "--web-token (the page can move a robot)"
+        )
+    return None
 
 
 def _host_port(endpoint: str) -> tuple[str, int]:
@@ -92,6 +156,11 @@ def run(args: argparse.Namespace) -> int:
     from transport.nodes import stop_event
     from transport.session import SessionConfig, open_session
 
+    if not args.no_web:
+        problem = check_web_options(args)
+        if problem is not None:
+            print(f"veer run: error: {problem}", file=sys.stderr)
+            return 2
     stop = stop_event()
     scenario = args.scenario or DEFAULT_SCENARIO[args.robot]
     endpoint = args.listen
@@ -121,6 +190,15 @@ def run(args: argparse.Namespace) -> int:
         "controller": [*veer, *ctl],
         "obstacles": [*veer, "obstacles", "--scenario", scenario, *client],
     }
+    if not args.no_web:
+        web = [*veer, "web", "--connect", endpoint, "--zenoh-mode", "client"]
+        web += ["--name", args.name, "--robot", args.robot]
+        web += ["--host", args.web_host, "--port", str(args.web_port)]
+        if args.web_token is not None:
+            web += ["--token", args.web_token]
+        if args.web_lite:
+            web.append("--lite")
+        commands["web"] = web
     children: dict[str, subprocess.Popen] = {}
     env = dict(os.environ)
     failed: str | None = None
@@ -129,14 +207,24 @@ def run(args: argparse.Namespace) -> int:
         if not _wait_port(host, port, START_TIMEOUT_S, children["sim"]):
             print(f"veer run: the simulator did not open {endpoint}", file=sys.stderr)
             return 1
-        for name in ("controller", "obstacles"):
-            children[name] = subprocess.Popen(commands[name], start_new_session=True, env=env)
+        for name in commands:
+            if name != "sim":
+                children[name] = subprocess.Popen(commands[name], start_new_session=True, env=env)
         for name, cmd in commands.items():
-            print(f"started {name} (pid {children[name].pid}): {' '.join(cmd[1:])}")
+            shown = ["<token>" if c == args.web_token else c for c in cmd[1:]]
+            print(f"started {name} (pid {children[name].pid}): {' '.join(shown)}")
         print(
             f"keys: {keys.root}/{{joint_state,joint_command,telemetry,config,goal,plan}}, "
             f"{keys.obstacle_source('scripted')}"
         )
+        if "web" in commands:
+            if not web_on_loopback(args):
+                print(
+                    f"veer run: WARNING: the page on {args.web_host} is reachable from other "
+                    "machines and can move the robot; it asks for the token first",
+                    file=sys.stderr,
+                )
+            print(f"web page: {web_url(args.web_host, args.web_port)}", flush=True)
         session = open_session(SessionConfig(connect=(endpoint,), mode="client"))
         sub = FifoSubscriber(session, keys.telemetry, capacity=4096)
         ticks: list[float] = []
