@@ -829,6 +829,7 @@ class ControlService:
         q = self._q_last.tolist() if self._q_last is not None else [0.0] * n
         T = self._T_tool
         pose = [0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0]
+        ref = self._last_ref  # the last tick's reference (None before the first tick)
         if T is not None:
             pose = [*T[:3, 3].tolist(), *_quat_wxyz(T[:3, :3])]
         return {
@@ -850,6 +851,9 @@ class ControlService:
             "tool_pose": pose,
             "counters": dict(self.counters),
             "servo_angular_ignored": self._servo_angular_ignored,
+            "ref_pose": None
+            if ref is None
+            else [*np.asarray(ref.p_m).tolist(), *_quat_wxyz(ref.R)],
         }
 
     # ------------------------------------------------------------------ stop

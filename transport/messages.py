@@ -290,8 +290,8 @@ class Telemetry(Message, kw_only=True):
         counters: Running totals since start, by name (see TELEMETRY_COUNTERS).
         servo_angular_ignored: The last servo twist had an angular part that Reduced mode
             ignored.
-        ref_pose: The reference pose the tick tracked, (7,) as ``tool_pose``, or None when
-            no tick ran (idle telemetry).
+        ref_pose: The reference pose the last tick tracked, (7,) as ``tool_pose``, or None
+            before the first tick.
     """
 
     seq: Seq

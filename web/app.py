@@ -479,8 +479,11 @@ class WebApp:
             "/web_obstacle", radius=self._web_radius, color=(200, 0, 200), position=self._web_pos
         )
         self._tool_frame = scene.add_frame("/tool", axes_length=0.08, axes_radius=0.004)
-        self._ghost = scene.add_frame(
-            "/reference", axes_length=0.06, axes_radius=0.003, visible=False
+        self._ghost = scene.add_frame("/goal", axes_length=0.06, axes_radius=0.003, visible=False)
+        # The pose the controller tracks this tick (Telemetry.ref_pose): thin axes the tool's
+        # own frame chases.
+        self._ref_frame = scene.add_frame(
+            "/reference", axes_length=0.05, axes_radius=0.002, visible=False
         )
         self._arrows: Any = None
         self._plan_nodes: list[Any] = []
@@ -699,6 +702,11 @@ class WebApp:
             self._last_config_refresh = now
             self._enqueue(("config_get", None))
         a, b = self._update_robot_scene()
+        tel = self._telemetry
+        if tel is not None and tel.ref_pose is not None:  # once a step, not per telemetry
+            self._ref_frame.position = tuple(tel.ref_pose[:3])
+            self._ref_frame.wxyz = tuple(tel.ref_pose[3:])
+            self._ref_frame.visible = True
         spheres, clouds = self._obstacle_spheres(now)
         self._update_obstacles_scene(spheres, clouds)
         scene_state = self._update_distances(a, b, spheres, clouds)
@@ -1069,6 +1077,7 @@ class WebApp:
                 "enabled": tel.enabled,
                 "scenario": tel.scenario,
                 "supervisor": tel.supervisor,
+                "ref_pose": None if tel.ref_pose is None else list(tel.ref_pose),
             },
             "plan": None
             if self._plan is None

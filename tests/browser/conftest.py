@@ -1,29 +1,35 @@
-"""Fixtures of the browser tests: a fake controller process, the web app, headless Chromium.
+"""Fixtures of the browser tests: the REAL service, the web app, headless Chromium.
+
+One stack per module (starting it costs ~10 s on a loaded 2-core machine): the test's hub
+session listens on its own free port; ``veer sim``, ``veer controller --enable`` and
+``veer obstacles`` join it as zenoh clients (tests/integration/netharness.py), each in its
+own process group, killed by its group when the module ends, pass or fail. The web app runs
+in this process as another zenoh client of the hub, so a test reads the app's scene state
+directly and what the controller reports over the hub (its ``config`` query, its telemetry
+and commands). Each test starts from the controller's scenario config (fixture ``fresh``).
 
 Chromium is the system one (``/usr/bin/chromium``, never downloaded). When it is missing the
 browser tests FAIL with the install line, unless ``VEER_SKIP_BROWSER=1`` is set (then they
-are skipped). Every process a test starts runs in its own session and is killed by its
-process group when the test ends, pass or fail; every test gets its own free ports.
+are skipped).
 """
 
 from __future__ import annotations
 
-import json
 import os
 import shutil
-import signal
-import socket
-import subprocess
-import sys
 import time
 from collections.abc import Callable, Iterator
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import pytest
 
+from tests.integration.netharness import Collector, Hub, Procs, free_port
+
 ROOT = Path(__file__).resolve().parents[2]
 OUT = ROOT / "out" / "browser"
+SCENARIO = Path(__file__).with_name("web-test.toml")
 CHROMIUM = os.environ.get("VEER_CHROMIUM", "/usr/bin/chromium")
 CHROMIUM_ARGS = [
     "--no-sandbox",
@@ -39,14 +45,9 @@ CHROMIUM_ARGS = [
 # took ~20 s (every Playwright click waited for the page to be "stable"); the app's lite
 # rendering (no environment map, no shadows) draws at ~30-50 frames/s at once.
 INSTALL_HINT = "apt-get install -y chromium (or set VEER_CHROMIUM=/path/to/chromium)"
-STARTUP_TIMEOUT_S = 30.0
-
-
-def free_port() -> int:
-    """A TCP port on 127.0.0.1 that was free a moment ago."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+STARTUP_TIMEOUT_S = 60.0
+#: The config every test starts from (the scenario's own).
+BASE_CONFIG = {"mode": "full", "law": "dls", "enabled": True}
 
 
 def wait_until(predicate: Callable[[], Any], timeout_s: float, what: str) -> Any:
@@ -61,7 +62,7 @@ def wait_until(predicate: Callable[[], Any], timeout_s: float, what: str) -> Any
         time.sleep(0.05)
 
 
-@pytest.fixture
+@pytest.fixture(scope="module")
 def chromium_path() -> str:
     """The Chromium executable; fails (or skips with VEER_SKIP_BROWSER=1) when missing."""
     found = shutil.which(CHROMIUM) or (CHROMIUM if Path(CHROMIUM).is_file() else None)
@@ -75,129 +76,114 @@ def chromium_path() -> str:
     return found
 
 
-def _kill_group(proc: subprocess.Popen) -> None:
-    if proc.poll() is None:
-        try:
-            os.killpg(proc.pid, signal.SIGTERM)
-            proc.wait(timeout=5.0)
-        except subprocess.TimeoutExpired:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait(timeout=5.0)
-        except ProcessLookupError:
-            pass
+@dataclass
+class Stack:
+    """The running service: the hub, its child processes and the scenario's first config."""
+
+    hub: Hub
+    procs: Procs
+    config: dict[str, Any]
+
+    def config_now(self) -> dict[str, Any]:
+        """The controller's config, read with a ``config`` query."""
+        reply = self.hub.query("veer/ur5/config")
+        if not reply.ok:
+            raise AssertionError(f"config query refused: {reply.message}")
+        return dict(reply.data)
+
+    def configure(self, changes: dict[str, Any]) -> dict[str, Any]:
+        """Apply ``changes`` with a ``config`` query (fails when refused); the new config."""
+        reply = self.hub.query("veer/ur5/config", changes)
+        if not reply.ok:
+            raise AssertionError(f"config {changes} refused: {reply.message} {reply.error}")
+        return dict(reply.data)
+
+    def collect(self, kind: str = "telemetry") -> Collector:
+        """A Collector of the controller's telemetry (or ``"command"``: joint_command)."""
+        key = "veer/ur5/telemetry" if kind == "telemetry" else "veer/ur5/joint_command"
+        return Collector(self.hub.session, key, kind)
 
 
-@pytest.fixture
-def zenoh_endpoint() -> str:
-    """A fresh loopback endpoint for this test's fake controller."""
-    return f"tcp/127.0.0.1:{free_port()}"
-
-
-@pytest.fixture
-def fake_controller(zenoh_endpoint: str, tmp_path: Path) -> Iterator[subprocess.Popen]:
-    """The fake controller (tests/browser/fake_controller.py) listening on the endpoint."""
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
-    log = (tmp_path / "fake.log").open("w")
-    proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "tests.browser.fake_controller",
-            "--listen",
-            zenoh_endpoint,
-            "--name",
-            "ur5",
-            "--max-runtime-s",
-            "120",
-        ],
-        cwd=ROOT,
-        env=env,
-        stdout=log,
-        stderr=subprocess.STDOUT,
-        start_new_session=True,
-    )
-    try:
-        yield proc
-    finally:
-        _kill_group(proc)
-        log.close()
-
-
-@pytest.fixture
-def session(zenoh_endpoint: str, fake_controller: subprocess.Popen) -> Iterator[Any]:
-    """A test-side zenoh session connected to the fake controller, once it answers."""
-    from transport.session import SessionConfig, open_session
-
-    s = open_session(SessionConfig(connect=(zenoh_endpoint,), mode="peer"))
-    try:
-        wait_until(lambda: query_json(s, "veer/ur5/fake/log"), STARTUP_TIMEOUT_S, "fake ready")
-        yield s
-    finally:
-        s.close()
-
-
-@pytest.fixture
-def listening_session() -> Iterator[tuple[Any, str]]:
-    """A test-side zenoh session listening on its own loopback port, and that endpoint.
-
-    Peers do not relay for each other here (gossip is off), so a test that subscribes to what
-    the page publishes lets the page connect to this session directly.
-    """
+@pytest.fixture(scope="module")
+def stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
+    """sim + controller (--enable) + scripted obstacles on this module's own free port."""
     from transport.session import SessionConfig, open_session
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    s = open_session(SessionConfig(listen=(endpoint,), mode="peer"))
+    session = open_session(SessionConfig(listen=(endpoint,)))
+    hub = Hub(session, endpoint)
+    procs = Procs(tmp_path_factory.mktemp("logs"))
     try:
-        yield s, endpoint
+        client = hub.client_args("ur5")
+        procs.start("sim", "sim", "--robot", "ur5", "--scenario", str(SCENARIO), *client)
+        procs.start(
+            "controller",
+            *("controller", "--robot", "ur5", "--scenario", str(SCENARIO), "--enable"),
+            *client,
+        )
+        procs.start("obstacles", "obstacles", "--scenario", str(SCENARIO), *client)
+        tel = Collector(session, "veer/ur5/telemetry")
+        try:
+
+            def ready() -> bool:
+                procs.alive()
+                latest = tel.latest
+                return latest is not None and latest.supervisor == "OK" and latest.tick_us > 0
+
+            wait_until(ready, STARTUP_TIMEOUT_S, "the controller's first OK tick")
+        finally:
+            tel.close()
+        config = dict(hub.query("veer/ur5/config").data)
+        yield Stack(hub, procs, config)
     finally:
-        s.close()
+        procs.close()
+        session.close()
 
 
-def query_json(session: Any, key: str, timeout_s: float = 1.0) -> Any:
-    """The first reply to a GET on ``key`` as JSON, or None."""
-    for reply in session.get(key, timeout=timeout_s):
-        if reply.ok is not None:
-            return json.loads(reply.ok.payload.to_bytes())
-    return None
-
-
-@pytest.fixture
-def make_app(zenoh_endpoint: str, session: Any) -> Iterator[Callable[..., Any]]:
-    """Starts web apps in this process, connected to the fake controller; stops them after."""
+@pytest.fixture(scope="module")
+def app(stack: Stack) -> Iterator[Any]:
+    """The web app in this process, a zenoh client of the hub, lite rendering."""
+    from transport.session import SessionConfig
     from web.app import WebApp, WebConfig
 
-    apps: list[WebApp] = []
-
-    def _make(extra_connect: tuple[str, ...] = (), **options: Any) -> WebApp:
-        cfg = WebConfig(
-            robot="ur5",
-            name="ur5",
-            connect=(zenoh_endpoint, *extra_connect),
-            port=free_port(),
-            lite=True,
-            **options,
-        )
-        app = WebApp(cfg)
-        app.start()
-        apps.append(app)
-        wait_until(lambda: app.snapshot().get("config"), STARTUP_TIMEOUT_S, "app config")
-        return app
-
+    cfg = WebConfig(
+        robot="ur5", name="ur5", connect=(stack.hub.endpoint,), port=free_port(), lite=True
+    )
+    web = WebApp(cfg, SessionConfig(connect=cfg.connect, mode="client"))
+    web.start()
     try:
-        yield _make
+        wait_until(lambda: web.snapshot().get("telemetry"), STARTUP_TIMEOUT_S, "app telemetry")
+        yield web
     finally:
-        for app in apps:
-            app.stop()
+        web.stop()
 
 
 @pytest.fixture
-def browser_context(chromium_path: str, tmp_path: Path) -> Iterator[Any]:
-    """A headless Chromium context with a fresh user-data-dir."""
+def fresh(stack: Stack, app: Any) -> Iterator[Stack]:
+    """The controller back at the scenario's config and the page's obstacle parked."""
+    from web.app import OBSTACLE_START_M
+
+    stack.procs.alive()
+    base = {k: stack.config[k] for k in ("k_e", "r0_m")}
+    stack.configure({**BASE_CONFIG, **base})
+    app.set_obstacle_position(OBSTACLE_START_M)
+    wait_until(
+        lambda: (t := app.snapshot()["telemetry"]) and (t["mode"], t["law"]) == ("full", "dls"),
+        10.0,
+        "telemetry back at full/dls",
+    )
+    yield stack
+    stack.procs.alive()
+
+
+@pytest.fixture(scope="module")
+def browser_context(chromium_path: str, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Any]:
+    """A headless Chromium context with a fresh user-data-dir (one per module)."""
     from playwright.sync_api import sync_playwright
 
     with sync_playwright() as p:
         context = p.chromium.launch_persistent_context(
-            str(tmp_path / "chromium-profile"),
+            str(tmp_path_factory.mktemp("chromium-profile")),
             executable_path=chromium_path,
             headless=True,
             args=CHROMIUM_ARGS,

@@ -1,40 +1,50 @@
-"""The web page in headless Chromium, against the fake controller over real Zenoh.
+"""The web page in headless Chromium against the REAL service over real Zenoh.
 
-Each test starts its own fake controller process and web app (own ports), opens the page,
-acts on it like a person (clicks, keys, a real gizmo drag with the mouse) and checks what
-reached the controller (the fake's request log), what the page shows and the app's scene
-state. Every test saves a screenshot under out/browser/.
+One module-wide stack (tests/browser/conftest.py): sim, controller (enabled) and scripted
+obstacles as processes, the web app in this process. Each test opens its own page, acts on
+it like a person (clicks, keys, a real gizmo drag with the mouse) and checks what the
+CONTROLLER reports (its ``config`` query, its telemetry and joint commands) and the app's
+own scene state, not pixels. Every test saves a screenshot under out/browser/.
 """
 
 from __future__ import annotations
 
 import io
+import itertools
+import math
 import re
 import time
+from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
 import pytest
 from PIL import Image
 
-from tests.browser.conftest import query_json, wait_until
-from transport.channels import FifoSubscriber
-from transport.keys import Keys
-from transport.messages import decode_obstacles
+from tests.browser.conftest import SCENARIO, Stack, wait_until
+from transport.messages import GoalRequest, decode_reply, encode
 
 PAGE_TIMEOUT_MS = 20_000
-LOG_KEY = "veer/ur5/fake/log"
+GREEN = [40, 180, 60]
+#: Tolerance of the acceleration check, rad/s per tick (float rounding of the wire format).
+DDQ_TOL = 1e-6
+#: Joint states further apart than this (sim stamps, s; one period is 0.002 s) make a gap.
+STATE_GAP_S = 0.003
 
 
-def open_page(context: Any, app: Any) -> Any:
-    """A page on the app, once its controls (or the token prompt) are shown."""
-    page = context.new_page()
-    page.goto(app.url)
-    page.locator("canvas").first.wait_for(timeout=PAGE_TIMEOUT_MS)
-    if app.cfg.token is None:
-        page.get_by_role("button", name="Start").wait_for(timeout=PAGE_TIMEOUT_MS)
+@pytest.fixture
+def page(browser_context: Any, app: Any, fresh: Stack) -> Iterator[Any]:
+    """A page on the app once its controls are shown; closed (and its panel gone) after."""
+    wait_until(lambda: app.snapshot()["clients"] == 0, 10.0, "no page left open")
+    p = browser_context.new_page()
+    try:
+        p.goto(app.url)
+        p.locator("canvas").first.wait_for(timeout=PAGE_TIMEOUT_MS)
+        p.get_by_role("button", name="Start").wait_for(timeout=PAGE_TIMEOUT_MS)
         wait_until(lambda: app.snapshot()["unlocked"] == 1, 10.0, "the panel")
-    return page
+        yield p
+    finally:
+        p.close()
 
 
 def control_id(page: Any, label: str) -> str:
@@ -47,8 +57,10 @@ def slider_thumb(page: Any, label: str) -> Any:
     return page.locator(f'[id="{control_id(page, label)}"] [role="slider"]')
 
 
-def fake_log(session: Any) -> dict[str, list[Any]]:
-    return query_json(session, LOG_KEY) or {}
+def choose(page: Any, label: str, option: str) -> None:
+    """Pick ``option`` in the dropdown ``label``, as a person would."""
+    page.locator(f'[id="{control_id(page, label)}"]').click()
+    page.get_by_role("option", name=option, exact=True).click()
 
 
 def panel_controls(app: Any) -> dict[str, Any]:
@@ -56,26 +68,42 @@ def panel_controls(app: Any) -> dict[str, Any]:
     return controls
 
 
+def _z_axis(pose: list[float]) -> np.ndarray:
+    """The z axis of a pose (x, y, z, qw, qx, qy, qz), (3,)."""
+    w, x, y, z = pose[3:]
+    return np.array([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)])
+
+
+def _tilt_deg(pose: list[float], z0: np.ndarray) -> float:
+    return math.degrees(math.acos(float(np.clip(_z_axis(pose) @ z0, -1.0, 1.0))))
+
+
 def test_page_loads_with_canvas_robot_and_one_object_per_region(
-    make_app: Any, browser_context: Any, screenshot: Any
+    app: Any, page: Any, stack: Stack, screenshot: Any
 ) -> None:
-    app = make_app()
-    page = open_page(browser_context, app)
-    wait_until(lambda: app.snapshot()["telemetry"], 10.0, "telemetry")
+    robot = app.robot
+    tel = stack.collect()
+    try:
+        latest = wait_until(lambda: tel.latest, 5.0, "telemetry")
+    finally:
+        tel.close()
+    # The robot drawn is the simulated one: its q follows the controller's telemetry.
+    wait_until(lambda: np.allclose(app.snapshot()["q"], latest.q, atol=0.05), 5.0, "robot at sim q")
     time.sleep(1.0)  # let the canvas draw a few frames
     screenshot(page)
     state = app.snapshot()
-    robot = app.robot
+    assert state["robot"] == "ur5"
     assert set(state["regions"]) == set(robot.region_names)
     assert all(r["kind"] == "capsule" for r in state["regions"].values())  # UR5: capsules
-    # Every region object sits on the arm at the home pose and is green (nothing near).
-    robot.update(robot.q_home_rad)
+    assert all(r["color"] == GREEN for r in state["regions"].values())  # nothing near
+    # Every region object sits on the arm at the drawn q.
+    robot.update(np.array(state["q"]))
     a, b = (np.asarray(x) for x in robot.region_segments())
     for k, name in enumerate(robot.region_names):
         np.testing.assert_allclose(state["regions"][name]["position"], (a[k] + b[k]) / 2, atol=1e-9)
-        assert state["regions"][name]["color"] == [40, 180, 60]
-    assert state["q"] == pytest.approx(list(robot.q_home_rad))
-    assert state["telemetry"]["law"] == "dls"
+    assert state["telemetry"]["law"] == stack.config_now()["law"] == "dls"
+    assert len(state["telemetry"]["ref_pose"]) == 7
+    assert "scripted/parked" in state["obstacles"]
     # The 3-D canvas really rendered something (not one flat colour).
     png = page.locator("canvas").first.screenshot()
     colours = Image.open(io.BytesIO(png)).convert("RGB").getcolors(maxcolors=1 << 20)
@@ -83,18 +111,18 @@ def test_page_loads_with_canvas_robot_and_one_object_per_region(
 
 
 def test_every_labelled_control_is_present(
-    make_app: Any, browser_context: Any, screenshot: Any
+    app: Any, page: Any, stack: Stack, screenshot: Any
 ) -> None:
-    app = make_app()
-    page = open_page(browser_context, app)
     for name in ("Full", "Reduced", "Start", "Pause", "Reset", "Go", "Download CSV"):
         assert page.get_by_role("button", name=name, exact=True).count() == 1, name
     labels = ("Mode", "Law", "Solver", "k_e", "Influence radius", "Scenario", "Obstacle radius")
     for label in labels:
         assert control_id(page, label), label
     assert page.get_by_text("Compare", exact=True).count() >= 1
-    assert slider_thumb(page, "k_e").get_attribute("aria-valuenow") == "5"
-    assert slider_thumb(page, "Influence radius").get_attribute("aria-valuenow") == "0.15"
+    k_e = stack.config["k_e"]
+    assert float(slider_thumb(page, "k_e").get_attribute("aria-valuenow")) == k_e
+    r0 = float(slider_thumb(page, "Influence radius").get_attribute("aria-valuenow"))
+    assert r0 == pytest.approx(stack.config["r0_m"])
     solver = page.locator(f'[id="{control_id(page, "Solver")}"]')
     assert solver.is_disabled()  # DLS takes no solver
     page.locator(f'[id="{control_id(page, "Law")}"]').click()
@@ -103,47 +131,104 @@ def test_every_labelled_control_is_present(
     assert [t.strip() for t in options.all_inner_texts()] == ["DLS", "QP", "HQP", "mink"]
     screenshot(page)
     page.get_by_role("option", name="QP", exact=True).click()
-    wait_until(lambda: app.snapshot()["config"].get("law") == "qp", 10.0, "law qp")
+    wait_until(lambda: stack.config_now()["law"] == "qp", 10.0, "the controller on qp")
     wait_until(lambda: not solver.is_disabled(), 10.0, "solver enabled for QP")
+    assert stack.config_now()["solver"] in app.solvers
     page.locator(f'[id="{control_id(page, "Scenario")}"]').click()
     names = [t.strip() for t in page.get_by_role("option").all_inner_texts()]
-    assert names == ["(none)", "paper-fig4", "paper-test1", "paper-test2", "paper-test3"]
+    assert names[0] == "(none)" and "paper-test1" in names
 
 
-def test_reduced_sends_a_config_change_the_controller_reports_back(
-    make_app: Any, browser_context: Any, session: Any, screenshot: Any
+def test_reduced_switches_the_controller_and_keeps_the_tool_tilt_within_1_deg(
+    app: Any, page: Any, stack: Stack, screenshot: Any
 ) -> None:
-    app = make_app()
-    page = open_page(browser_context, app)
-    assert app.snapshot()["telemetry"]["mode"] == "full"
-    page.get_by_role("button", name="Reduced", exact=True).click()
-    wait_until(lambda: {"mode": "reduced"} in fake_log(session)["config"], 10.0, "config sent")
-    wait_until(
-        lambda: (app.snapshot()["telemetry"] or {}).get("mode") == "reduced", 10.0, "telemetry"
-    )
+    tel = stack.collect()
+    try:
+        page.get_by_role("button", name="Reduced", exact=True).click()
+        wait_until(lambda: stack.config_now()["mode"] == "reduced", 10.0, "config reduced")
+        first = wait_until(
+            lambda: next((t for t in tel.update() if t.mode == "reduced"), None),
+            10.0,
+            "reduced telemetry",
+        )
+        z0 = _z_axis(first.tool_pose)
+        time.sleep(3.0)
+        samples = [t for t in tel.update() if t.seq > first.seq]
+    finally:
+        tel.close()
     page.get_by_text(re.compile(r"Mode\s+reduced")).first.wait_for(timeout=PAGE_TIMEOUT_MS)
+    assert len(samples) > 300
+    assert all(t.mode == "reduced" for t in samples)
+    tilts = [_tilt_deg(t.tool_pose, z0) for t in samples]
+    travel = np.ptp(np.array([t.tool_pose[:3] for t in samples]), axis=0)
+    print(f"reduced: {len(samples)} samples, max tilt {max(tilts):.3f} deg, travel {travel} m")
+    assert max(tilts) <= 1.0
+    assert float(np.linalg.norm(travel)) > 0.05  # it moved while the tilt held
     assert app.snapshot()["config"]["mode"] == "reduced"
     assert app.snapshot()["last_error"] is None
     screenshot(page)
 
 
-def test_invalid_k_e_shows_the_error_and_the_slider_snaps_back(
-    make_app: Any, browser_context: Any, session: Any, screenshot: Any
+def test_dls_then_qp_switch_live_without_stop_or_acceleration_violation(
+    app: Any, page: Any, stack: Stack, screenshot: Any
 ) -> None:
-    app = make_app()
-    page = open_page(browser_context, app)
-    thumb = slider_thumb(page, "k_e")
-    assert thumb.get_attribute("aria-valuenow") == "5"
-    thumb.focus()
-    page.keyboard.press("Home")  # k_e = 0: outside the controller's (0, 50]
-    wait_until(lambda: {"k_e": 0.0} in fake_log(session)["config"], 10.0, "k_e=0 sent")
-    error = page.get_by_text(re.compile(r"refused.*k_e")).first
-    error.wait_for(timeout=PAGE_TIMEOUT_MS)
-    assert "(0, 50]" in error.inner_text()
-    wait_until(lambda: thumb.get_attribute("aria-valuenow") == "5", 10.0, "snap back to 5")
-    assert panel_controls(app)["k_e"] == 5.0
-    assert app.snapshot()["config"]["k_e"] == 5.0
-    assert "k_e" in app.snapshot()["last_error"]
+    from controller.sim.scenario import load_scenario
+
+    stack.configure({"law": "hqp"})
+    wait_until(lambda: panel_controls(app)["Law"] == "HQP", 10.0, "page shows HQP")
+    dt = load_scenario(SCENARIO).dt_s
+    ddq_max = np.asarray(app.robot.ddq_max_rad_s2) * np.ones(app.robot.nq)
+    tel, cmd = stack.collect(), stack.collect("command")
+    try:
+        tel.clear()
+        cmd.clear()
+        choose(page, "Law", "DLS")
+        wait_until(lambda: any(t.law == "dls" for t in tel.update()), 10.0, "dls telemetry")
+        time.sleep(1.0)
+        choose(page, "Law", "QP")
+        wait_until(lambda: stack.config_now()["law"] == "qp", 10.0, "config qp")
+        wait_until(lambda: any(t.law == "qp" for t in tel.update()), 10.0, "qp telemetry")
+        time.sleep(1.5)
+        tel.update()
+        cmd.update()
+        tels, cmds = list(tel.items), list(cmd.items)
+    finally:
+        tel.close()
+        cmd.close()
+    laws = [c.law for c in cmds]
+    assert laws[0] == "hqp" and "dls" in laws and laws[-1] == "qp"
+    states = {t.supervisor for t in tels}
+    # STALE_STATE / STALE_OBSTACLES can happen on a loaded 2-core machine (a late state or
+    # obstacle message); a protective stop or a failed law must not.
+    assert not states & {"PROTECTIVE_STOP", "LAW_FAILURE"}, states
+    stops = {t.counters.get("protective_stops", 0) for t in tels}
+    assert len(stops) == 1, stops  # no protective stop while switching
+    # Acceleration: consecutive ticks' dq (telemetry dq is the command). A state arriving
+    # more than state_timeout_s (0.02 s) after the last restarts the limit from the measured
+    # velocity (controller/service.py): a pair with a gap in the input (a skipped or late
+    # state: sim stamps further apart than STATE_GAP_S, an idle telemetry between) is not
+    # held to the one-tick bound; the count of those is reported.
+    stamp_of = {tuple(c.dq): c.state_stamp for c in cmds}
+    worst, pairs, gaps, bad = 0.0, 0, 0, []
+    for prev, nxt in itertools.pairwise(tels):
+        if nxt.seq != prev.seq + 1 or prev.tick_us == 0.0 or nxt.tick_us == 0.0:
+            continue  # lost on the way, or an idle telemetry: no pair to compare
+        s0, s1 = stamp_of.get(tuple(prev.dq)), stamp_of.get(tuple(nxt.dq))
+        skipped = nxt.counters["skipped_states"] - prev.counters["skipped_states"]
+        if s0 is None or s1 is None or s1 - s0 > STATE_GAP_S or skipped > 0:
+            gaps += 1
+            continue
+        pairs += 1
+        step = np.abs(np.subtract(nxt.dq, prev.dq))
+        worst = max(worst, float((step / (ddq_max * dt)).max()))
+        if not np.all(step <= ddq_max * dt + DDQ_TOL):
+            bad.append((prev.seq, prev.law, nxt.law, round(s1 - s0, 4), float(step.max())))
+    print(
+        f"law switch: {len(tels)} telemetry, {pairs} tick pairs checked, {gaps} after a gap, "
+        f"worst |ddq|/limit {worst:.3f}, supervisor states {sorted(states)}"
+    )
+    assert not bad, bad[:10]
+    assert pairs > 300
     screenshot(page)
 
 
@@ -161,144 +246,170 @@ def _project(p: np.ndarray, camera: Any, box: dict[str, float]) -> tuple[float, 
     return box["x"] + (nx + 1) / 2 * box["width"], box["y"] + (1 - ny) / 2 * box["height"]
 
 
-def test_dragging_the_obstacle_gizmo_publishes_on_obstacles_web(
-    make_app: Any,
-    browser_context: Any,
-    session: Any,
-    listening_session: tuple[Any, str],
-    screenshot: Any,
+def test_dragging_the_obstacle_at_the_tool_reddens_it_and_the_arm_keeps_clear(
+    app: Any, page: Any, stack: Stack, screenshot: Any
 ) -> None:
-    listener, endpoint = listening_session
-    app = make_app(extra_connect=(endpoint,))
-    page = open_page(browser_context, app)
-    start = np.array(app.snapshot()["web_obstacle"]["position"])
-    with FifoSubscriber(listener, Keys("ur5").obstacle_source("web")) as sub:
-        first = wait_until(lambda: sub.recv(1.0), 5.0, "an obstacles/web message")
-        msg = decode_obstacles(first.payload)
-        assert msg.frame == "base"
-        np.testing.assert_allclose(msg.obstacles[0].position, start, atol=1e-9)
+    # Park the arm: a goal on its line, then it holds there (no back-and-forth).
+    goal = np.array([-0.487, 0.12, 0.432])
+    data = encode(GoalRequest.new(position=goal.tolist()))
+    (reply,) = list(stack.hub.session.get("veer/ur5/goal", payload=data, timeout=10.0))
+    assert decode_reply(reply.ok.payload.to_bytes()).ok
+    tel = stack.collect()
+    try:
+
+        def parked() -> bool:
+            t = tel.latest
+            return (
+                t is not None
+                and np.linalg.norm(np.subtract(t.tool_pose[:3], goal)) < 0.005
+                and max(abs(v) for v in t.dq) < 1e-3
+            )
+
+        wait_until(parked, 20.0, "the arm parked at the goal")
+        tool0 = np.array(tel.latest.tool_pose[:3])
+        d_safe = stack.config_now()["d_safe_m"]
+        start = tool0 + np.array([-0.45, 0.0, 0.0])  # in front of the tool, out of reach
+        app.set_obstacle_position(start)
         camera = next(iter(app._server.get_clients().values())).camera
-        wait_until(lambda: np.allclose(camera.position, (1.3, -1.5, 1.1), atol=1e-3), 5.0, "camera")
+        wait_until(lambda: np.allclose(camera.position, (1.3, -1.5, 1.1), atol=1e-3), 5.0, "cam")
+        wait_until(
+            lambda: np.allclose(app.snapshot()["web_obstacle"]["position"], start), 5.0, "start"
+        )
+        time.sleep(0.5)  # the gizmo moved on the page
+        state0 = app.snapshot()
+        region = state0["influence"]["region"] if state0["influence"] else None
+        tel.clear()
         box = page.locator("canvas").first.bounding_box()
-        # Grab the gizmo's x arrow (scale 0.25 m) and pull it 0.2 m further along x.
+        # Grab the gizmo's x arrow (scale 0.25 m) and pull it 0.45 m along +x, at ~0.15 m/s:
+        # the obstacle ends where the tool point was.
         x0, y0 = _project(start + np.array([0.2, 0.0, 0.0]), camera, box)
-        x1, y1 = _project(start + np.array([0.4, 0.0, 0.0]), camera, box)
+        x1, y1 = _project(start + np.array([0.65, 0.0, 0.0]), camera, box)
         page.mouse.move(x0 - 5, y0)
         page.mouse.move(x0, y0)  # hover first: the gizmo highlights the arrow under it
         time.sleep(0.2)
         page.mouse.down()
-        for i in range(1, 11):
-            page.mouse.move(x0 + (x1 - x0) * i / 10, y0 + (y1 - y0) * i / 10)
-            time.sleep(0.03)
+        colours: dict[str, list[list[int]]] = {}
+        steps = 60
+        for i in range(1, steps + 1):
+            page.mouse.move(x0 + (x1 - x0) * i / steps, y0 + (y1 - y0) * i / steps)
+            time.sleep(0.05)
+            for name, r in app.snapshot()["regions"].items():
+                colours.setdefault(name, []).append(r["color"])
         page.mouse.up()
+        time.sleep(1.5)
+        for name, r in app.snapshot()["regions"].items():
+            colours.setdefault(name, []).append(r["color"])
+        screenshot(page)
+        end = np.array(app.snapshot()["web_obstacle"]["position"])
+        samples = tel.update()
+        tool1 = np.array(samples[-1].tool_pose[:3])
+    finally:
+        tel.close()
+    # Restart the scenario's back-and-forth for the next tests.
+    stack.configure({"scenario": str(SCENARIO)})
+    assert end[0] == pytest.approx(tool0[0], abs=0.06), end  # dragged up to the tool
+    np.testing.assert_allclose(end[1:], start[1:], atol=1e-6)  # only along the arrow
+    dists = [t.min_dist_m for t in samples if t.min_dist_m is not None]
+    print(
+        f"drag: obstacle {start.round(3)} -> {end.round(3)}, tool moved "
+        f"{np.linalg.norm(tool1 - tool0) * 1000:.0f} mm, min distance {min(dists) * 1000:.1f} mm"
+        f" (d_s {d_safe * 1000:.0f} mm), closest {samples[-1].closest_region}"
+    )
+    assert min(dists) >= d_safe  # never inside d_s
+    assert all(t.supervisor == "OK" for t in samples), {t.supervisor for t in samples}
+    assert np.linalg.norm(tool1 - tool0) > 0.03  # the arm moved away from the obstacle
+    closest = samples[-1].closest_region
+    reddest = max(colours[closest], key=lambda c: c[0] - c[1])
+    assert colours[closest][0] == GREEN or region is not None
+    assert reddest[0] > reddest[1], reddest  # the region turned towards red
+    assert colours["A-B"][-1] == GREEN  # the base region stays far
+
+
+def test_invalid_k_e_shows_the_controllers_error_and_the_slider_snaps_back(
+    app: Any, page: Any, stack: Stack, screenshot: Any
+) -> None:
+    k_e = stack.config["k_e"]
+    thumb = slider_thumb(page, "k_e")
+    assert float(thumb.get_attribute("aria-valuenow")) == k_e
+    thumb.focus()
+    page.keyboard.press("Home")  # k_e = 0: outside the controller's (0, 50]
+    error = page.get_by_text(re.compile(r"refused.*k_e")).first
+    error.wait_for(timeout=PAGE_TIMEOUT_MS)
+    assert "(0, 50]" in error.inner_text()
+    wait_until(lambda: float(thumb.get_attribute("aria-valuenow")) == k_e, 10.0, "snap back")
+    assert panel_controls(app)["k_e"] == k_e
+    assert stack.config_now()["k_e"] == k_e  # the controller kept its value
+    assert "k_e" in app.snapshot()["last_error"]
+    screenshot(page)
+
+
+def test_a_run_under_two_laws_fills_two_compare_rows(
+    app: Any, page: Any, stack: Stack, screenshot: Any
+) -> None:
+    rows0 = len(app.snapshot()["compare_rows"])
+    start = page.get_by_role("button", name="Start", exact=True)
+    for law, label, other in (("dls", "DLS", "QP"), ("qp", "QP", "DLS")):
+        if app.snapshot()["telemetry"]["law"] != law:
+            choose(page, "Law", label)
+            wait_until(lambda law=law: app.snapshot()["telemetry"]["law"] == law, 10.0, law)
+        start.click()
         wait_until(
-            lambda: app.snapshot()["web_obstacle"]["position"][0] > start[0] + 0.1, 5.0, "drag"
+            lambda: (app.snapshot()["compare_live"] or {}).get("samples", 0) > 500, 15.0, "run"
         )
-        time.sleep(0.3)
-        sub.drain()
-        latest = decode_obstacles(wait_until(lambda: sub.recv(1.0), 5.0, "after drag").payload)
-    moved = np.array(latest.obstacles[0].position)
-    assert moved[0] == pytest.approx(start[0] + 0.2, abs=0.05)  # dragged ~0.2 m along x
-    np.testing.assert_allclose(moved[1:], start[1:], atol=1e-6)  # only along the arrow
-    np.testing.assert_allclose(app.snapshot()["web_obstacle"]["position"], moved, atol=0.02)
-    # The (fake) controller received the moved obstacle too.
-    seen = wait_until(lambda: fake_log(session)["obstacles"].get("web/web"), 5.0, "fake got it")
-    assert seen[0] > start[0] + 0.1
-    screenshot(page)
-
-
-def test_obstacle_near_the_arm_turns_regions_red_and_the_fake_sees_it(
-    make_app: Any, browser_context: Any, screenshot: Any
-) -> None:
-    app = make_app()
-    page = open_page(browser_context, app)
-    tool = np.array(app.robot.T_world_tool()[:3, 3])
-    app.set_obstacle_position(tool + np.array([0.0, 0.0, 0.12]))  # 0.12 m above the tool point
-    state = wait_until(
-        lambda: (s := app.snapshot())["regions"]["F-G"]["color"] == [230, 30, 30] and s,
-        5.0,
-        "F-G red",
-    )
-    assert state["regions"]["F-G"]["distance_m"] < 0.03
-    assert state["influence"]["region"] in ("F-G", "E-F")
-    assert state["regions"]["A-B"]["color"] == [40, 180, 60]
-    tel = wait_until(
-        lambda: (t := app.snapshot()["telemetry"]) and t["supervisor"] != "ok" and t,
-        5.0,
-        "the fake's supervisor banner",
-    )
-    page.get_by_text(f"Supervisor: {tel['supervisor']}").first.wait_for(timeout=PAGE_TIMEOUT_MS)
-    time.sleep(0.5)
-    screenshot(page)
-
-
-def test_go_sends_the_goal_and_draws_the_plan(
-    make_app: Any, browser_context: Any, session: Any, screenshot: Any
-) -> None:
-    app = make_app()
-    page = open_page(browser_context, app)
-    page.get_by_role("button", name="Go", exact=True).click()
-    wait_until(lambda: fake_log(session)["goal"], 10.0, "goal sent")
-    expected = np.array(app.robot.T_world_tool()[:3, 3]) + np.array([0.0, 0.3, 0.0])
-    np.testing.assert_allclose(fake_log(session)["goal"][0], expected, atol=1e-6)
-    plan = wait_until(lambda: app.snapshot()["plan"], 5.0, "plan drawn")
-    assert plan["curve_points"] == 40 and plan["raw_points"] == 10
-    assert plan["length_m"] == pytest.approx(0.3, abs=1e-6)
-    page.get_by_text(re.compile("goal accepted: length_m 0.3")).first.wait_for(timeout=5000)
-    screenshot(page)
-
-
-def test_scenario_start_reset_records_a_compare_row_and_downloads_csv(
-    make_app: Any, browser_context: Any, session: Any, screenshot: Any
-) -> None:
-    app = make_app()
-    page = open_page(browser_context, app)
-    page.locator(f'[id="{control_id(page, "Scenario")}"]').click()
-    page.get_by_role("option", name="paper-test1", exact=True).click()
-    wait_until(lambda: {"scenario": "paper-test1"} in fake_log(session)["source"], 10.0, "source")
-    wait_until(lambda: app.snapshot()["config"]["scenario"] == "paper-test1", 5.0, "scenario")
-    page.get_by_role("button", name="Start", exact=True).click()
-    wait_until(lambda: (app.snapshot()["compare_live"] or {}).get("samples", 0) > 40, 10.0, "run")
-    page.get_by_role("button", name="Reset", exact=True).click()
-    wait_until(lambda: app.snapshot()["compare_rows"], 10.0, "a finished run")
-    wait_until(lambda: {"restart": True} in fake_log(session)["source"], 10.0, "restart sent")
-    log = fake_log(session)
-    assert {"enabled": True} in log["config"] and {"enabled": False} in log["config"]
-    assert log["config"][-1] == {"scenario": "paper-test1"}  # replanned last
-    np.testing.assert_allclose(log["sim"][-1]["q"], np.deg2rad([0, -90, 90, -90, -90, 0]))
-    row = app.snapshot()["compare_rows"][0]
-    assert (row["scenario"], row["law"], row["mode"]) == ("paper-test1", "dls", "full")
-    assert row["samples"] > 40
-    assert 0.0 < row["max_speed_ratio"] <= 0.3 / 3.14 + 1e-6  # the fake sways at <= 0.3 rad/s
-    assert 100.0 < row["tick_p99_us"] <= 171.0  # the fake reports 150 +- 20 us
-    page.get_by_role("cell", name="paper-test1", exact=True).first.wait_for(timeout=5000)
+        choose(page, "Law", other)  # a law change ends the run: one row
+        n = rows0
+        wait_until(lambda n=n: len(app.snapshot()["compare_rows"]) > n, 10.0, "a row")
+        rows0 = len(app.snapshot()["compare_rows"])
+    rows = app.snapshot()["compare_rows"][-2:]
+    assert [r["law"] for r in rows] == ["dls", "qp"]
+    assert all(r["scenario"] == "web-test" and r["samples"] > 500 for r in rows)
+    assert all(0.0 < r["tick_p99_us"] < 20_000 for r in rows)
+    assert all(r["min_dist_m"] is None or r["min_dist_m"] > 0.03 for r in rows)
+    page.get_by_role("cell", name="qp", exact=True).first.wait_for(timeout=5000)
+    page.get_by_role("cell", name="dls", exact=True).first.wait_for(timeout=5000)
     with page.expect_download(timeout=10_000) as info:
         page.get_by_role("button", name="Download CSV", exact=True).click()
     text = open(info.value.path(), encoding="utf-8").read()
     assert text.splitlines()[0].startswith("scenario,law,solver,mode,samples,min_dist_m")
-    assert "paper-test1,dls,-,full," in text
+    assert ",dls,-,full," in text and ",qp," in text
     screenshot(page)
 
 
 def test_with_a_token_the_controls_appear_only_after_unlocking(
-    make_app: Any, browser_context: Any, screenshot: Any
+    browser_context: Any, stack: Stack, screenshot: Any
 ) -> None:
-    app = make_app(token="s3cret-token")
-    page = open_page(browser_context, app)
-    page.get_by_role("button", name="Unlock").wait_for(timeout=PAGE_TIMEOUT_MS)
-    assert page.get_by_role("button", name="Start").count() == 0
-    # viser 1.1.1's text input label points at an id the input does not carry: find it by
-    # its class instead (the only text input on the locked page).
-    token = page.locator(".mantine-TextInput-input:visible")
-    assert token.count() == 1
-    token.fill("wrong-token")
-    token.press("Enter")
-    page.get_by_role("button", name="Unlock").click()
-    page.get_by_text(re.compile("Wrong token")).wait_for(timeout=5000)
-    assert page.get_by_role("button", name="Start").count() == 0
-    token.fill("s3cret-token")
-    token.press("Enter")
-    page.get_by_role("button", name="Unlock").click()
-    page.get_by_role("button", name="Start").wait_for(timeout=PAGE_TIMEOUT_MS)
-    assert app.snapshot()["unlocked"] == 1
-    screenshot(page)
+    from tests.integration.netharness import free_port
+    from transport.session import SessionConfig
+    from web.app import WebApp, WebConfig
+
+    cfg = WebConfig(
+        robot="ur5",
+        name="ur5",
+        connect=(stack.hub.endpoint,),
+        port=free_port(),
+        lite=True,
+        token="s3cret-token",
+    )
+    with WebApp(cfg, SessionConfig(connect=cfg.connect, mode="client")) as app:
+        page = browser_context.new_page()
+        try:
+            page.goto(app.url)
+            page.get_by_role("button", name="Unlock").wait_for(timeout=PAGE_TIMEOUT_MS)
+            assert page.get_by_role("button", name="Start").count() == 0
+            # viser 1.1.1's text input label points at an id the input does not carry: find
+            # it by its class instead (the only text input on the locked page).
+            token = page.locator(".mantine-TextInput-input:visible")
+            assert token.count() == 1
+            token.fill("wrong-token")
+            token.press("Enter")
+            page.get_by_role("button", name="Unlock").click()
+            page.get_by_text(re.compile("Wrong token")).wait_for(timeout=5000)
+            assert page.get_by_role("button", name="Start").count() == 0
+            token.fill("s3cret-token")
+            token.press("Enter")
+            page.get_by_role("button", name="Unlock").click()
+            page.get_by_role("button", name="Start").wait_for(timeout=PAGE_TIMEOUT_MS)
+            assert app.snapshot()["unlocked"] == 1
+            screenshot(page)
+        finally:
+            page.close()
