@@ -2,14 +2,20 @@
 
 Every tick:
 
-1. the obstacle spheres are written to the MuJoCo model's mocap bodies (unused slots are
-   parked :data:`robots.mujoco_model.OBSTACLE_PARK_M` away) and ``Configuration.update(q)``
-   runs MuJoCo's kinematics;
+1. the obstacle spheres are written to the MuJoCo model's mocap bodies (only the slots in
+   use; unused ones are parked :data:`robots.mujoco_model.OBSTACLE_PARK_M` away when their
+   number changes) and ``Configuration.update(q)`` runs MuJoCo's kinematics;
 2. the ``FrameTask`` on the tool site gets its target and gain (below);
 3. ``mink.solve_ik(configuration, tasks, dt, solver, damping, limits=..., constraints=...)``
    with ``ConfigurationLimit``, ``VelocityLimit`` (the robot's ``dq_max_rad_s``) and
-   ``CollisionAvoidanceLimit`` between every safety-region geom and every obstacle geom;
+   ``CollisionAvoidanceLimit`` between every robot geom and every obstacle geom;
 4. mink returns ``v = Δq/dt``, which for hinge joints is the joint velocity in rad/s.
+
+The robot geoms are veer's safety regions (``geometry="regions"``, the default: the same
+geometry as veer's laws) or one capsule per URDF link cylinder (``geometry="links"``, the
+scene mink's arm examples build); see :mod:`robots.mujoco_model`. Everything the law builds
+besides mink's own calls is allocated once (tasks, limits, target buffers, the obstacle
+writer), so a tick costs what mink costs plus a few array writes.
 
 Gain mapping (CLIK equivalence). mink's task row is ``J Δq = -α e`` with ``α`` the task
 ``gain`` in [0, 1] (the fraction of the error removed per step) and ``Δq = q̇ dt``, so
@@ -49,6 +55,7 @@ approaches at full speed and can dip below ``d_min`` by up to one tick of motion
 
 from __future__ import annotations
 
+import math
 import time
 
 import mink
@@ -60,7 +67,7 @@ from controller.errors import ConfigError
 from controller.laws.base import Law, LawOutput, LawStatus, TickState
 from controller.params import ControlParams
 from robots import RobotModel
-from robots.mujoco_model import build_mujoco_model
+from robots.mujoco_model import GEOMETRIES, ObstacleSlots, build_mujoco_model
 
 __all__ = ["DEFAULT_MINK_SOLVER", "MINK_SOLVERS", "MinkLaw", "ToolOrientationTask"]
 
@@ -112,22 +119,33 @@ class ToolOrientationTask(mink.Task):
         return self.frame.compute_jacobian(configuration)[3:]
 
 
-def _advance_wxyz_xyz(
-    R: np.ndarray, p_m: np.ndarray, v_m_s: np.ndarray, w_rad_s: np.ndarray, tau_s: float
-) -> np.ndarray:
-    """(7,) ``[quat wxyz, xyz]`` of the pose ``(exp([w τ]×) R, p + v τ)``."""
-    out = np.empty(7)
-    quat_R = np.empty(4)
-    mujoco.mju_mat2Quat(quat_R, np.ascontiguousarray(R, dtype=np.float64).ravel())
-    angle = float(np.linalg.norm(w_rad_s)) * tau_s
-    if angle > 0.0:
-        quat_w = np.empty(4)
-        mujoco.mju_axisAngle2Quat(quat_w, w_rad_s / np.linalg.norm(w_rad_s), angle)
-        mujoco.mju_mulQuat(out[:4], quat_w, quat_R)
-    else:
-        out[:4] = quat_R
-    out[4:] = p_m + v_m_s * tau_s
-    return out
+class _Advance:
+    """``[quat wxyz, xyz]`` of the pose ``(exp([w τ]×) R, p + v τ)``, in buffers made once."""
+
+    def __init__(self) -> None:
+        self.out = np.empty(7)
+        self._quat_R = np.empty(4)
+        self._quat_w = np.empty(4)
+        self._axis = np.empty(3)
+        self._R = np.empty(9)
+
+    def __call__(
+        self, R: np.ndarray, p_m: np.ndarray, v_m_s: np.ndarray, w_rad_s: np.ndarray, tau_s: float
+    ) -> np.ndarray:
+        """(7,) the advanced pose (the returned buffer is overwritten by the next call)."""
+        out = self.out
+        self._R[:] = R.ravel()
+        mujoco.mju_mat2Quat(self._quat_R, self._R)
+        speed = math.sqrt(w_rad_s[0] ** 2 + w_rad_s[1] ** 2 + w_rad_s[2] ** 2)
+        if speed * tau_s > 0.0:
+            np.divide(w_rad_s, speed, out=self._axis)
+            mujoco.mju_axisAngle2Quat(self._quat_w, self._axis, speed * tau_s)
+            mujoco.mju_mulQuat(out[:4], self._quat_w, self._quat_R)
+        else:
+            out[:4] = self._quat_R
+        np.multiply(v_m_s, tau_s, out=out[4:])
+        out[4:] += p_m
+        return out
 
 
 class MinkLaw(Law):
@@ -143,11 +161,14 @@ class MinkLaw(Law):
         params: Gains and thresholds (see the module docstring for what maps where).
         solver: qpsolvers backend, one of :data:`MINK_SOLVERS` (None = ``daqp``).
         n_obstacles: Obstacle slots to compile up front (>= 0).
+        geometry: The robot geoms mink keeps away from the obstacles, one of
+            :data:`robots.mujoco_model.GEOMETRIES`: ``"regions"`` (veer's safety regions) or
+            ``"links"`` (a capsule per URDF link cylinder, as mink's examples).
 
     Raises:
-        ConfigError: Unknown or uninstalled solver (the message lists the valid ones), or
-            ``k_e`` / ``k_o`` not > 0 (mink's task gain is ``k·dt``; it has no pure
-            feed-forward form).
+        ConfigError: Unknown or uninstalled solver (the message lists the valid ones),
+            unknown geometry, or ``k_e`` / ``k_o`` not > 0 (mink's task gain is ``k·dt``; it
+            has no pure feed-forward form).
     """
 
     name = "mink"
@@ -159,8 +180,12 @@ class MinkLaw(Law):
         *,
         solver: str | None = None,
         n_obstacles: int = 0,
+        geometry: str = "regions",
     ) -> None:
         super().__init__(robot, params)
+        if geometry not in GEOMETRIES:
+            raise ConfigError("geometry", geometry, ", ".join(GEOMETRIES))
+        self._geometry = geometry
         solver = DEFAULT_MINK_SOLVER if solver is None else solver
         valid = tuple(s for s in MINK_SOLVERS if s in qpsolvers.available_solvers)
         if solver not in valid:
@@ -181,6 +206,11 @@ class MinkLaw(Law):
             lm_damping=LM_DAMPING,
         )
         self._lock = ToolOrientationTask("tool", "site")
+        self._tasks: list[mink.Task] = [self._task]
+        self._constraints: list[mink.Task] = [self._lock]
+        self._advance = _Advance()
+        self._advance_lock = _Advance()
+        self._solver_kwargs = dict(MINK_SOLVER_SETTINGS.get(solver, {}))
         self._mode = "full"
         self._build(n_obstacles)
 
@@ -188,10 +218,11 @@ class MinkLaw(Law):
 
     def _build(self, n_obstacles: int) -> None:
         p = self.params
-        mj = build_mujoco_model(self.robot, n_obstacles)
+        mj = build_mujoco_model(self.robot, n_obstacles, geometry=self._geometry)
         model = mj.model
         self.mujoco = mj
         self.configuration = mink.Configuration(model, self.robot.q_home_rad)
+        self._slots = ObstacleSlots(mj, self.configuration.data)
         self._limits: list[mink.Limit] = [
             mink.ConfigurationLimit(model, gain=p.gamma),
             mink.VelocityLimit(
@@ -212,7 +243,7 @@ class MinkLaw(Law):
         mj.model.geom_rbound[mj.obstacle_geom_ids] = np.maximum(self._radius_bound_m, _MIN_RBOUND_M)
         self._collision = mink.CollisionAvoidanceLimit(
             mj.model,
-            [(list(mj.region_geom_names), list(mj.obstacle_geom_names))],
+            [(list(mj.robot_geom_names), list(mj.obstacle_geom_names))],
             minimum_distance_from_collisions=self.params.d_safe_m,
             collision_detection_distance=self.params.r0_m,
         )
@@ -223,10 +254,10 @@ class MinkLaw(Law):
         m = len(obstacles)
         if m > self.mujoco.n_obstacles:
             self._build(m)
-        self.mujoco.set_obstacles(self.configuration.data, obstacles.position_m, obstacles.radius_m)
+        self._slots.write(obstacles.position_m, obstacles.radius_m)
         # The broadphase prunes with the bounding radii cached at construction: keep
         # them >= every radius in use (exactness), rebuilding only when one grows.
-        if m and np.any(obstacles.radius_m > self._radius_bound_m[:m]):
+        if m and (obstacles.radius_m > self._radius_bound_m[:m]).any():
             bound = self._radius_bound_m
             bound[:m] = np.maximum(bound[:m], obstacles.radius_m)
             self._make_collision_limit()
@@ -237,6 +268,11 @@ class MinkLaw(Law):
     def solver_name(self) -> str:
         """The qpsolvers backend in use."""
         return self._solver
+
+    @property
+    def geometry(self) -> str:
+        """The robot geometry of the MuJoCo model (``"regions"`` or ``"links"``)."""
+        return self._geometry
 
     @property
     def limits(self) -> tuple[mink.Limit, ...]:
@@ -259,9 +295,7 @@ class MinkLaw(Law):
         gain = min(1.0, p.k_e * dt)
         task = self._task
         task.gain = gain
-        task.set_target(
-            mink.SE3(_advance_wxyz_xyz(ref.R, ref.p_m, ref.v_m_s, ref.w_rad_s, dt / gain))
-        )
+        task.set_target(mink.SE3(self._advance(ref.R, ref.p_m, ref.v_m_s, ref.w_rad_s, dt / gain)))
         constraints: list[mink.Task] | None = None
         if state.mode != self._mode:
             task.set_orientation_cost(0.0 if state.mode == "reduced" else self._orientation_cost)
@@ -270,21 +304,21 @@ class MinkLaw(Law):
             gain_o = min(1.0, p.k_o * dt)
             self._lock.gain = gain_o
             self._lock.set_target(
-                mink.SE3(_advance_wxyz_xyz(ref.R, ref.p_m, ref.v_m_s, ref.w_rad_s, dt / gain_o))
+                mink.SE3(self._advance_lock(ref.R, ref.p_m, ref.v_m_s, ref.w_rad_s, dt / gain_o))
             )
-            constraints = [self._lock]
+            constraints = self._constraints
 
         start = time.perf_counter()
         try:
             v = mink.solve_ik(
                 self.configuration,
-                [task],
+                self._tasks,
                 dt,
                 self._solver,
                 damping=p.qp.damping,
                 limits=self._limits,
                 constraints=constraints,
-                **MINK_SOLVER_SETTINGS.get(self._solver, {}),
+                **self._solver_kwargs,
             )
         except (mink.NoSolutionFound, qpsolvers.SolverError, qpsolvers.ProblemError) as exc:
             solve_time = time.perf_counter() - start
