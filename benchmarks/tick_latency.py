@@ -24,26 +24,44 @@ Scenes, per robot, placed around the arm as it sweeps along the reference in an 
   10 cm from the swept arm.
 
 Every law runs the identical scene from the identical start: ours (``dls``; ``qp`` and ``hqp``
-per solver) and the mink peer (``mink`` with its default solver daqp and with each solver of
-ours), so the ratios mink / ours are measured in one run. For mink, "solve" is the whole
-``mink.solve_ik`` call. mink + proxqp is skipped when mink would hand proxqp more than
-:data:`PROXQP_MAX_ROWS` inequality rows (proxsuite aborts the process there).
+per solver) and the mink peer in two rows, each with its default solver daqp and with each
+solver of ours, so the ratios mink / ours are measured in one run:
+
+- ``mink``: :class:`~controller.laws.mink_law.MinkLaw` on veer's own safety geometry (the
+  robot's safety regions as MuJoCo capsules/spheres, 15 on the iiwa 14), the geometry our
+  laws keep away from the obstacles;
+- ``mink-links``: ``MinkLaw(geometry="links")``, the scene as mink's arm examples build it:
+  one capsule per URDF link collision cylinder (7 on the iiwa 14).
+
+Both: ``FrameTask`` on the tool site, ``ConfigurationLimit``, ``VelocityLimit``,
+``CollisionAvoidanceLimit`` (every robot geom × every obstacle sphere, a mocap body each),
+``mink.solve_ik``. For mink, "solve" is the whole ``mink.solve_ik`` call. The ratio columns
+(mink / ours) take, column by column, the faster of the two mink rows. mink + proxqp is
+skipped when mink would hand proxqp more than :data:`PROXQP_MAX_ROWS` inequality rows
+(proxsuite aborts the process there).
 
 Each case runs ``--warmup`` ticks (default 200), then ``--ticks`` timed ticks (default 2000;
 ``--quick``: 300). Slow cases are capped to ``--case-budget-s`` of wall time (default 4 s; the
 warm-up gets at most a fifth, at least ``MIN_TICKS`` ticks are timed unless the case passes three
-budgets); the table shows the ticks actually timed. The garbage collector stays on (it runs in
-the real loop too); ``gc.collect()`` runs before every case.
+budgets); the table shows the ticks actually timed.
+
+The garbage collector is kept out of the timed ticks, as a real-time loop keeps it:
+``gc.collect()`` then ``gc.freeze()`` after the warm-up (the objects built so far are never
+scanned again), ``gc.disable()`` during the timed ticks, and ``gc.collect(0)`` (the youngest
+generation) every :data:`GC_EVERY` ticks between two ticks, outside the timed block; the
+collector is re-enabled (and unfrozen) after the case. ``--gc-on`` leaves it on throughout
+(``gc.collect()`` before every case only), so its pauses land in the timed ticks.
 
     .venv/bin/python benchmarks/tick_latency.py [--json FILE] [--ticks N] [--quick]
-        [--robots ur5,iiwa14] [--laws dls,qp,hqp,mink] [--solvers osqp,proxqp,daqp]
+        [--robots ur5,iiwa14] [--laws dls,qp,hqp,mink,mink-links] [--solvers osqp,proxqp,daqp]
         [--obstacles 1,4,16,64] [--points 1000,10000] [--mode full|reduced]
-        [--case-budget-s 4]
+        [--case-budget-s 4] [--gc-on]
 
-``--profile LAW`` runs one case instead (first robot of ``--robots``, default iiwa14; first
-solver of ``--solvers``, default daqp; first of ``--points`` if given, else of ``--obstacles``,
-default 4 spheres): the ticks once unprofiled (phase means), then once under cProfile, enabled
-for the timed block only, and prints the ``--top`` (15) functions by own time, per tick.
+``--profile LAW`` (``mink-links`` too) runs one case instead (first robot of ``--robots``,
+default iiwa14; first solver of ``--solvers``, default daqp; first of ``--points`` if given,
+else of ``--obstacles``, default 4 spheres): the ticks once unprofiled (phase means), then
+once under cProfile, enabled for the timed block only (``--profile-cpu``: on the thread's CPU
+clock), and prints the ``--top`` (15) functions by own time, per tick.
 """
 
 from __future__ import annotations
@@ -56,6 +74,8 @@ import platform
 import pstats
 import time
 import warnings
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
@@ -108,7 +128,13 @@ and 8 variables (25,000 solved); mink passes one row per (region, obstacle geom)
 DEFAULT_SEED = 7
 
 DEFAULT_ROBOTS = ("ur5", "iiwa14")
-DEFAULT_LAWS = ("dls", "qp", "hqp", "mink")
+DEFAULT_LAWS = ("dls", "qp", "hqp", "mink", "mink-links")
+MINK_ROWS = {"mink": "regions", "mink-links": "links"}
+"""Benchmark rows of the mink peer → ``MinkLaw(geometry=...)``."""
+BENCH_LAWS = (*LAW_NAMES, "mink-links")
+"""Names ``--laws`` accepts: the registry's laws and the second mink row."""
+GC_EVERY = 100
+"""Timed ticks between two ``gc.collect(0)`` (outside the timed block) while the GC is off."""
 DEFAULT_SOLVERS = ("osqp", "proxqp", "daqp")
 DEFAULT_OBSTACLES = (1, 4, 16, 64)
 DEFAULT_POINTS = (1000, 10000)
@@ -348,7 +374,8 @@ def _point_scene(
 class CaseResult:
     """Timings of one robot × law × solver × scene case, µs (tick = the whole timed block).
 
-    ``p50_us``/``p99_us``/``max_us``: wall time (perf_counter_ns) of the tick; ``cpu_*``: the
+    ``p50_us``/``p99_us``/``p999_us`` (p99.9)/``max_us``: wall time (perf_counter_ns) of the
+    tick; ``cpu_*``: the
     thread's CPU time over the same block (time the process was descheduled is left out);
     the ``*_mean_us`` phases add up to ``mean_us``. Timings are None for a skipped case
     (``note`` says why).
@@ -362,9 +389,12 @@ class CaseResult:
     ticks: int = 0
     p50_us: float | None = None
     p99_us: float | None = None
+    p999_us: float | None = None
     max_us: float | None = None
     cpu_p50_us: float | None = None
     cpu_p99_us: float | None = None
+    cpu_p999_us: float | None = None
+    cpu_max_us: float | None = None
     mean_us: float | None = None
     solve_mean_us: float | None = None
     kin_mean_us: float | None = None
@@ -379,6 +409,7 @@ class CaseResult:
     mink_ratio_p99: float | None = None
     mink_ratio_cpu_p99: float | None = None
     mink_daqp_ratio_p99: float | None = None
+    gc_on: bool = False
     note: str = ""
 
 
@@ -396,13 +427,16 @@ def make_controller(
     Returns:
         The controller, and why the case cannot run at all (None when it can).
     """
-    config = ControllerConfig(mode=mode, law=name, solver=solver, params=params)
+    law_name = "mink" if name in MINK_ROWS else name
+    config = ControllerConfig(mode=mode, law=law_name, solver=solver, params=params)
     controller = Controller(robot, config, dt_s=DT_S)
-    if name != "mink":
+    if name not in MINK_ROWS:
         return controller, None
     from controller.laws.mink_law import MinkLaw
 
-    law = MinkLaw(robot, params, solver=config.solver, n_obstacles=scene.count)
+    law = MinkLaw(
+        robot, params, solver=config.solver, n_obstacles=scene.count, geometry=MINK_ROWS[name]
+    )
     controller.submit(PreparedConfig(config, law, controller.supervisor))
     if config.solver == "proxqp":
         rows = law.collision_pairs + 4 * robot.nq
@@ -468,11 +502,13 @@ def run_case(
     ticks: int,
     warmup: int,
     budget_s: float,
+    gc_on: bool = False,
 ) -> CaseResult:
     """Warm up, then time up to ``ticks`` ticks, fewer when they would exceed ``budget_s``.
 
     The warm-up stops early after a fifth of the budget; the timed ticks stop once the
     budget is spent and ``MIN_TICKS`` were timed, or at three budgets whatever the count.
+    The garbage collector is off during the timed ticks unless ``gc_on`` (module docstring).
     """
     controller, reason = make_controller(law_name, robot, params, solver, scene, mode)
     if reason is not None:
@@ -485,6 +521,42 @@ def run_case(
         loop.tick(stamps)
         if time.perf_counter() - start > WARMUP_SHARE * budget_s:
             break
+    with _collector_out(gc_on):
+        return _timed(loop, stamps, law_name, solver, scene, ticks, budget_s, start, gc_on)
+
+
+@contextmanager
+def _collector_out(gc_on: bool) -> Iterator[None]:
+    """Collect and freeze what exists, disable the GC; re-enable and unfreeze on exit.
+
+    A no-op when ``gc_on``.
+    """
+    if gc_on:
+        yield
+        return
+    gc.collect()
+    gc.freeze()
+    gc.disable()
+    try:
+        yield
+    finally:
+        gc.enable()
+        gc.unfreeze()
+
+
+def _timed(
+    loop: _Loop,
+    stamps: np.ndarray,
+    law_name: str,
+    solver: str | None,
+    scene: Scene,
+    ticks: int,
+    budget_s: float,
+    start: float,
+    gc_on: bool,
+) -> CaseResult:
+    """The timed ticks of :func:`run_case` and their statistics."""
+    robot = loop.robot
     phases = np.zeros((ticks, 4))
     cpu = np.zeros(ticks)
     solve = np.zeros(ticks)
@@ -501,6 +573,8 @@ def run_case(
         stops += out.command.stopping
         min_dist = min(min_dist, out.min_dist_m)
         n += 1
+        if not gc_on and n % GC_EVERY == 0:
+            gc.collect(0)  # between two ticks, outside the timed block
         elapsed = time.perf_counter() - start
         if (elapsed > budget_s and n >= MIN_TICKS) or elapsed > 3.0 * budget_s:
             break
@@ -515,9 +589,12 @@ def run_case(
         ticks=n,
         p50_us=float(np.percentile(total, 50)),
         p99_us=float(np.percentile(total, 99)),
+        p999_us=float(np.percentile(total, 99.9)),
         max_us=float(total.max()),
         cpu_p50_us=float(np.percentile(cpu, 50)),
         cpu_p99_us=float(np.percentile(cpu, 99)),
+        cpu_p999_us=float(np.percentile(cpu, 99.9)),
+        cpu_max_us=float(cpu.max()),
         mean_us=float(total.mean()),
         solve_mean_us=float(solve.mean()),
         kin_mean_us=float(phases[:, 0].mean()),
@@ -528,25 +605,35 @@ def run_case(
         failures=failures,
         stops=stops,
         min_dist_mm=min_dist * 1e3,
+        gc_on=gc_on,
     )
 
 
-def _div(num: CaseResult | None, den: CaseResult, key: str) -> float | None:
-    if num is None or getattr(num, key) is None or getattr(den, key) is None:
+def _div(minks: list[CaseResult], den: CaseResult, key: str) -> float | None:
+    """The faster (smallest ``key``) of the mink rows ``minks``, over ``den``'s ``key``."""
+    values = [getattr(m, key) for m in minks if getattr(m, key) is not None]
+    if not values or getattr(den, key) is None:
         return None
-    return getattr(num, key) / getattr(den, key)
+    return min(values) / getattr(den, key)
 
 
 def with_ratios(group: list[CaseResult]) -> list[CaseResult]:
-    """Add mink / ours ratios to our rows (same solver; and against mink's default daqp)."""
-    mink = {r.solver: r for r in group if r.law == "mink"}
+    """Add mink / ours ratios to our rows (same solver; and against mink's default daqp).
+
+    Each ratio takes the faster of the mink rows (``mink``, ``mink-links``) in its own
+    column: the peer is given its best geometry for every statistic.
+    """
+    minks: dict[str | None, list[CaseResult]] = {}
+    for r in group:
+        if r.law in MINK_ROWS:
+            minks.setdefault(r.solver, []).append(r)
     out = []
     for r in group:
-        if r.law == "mink":
+        if r.law in MINK_ROWS:
             out.append(r)
             continue
-        same = mink.get(r.solver if r.solver is not None else MINK_DEFAULT_SOLVER)
-        default = mink.get(MINK_DEFAULT_SOLVER)
+        same = minks.get(r.solver if r.solver is not None else MINK_DEFAULT_SOLVER, [])
+        default = minks.get(MINK_DEFAULT_SOLVER, [])
         out.append(
             replace(
                 r,
@@ -563,14 +650,16 @@ def with_ratios(group: list[CaseResult]) -> list[CaseResult]:
 
 _COLUMNS: tuple[tuple[str, str, int, str], ...] = (
     # (header, CaseResult field, width, format)
-    ("law", "law", 4, "{}"),
+    ("law", "law", 10, "{}"),
     ("solver", "solver", 6, "{}"),
     ("ticks", "ticks", 5, "{}"),
-    ("p50", "p50_us", 7, "{:.0f}"),
-    ("p99", "p99_us", 7, "{:.0f}"),
-    ("max", "max_us", 7, "{:.0f}"),
-    ("cpu50", "cpu_p50_us", 7, "{:.0f}"),
-    ("cpu99", "cpu_p99_us", 7, "{:.0f}"),
+    ("p50", "p50_us", 6, "{:.0f}"),
+    ("p99", "p99_us", 6, "{:.0f}"),
+    ("p99.9", "p999_us", 6, "{:.0f}"),
+    ("max", "max_us", 6, "{:.0f}"),
+    ("cpu50", "cpu_p50_us", 6, "{:.0f}"),
+    ("cpu99", "cpu_p99_us", 6, "{:.0f}"),
+    ("cpu99.9", "cpu_p999_us", 7, "{:.0f}"),
     ("kin", "kin_mean_us", 5, "{:.0f}"),
     ("dist", "dist_mean_us", 6, "{:.0f}"),
     ("law_t", "law_mean_us", 7, "{:.0f}"),
@@ -607,14 +696,15 @@ def format_group(group: list[CaseResult]) -> str:
 
 
 LEGEND = """\
-Times in µs. p50/p99/max: wall time of the whole tick (kinematics + distances + law +
-supervisor); cpu50/cpu99: the thread's CPU time over the same block (preemption by other
-processes left out). kin, dist, law_t, sup: mean wall time of each phase; solve: mean
+Times in µs. p50/p99/p99.9/max: wall time of the whole tick (kinematics + distances + law +
+supervisor); cpu50/cpu99/cpu99.9: the thread's CPU time over the same block (preemption by
+other processes left out). kin, dist, law_t, sup: mean wall time of each phase; solve: mean
 LawOutput.solve_time_s (for mink the whole solve_ik call). pairs: mean (region, obstacle) pairs
 with d < r0. fail: ticks whose law reported a failure; stop: ticks the supervisor turned into a
 stop; dmin: least surface distance over the run, mm. Ratios mink / ours, same solver (daqp for
-dls): mk50 wall p50, mk99 wall p99, mkc99 CPU p99; mkd99: mink with daqp (its default) / ours,
-wall p99."""
+dls), each against the faster of the rows mink and mink-links in that statistic: mk50 wall p50,
+mk99 wall p99, mkc99 CPU p99; mkd99: mink with daqp (its default) / ours, wall p99. mink: on
+veer's safety regions; mink-links: one capsule per URDF link (as mink's examples)."""
 
 
 # --------------------------------------------------------------------------- main
@@ -653,15 +743,25 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         default=4.0,
         help="wall time cap per case, s (slow cases time fewer ticks; default 4)",
     )
+    p.add_argument(
+        "--gc-on",
+        action="store_true",
+        help="leave the garbage collector on during the timed ticks (default: off, frozen)",
+    )
     p.add_argument("--profile", metavar="LAW", help="cProfile one case of this law instead")
     p.add_argument("--top", type=int, default=15, help="functions listed by --profile")
+    p.add_argument(
+        "--profile-cpu",
+        action="store_true",
+        help="--profile on the thread's CPU clock (default wall; CPU is fairer under load)",
+    )
     return p.parse_args(argv)
 
 
 def profile(args: argparse.Namespace, params: ControlParams) -> None:
     """cProfile the timed block of one case and print the top functions by tottime."""
     robot_name = _csv(args.robots)[0] if args.robots else "iiwa14"
-    law_name = _check("profile", [args.profile], LAW_NAMES)[0]
+    law_name = _check("profile", [args.profile], BENCH_LAWS)[0]
     solver = None
     if law_name != "dls":
         solver = _csv(args.solvers)[0] if args.solvers else "daqp"
@@ -681,20 +781,27 @@ def profile(args: argparse.Namespace, params: ControlParams) -> None:
         loop.tick(stamps)
     phases = np.zeros((ticks, 4))
     solve = np.zeros(ticks)
-    for i in range(ticks):
-        out = loop.tick(stamps)[0]
-        phases[i] = stamps[:4]
-        solve[i] = out.timings.solve_us
-    prof = cProfile.Profile()
-    loop.profiler = prof  # on for the timed block only
+    cpu = np.zeros(ticks)
+    # The CPU clock leaves out time the process is descheduled (a loaded machine charges
+    # it to whatever function was running), at a higher cost per profiler event.
+    prof = cProfile.Profile(time.thread_time_ns, 1e-9) if args.profile_cpu else cProfile.Profile()
     profiled = np.zeros(ticks)
-    for i in range(ticks):
-        profiled[i] = loop.tick(stamps)[0].timings.total_us
+    with _collector_out(args.gc_on):
+        for i in range(ticks):
+            out = loop.tick(stamps)[0]
+            phases[i] = stamps[:4]
+            cpu[i] = stamps[4]
+            solve[i] = out.timings.solve_us
+        loop.profiler = prof  # on for the timed block only
+        for i in range(ticks):
+            profiled[i] = loop.tick(stamps)[0].timings.total_us
     kin, dist, law_t, sup = phases.mean(axis=0)
     print(
         f"# profile: {robot_name} / {law_name} / {solver or '-'} / {scene.label}, mode "
-        f"{args.mode}, {args.warmup} warm-up ticks\n"
-        f"# {ticks} ticks unprofiled: p50 {np.median(phases.sum(axis=1)):.0f} µs; mean µs: "
+        f"{args.mode}, {args.warmup} warm-up ticks, GC {'on' if args.gc_on else 'off'}, "
+        f"profiler clock {'thread CPU' if args.profile_cpu else 'wall'}\n"
+        f"# {ticks} ticks unprofiled: p50 {np.median(phases.sum(axis=1)):.0f} µs (CPU "
+        f"{np.median(cpu):.0f} µs); mean wall µs: "
         f"kinematics {kin:.1f}, distances {dist:.1f}, law {law_t:.1f} (of which solve "
         f"{solve.mean():.1f}), supervisor {sup:.1f}\n"
         f"# then {ticks} ticks under cProfile: p50 {np.median(profiled):.0f} µs (the profiler "
@@ -749,7 +856,7 @@ def main(argv: list[str] | None = None) -> None:
         profile(args, params)
         return
     robots = _csv(args.robots) if args.robots else list(DEFAULT_ROBOTS)
-    laws = _check("laws", _csv(args.laws), LAW_NAMES)
+    laws = _check("laws", _csv(args.laws), BENCH_LAWS)
     installed = available_solvers()
     solvers = _check("solvers", _csv(args.solvers or ",".join(DEFAULT_SOLVERS)), installed)
     spheres = _ints(args.obstacles) if args.obstacles is not None else list(DEFAULT_OBSTACLES)
@@ -761,7 +868,8 @@ def main(argv: list[str] | None = None) -> None:
     print(
         f"# tick_latency: python {platform.python_version()}, numpy {np.__version__}, "
         f"{platform.machine()}, dt {DT_S * 1e3:g} ms, mode {args.mode}, {ticks} ticks "
-        f"after {warmup} warm-up per case (budget {args.case_budget_s:g} s per case)"
+        f"after {warmup} warm-up per case (budget {args.case_budget_s:g} s per case), GC "
+        f"{'on' if args.gc_on else f'off in the timed ticks (gen-0 every {GC_EVERY})'}"
     )
     print(LEGEND)
     rows: list[CaseResult] = []
@@ -776,8 +884,8 @@ def main(argv: list[str] | None = None) -> None:
             for law_name in laws:
                 if law_name == "dls":
                     cases.append(("dls", None))
-                elif law_name == "mink":
-                    cases += [("mink", s) for s in mink_solvers]
+                elif law_name in MINK_ROWS:
+                    cases += [(law_name, s) for s in mink_solvers]
                 else:
                     cases += [(law_name, s) for s in solvers]
             group = [
@@ -791,6 +899,7 @@ def main(argv: list[str] | None = None) -> None:
                     ticks=ticks,
                     warmup=warmup,
                     budget_s=args.case_budget_s,
+                    gc_on=args.gc_on,
                 )
                 for law_name, solver in cases
             ]

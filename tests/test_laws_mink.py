@@ -314,3 +314,41 @@ def test_solvers_and_unknown_solver() -> None:
         make_law("mink", robot, ControlParams(), solver="quadprog")
     with pytest.raises(ConfigError, match=r"gains\.k_e"):
         MinkLaw(robot, ControlParams(k_e=0.0))
+
+
+# ---------------------------------------------------------------------------- geometry="links"
+
+
+def test_links_geometry_keeps_its_velocity_limit_near_obstacles() -> None:
+    """The peer as mink's examples build it: a capsule per link, every pair checked."""
+    robot = load_robot("iiwa14")
+    law = MinkLaw(robot, ControlParams(k_e=50.0), n_obstacles=2, geometry="links")
+    assert law.geometry == "links"
+    assert law.collision_pairs == 7 * 2
+    q = robot.q_home_rad.copy()
+    far = _hold(robot, q)
+    far = ReferenceSample(
+        far.p_m + np.array([0.3, 0.3, -0.3]), far.R, np.array([1.0, 1.0, -1.0]), far.w_rad_s
+    )
+    start = _hold(robot, q).p_m
+    obstacles = ObstacleSet.from_points([start + np.array([0.0, 0.0, 0.2]), far.p_m], radius_m=0.05)
+    saturated = False
+    active = 0
+    for i in range(50):
+        out = law.compute(_state(robot, q, far, obstacles, t_s=i * DT))
+        assert out.status == "ok"
+        assert np.all(np.abs(out.dq) <= robot.dq_max_rad_s * (1 + 1e-6) + 1e-9)
+        saturated |= bool(np.any(np.abs(out.dq) > 0.99 * robot.dq_max_rad_s))
+        rows = law.limits[2].compute_qp_inequalities(law.configuration, DT)
+        active = max(active, int(np.isfinite(rows.h).sum()))
+        q = q + out.dq * DT
+    assert saturated  # the test reached the limit
+    assert active > 0  # with link-obstacle rows in mink's problem
+    data = law.configuration.data
+    mj = law.mujoco
+    np.testing.assert_array_equal(data.mocap_pos[mj.obstacle_mocap_ids], obstacles.position_m)
+
+
+def test_unknown_geometry_is_a_config_error() -> None:
+    with pytest.raises(ConfigError, match="regions, links"):
+        MinkLaw(load_robot("ur5"), ControlParams(), geometry="mesh")

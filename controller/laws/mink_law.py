@@ -330,7 +330,7 @@ class MinkLaw(Law):
                 info={"error": type(exc).__name__, "task_gain": gain},
             )
         solve_time = time.perf_counter() - start
-        if not np.all(np.isfinite(v)):
+        if not np.isfinite(v).all():
             return LawOutput(
                 dq=v,
                 solve_time_s=solve_time,
