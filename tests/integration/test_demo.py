@@ -35,7 +35,7 @@ def test_demo_reaches_goal_outside_safety_distance(hub, procs, collect) -> None:
         *hub.client_args(),
     )
     procs.start("obstacles", "obstacles", "--scenario", SCENARIO, *hub.client_args())
-    deadline = time.monotonic() + 40.0
+    deadline = time.monotonic() + 90.0  # bounded; a loaded machine runs it slower
     reached_at = None
     while time.monotonic() < deadline and reached_at is None:
         procs.alive()

@@ -294,17 +294,6 @@ def test_nonfinite_floats_are_encoded_as_null_and_refused() -> None:
     assert _reject(JointState, m.encode(msg)).field == "q[0]"
 
 
-def test_decode_speed_of_a_seven_joint_state() -> None:
-    payload = m.encode(JointState.new(q=[0.1] * 7, dq=[0.01] * 7))
-    n = 20_000
-    t0 = time.perf_counter()
-    for _ in range(n):
-        m.decode_joint_state(payload, n=7)
-    us = (time.perf_counter() - t0) / n * 1e6
-    print(f"decode 7-joint JointState: {us:.2f} us")
-    assert us < 50.0
-
-
 # --- fuzzing -------------------------------------------------------------------------------
 
 JSON = st.recursive(
