@@ -27,7 +27,8 @@ def resolve_runs(
 ) -> list[tuple[str, str, str | None]]:
     """Expand the command-line selections into ``(scenario, law, solver)`` triples.
 
-    ``scenarios="paper"`` selects every shipped ``paper-*`` scenario. A law that
+    ``scenarios="paper"`` selects every shipped ``paper-*`` scenario, ``"adv"`` every
+    adversarial ``adv-*`` one. A law that
     takes no solver (``dls``) runs once; the others once per solver (their own
     default when ``solvers`` is None).
 
@@ -37,14 +38,15 @@ def resolve_runs(
     from controller.solvers import available_solvers
 
     shipped = scenario_names()
+    groups = ("paper", "adv")
     names = (
-        [n for n in shipped if n.startswith("paper-")]
-        if scenarios == "paper"
+        [n for n in shipped if n.startswith(scenarios + "-")]
+        if scenarios in groups
         else _split(scenarios)
     )
     for name in names:
         if name not in shipped and not name.endswith(".toml"):
-            raise ConfigError("--scenarios", name, "paper, or " + ", ".join(shipped))
+            raise ConfigError("--scenarios", name, "paper, adv, or " + ", ".join(shipped))
     law_list = _split(laws)
     for law in law_list:
         if law not in LAW_NAMES:
