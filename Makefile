@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run test lint format bench clean
+.PHONY: run test lint format bench mutation clean
 
 $(STAMP): pyproject.toml constraints.txt
 	$(PYTHON) -m venv $(VENV)
@@ -29,5 +29,16 @@ format: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python benchmarks/tick_latency.py
 
+# Mutation testing of the safety-critical modules (configuration: setup.cfg [mutmut]).
+# mutmut copies the project into mutants/ and resumes an interrupted run; `mutmut browse`
+# or `mutmut show NAME` inspects a survivor. MUTATION_JOBS: parallel children.
+MUTATION_JOBS ?= 2
+mutation: $(STAMP)
+	$(BIN)/python -m pip install -q mutmut==3.8.1
+	$(BIN)/mutmut run --max-children $(MUTATION_JOBS)
+	$(BIN)/mutmut results
+	$(BIN)/mutmut export-cicd-stats
+	cat mutants/mutmut-cicd-stats.json
+
 clean:
-	rm -rf $(VENV) out
+	rm -rf $(VENV) out mutants
