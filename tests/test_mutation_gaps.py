@@ -9,20 +9,26 @@ rely on, and the error fields the project's errors name (docs/architecture.md §
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 import pytest
 
+import controller.safety_filter as safety_filter_module
 from controller.errors import ConfigError
 from controller.laws import LawStatus
 from controller.safety_filter import (
+    REASON_INACCURATE,
     REASON_INFEASIBLE,
     REASON_NON_FINITE,
     REASON_OK,
+    REASON_SOLVER,
     FilterParams,
     FilterResult,
+    SafetyFilter,
+    build_filter_problem,
 )
 from controller.supervisor import (
     FILTERED,
@@ -37,9 +43,13 @@ from controller.supervisor import (
     Supervisor,
     World,
 )
-from tasks.joint_limits import braking_speed
+from robots.errors import InputError
+from tasks.geometry import CLOUD_PAIRS, RegionDistances, region_distances, segment_point_closest
+from tasks.joint_limits import JointLimits, braking_speed
 from tasks.obstacles import ObstacleSet
-from tasks.repulsion import RepulsionParams
+from tasks.reference_sample import ReferenceSample
+from tasks.repulsion import RepulsionParams, activation, closest_repulsion, influence_radius
+from tasks.velocity_damper import DamperParams, velocity_damper
 
 N = 3
 DT = 0.002
@@ -381,3 +391,446 @@ def test_filter_params_accept_their_boundaries():
     with pytest.raises(ConfigError) as info:
         FilterParams(primal_tol=0.0)
     assert info.value.field == "filter.primal_tol" and info.value.valid == "in (0, tol = 1e-09]"
+
+
+def test_check_law_passes_the_detail_the_world_and_no_age():
+    from controller.laws import LawOutput
+
+    stub = StubFilter(FilterResult(np.zeros(N), True, False, 0.0, 0, REASON_OK))
+    sup = _sup(safety_filter=stub, repulsion=RepulsionParams())
+    kw = dict(dq_prev=np.zeros(N), q=np.zeros(N), dt_s=DT, min_dist_m=1.0)
+    failed = LawOutput(np.zeros(N), status=LawStatus.SOLVER_FAILED, detail="hqp/daqp: primal")
+    assert sup.check_law(failed, **kw).events == {LAW_FAILURE: "hqp/daqp: primal"}
+    world = _world()
+    out = sup.check_law(LawOutput(np.full(N, 0.01)), world=world, **kw)
+    assert out.events == {} and len(stub.calls) == 1  # filtered, and not stale by default
+
+
+# ----------------------------------------------------------------------------- safety filter
+
+
+Q_UR5 = np.deg2rad([0.0, -90.0, 90.0, -90.0, -90.0, 0.0])
+
+
+def _ur5(robot_factory, **kw: Any):
+    robot = robot_factory("ur5", None)
+    robot.update(Q_UR5)
+    limits = JointLimits(
+        robot.q_min_rad, robot.q_max_rad, robot.dq_max_rad_s, robot.ddq_max_rad_s2, DT, 0.5
+    )
+    return robot, limits, SafetyFilter(robot, FilterParams(**kw), limits)
+
+
+def _hold_reference(robot) -> ReferenceSample:
+    T = robot.T_world_tool()
+    return ReferenceSample(T[:3, 3].copy(), T[:3, :3].copy(), np.zeros(3), np.zeros(3))
+
+
+def _apply(flt: SafetyFilter, dq_law, prev, **kw: Any):
+    args: dict[str, Any] = dict(distances=None, obstacles=None, r_eff_m=None)
+    args.update(kw)
+    return flt.apply(np.asarray(dq_law, float), q=Q_UR5, dq_prev=prev, dt_s=DT, **args)
+
+
+def test_filter_fast_path_holds_exactly_at_the_tolerance(robot_factory):
+    _, limits, flt = _ur5(robot_factory)
+    prev = np.full(6, 0.1)
+    bounds = limits.velocity_bounds(Q_UR5, prev)
+    tol = flt.params.tol
+    for dq_law in (bounds.lower - tol, bounds.upper + tol, bounds.lower, bounds.upper):
+        res = _apply(flt, dq_law, prev)
+        assert res.dq.tolist() == dq_law.tolist()
+        assert res.intervened is False and res.feasible is True
+        assert (res.reason, res.n_rows, res.correction_rad_s) == (REASON_OK, 0, 0.0)
+    res = _apply(flt, bounds.upper + 3 * tol, prev)
+    assert res.intervened is True and res.reason == REASON_OK
+
+
+def _too_fast(robot):
+    """An obstacle 1 mm outside the tool region's d_s, coming at 2 m/s."""
+    a, b = robot.region_segments()
+    k = len(robot.region_names) - 1
+    centre = b[k] + np.array([-1.0, 0.0, 0.0]) * (robot.region_radius_m[k] + 0.04 + 0.032)
+    obs = ObstacleSet(
+        position_m=centre[None, :],
+        velocity_m_s=np.array([[2.0, 0.0, 0.0]]),
+        radius_m=np.array([0.04]),
+        ids=("fast",),
+    )
+    return obs, region_distances(a, b, robot.region_radius_m, obs)
+
+
+def test_infeasible_filter_reports_every_field_and_the_nearest_box_point(robot_factory):
+    robot, limits, flt = _ur5(robot_factory)
+    prev = np.array([0.5, 0.0, 0.0, 0.0, 0.0, 0.0])  # window [0.492, 0.508] on joint 1
+    obs, distances = _too_fast(robot)
+    res = _apply(flt, prev, prev, distances=distances, obstacles=obs, r_eff_m=0.3)
+    bounds = limits.velocity_bounds(Q_UR5, prev)
+    assert res.feasible is False and res.intervened is True and res.reason == REASON_INFEASIBLE
+    assert res.correction_rad_s == np.inf and res.n_rows >= 1
+    assert res.dq.tolist() == np.clip(0.0, bounds.lower, bounds.upper).tolist()
+    assert res.dq[0] > 0.49
+
+
+def test_non_finite_inputs_give_the_box_point_or_zeros(robot_factory):
+    _, limits, flt = _ur5(robot_factory)
+    prev = np.array([0.5, 0.0, 0.0, 0.0, 0.0, 0.0])
+    bounds = limits.velocity_bounds(Q_UR5, prev)
+    nan_law = np.full(6, np.nan)
+    res = _apply(flt, nan_law, prev)
+    assert (res.feasible, res.intervened, res.n_rows) == (False, True, 0)
+    assert res.correction_rad_s == np.inf and res.reason == REASON_NON_FINITE
+    assert res.dq.tolist() == np.clip(0.0, bounds.lower, bounds.upper).tolist()
+    for dt in (0.0, float("nan")):
+        res = flt.apply(
+            nan_law, q=Q_UR5, dq_prev=prev, dt_s=dt, distances=None, obstacles=None, r_eff_m=None
+        )
+        assert res.dq.tolist() == [0.0] * 6 and res.reason == REASON_NON_FINITE
+    bad_q = Q_UR5.copy()
+    bad_q[2] = np.inf
+    res = flt.apply(
+        prev, q=bad_q, dq_prev=prev, dt_s=DT, distances=None, obstacles=None, r_eff_m=None
+    )
+    assert res.dq.tolist() == [0.0] * 6 and res.feasible is False
+
+
+def test_filter_refuses_an_unknown_mode(robot_factory):
+    _, _, flt = _ur5(robot_factory)
+    with pytest.raises(ConfigError) as info:
+        _apply(flt, np.zeros(6), np.zeros(6), mode="sideways")
+    assert (info.value.field, info.value.value) == ("filter.mode", "sideways")
+    assert info.value.valid == "'full' or 'reduced'"
+
+
+def test_filter_rebuilds_its_limits_for_another_period(robot_factory):
+    _, _, flt = _ur5(robot_factory)
+    a_dt = 4.0 * 0.004
+    dq_law = np.array([0.9 * a_dt, 0.0, 0.0, 0.0, 0.0, 0.0])  # beyond 0.008, within 0.016
+    res = flt.apply(
+        dq_law,
+        q=Q_UR5,
+        dq_prev=np.zeros(6),
+        dt_s=0.004,
+        distances=None,
+        obstacles=None,
+        r_eff_m=None,
+    )
+    assert res.intervened is False and flt.limits.dt_s == 0.004
+    res = _apply(flt, dq_law, np.zeros(6))
+    assert res.intervened is True and flt.limits.dt_s == DT
+
+
+def test_filter_solution_is_the_weighted_closest_point_of_the_box(robot_factory):
+    import qpsolvers
+
+    robot, limits, flt = _ur5(robot_factory)
+    prev = np.zeros(6)
+    dq_law = np.array([0.05, -0.03, 0.02, 0.0, 0.01, -0.04])  # beyond the 0.008 window
+    res = _apply(flt, dq_law, prev)
+    bounds = limits.velocity_bounds(Q_UR5, prev)
+    J = robot.tool_jacobian()
+    W = np.diag([1.0, 1.0, 1.0, 0.5, 0.5, 0.5])
+    P = 2.0 * ((W @ J).T @ (W @ J) + 1e-3 * np.eye(6))
+    x = qpsolvers.solve_qp(P, -P @ dq_law, lb=bounds.lower, ub=bounds.upper, solver="daqp")
+    np.testing.assert_allclose(res.dq, x, atol=1e-9)
+    assert res.reason == REASON_OK and res.correction_rad_s == pytest.approx(
+        np.abs(x - dq_law).max()
+    )
+
+
+class _FakeDaqp:
+    """Stands in for daqp.solve: records its arguments, returns a chosen answer."""
+
+    def __init__(self, x: np.ndarray | None, exitflag: int) -> None:
+        self.x, self.exitflag, self.calls = x, exitflag, []
+
+    def __call__(self, H, f, C, bupper, blower, sense, **kw):
+        self.calls.append(
+            {
+                "C": C.copy(),
+                "bupper": bupper.copy(),
+                "blower": blower.copy(),
+                "sense": sense.copy(),
+                "kw": kw,
+            }
+        )
+        x = np.zeros(H.shape[0]) if self.x is None else self.x.copy()
+        return x, 0.0, self.exitflag, {}
+
+
+def test_reduced_mode_passes_the_lock_as_equalities_and_resets_them(robot_factory, monkeypatch):
+    robot, _, flt = _ur5(robot_factory)
+    ref = _hold_reference(robot)
+    spin = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.5])  # turns the tool: breaks the lock
+    fake = _FakeDaqp(None, 1)
+    monkeypatch.setattr(safety_filter_module.daqp, "solve", fake)
+    res = _apply(flt, spin, np.zeros(6), mode="reduced", reference=ref)
+    call = fake.calls[0]
+    n = 6
+    assert call["sense"].tolist() == [0] * n + [5] * 3
+    np.testing.assert_array_equal(call["blower"][n:], call["bupper"][n:])
+    assert call["kw"] == {"primal_tol": flt.params.primal_tol, "iter_limit": flt.params.iter_limit}
+    assert np.all(flt._blower[n:] == -1e30)
+    assert res.feasible is True and res.reason == REASON_OK  # x = 0 holds the lock
+
+
+def test_a_solution_breaking_the_lock_is_inaccurate(robot_factory, monkeypatch):
+    robot, limits, flt = _ur5(robot_factory)
+    prev = np.array([0.5, 0.0, 0.0, 0.0, 0.0, 0.0])
+    spin = np.array([0.5, 0.0, 0.0, 0.0, 0.0, 0.005])
+    monkeypatch.setattr(safety_filter_module.daqp, "solve", _FakeDaqp(spin, 1))
+    res = _apply(flt, spin + 1.0, prev, mode="reduced", reference=_hold_reference(robot))
+    bounds = limits.velocity_bounds(Q_UR5, prev)
+    assert (res.feasible, res.intervened, res.reason) == (False, True, REASON_INACCURATE)
+    assert res.correction_rad_s == np.inf and res.n_rows == 0
+    assert res.dq.tolist() == np.clip(0.0, bounds.lower, bounds.upper).tolist()
+
+
+def test_a_solver_stop_that_is_not_infeasibility_is_a_solver_failure(robot_factory, monkeypatch):
+    _, _, flt = _ur5(robot_factory)
+    monkeypatch.setattr(safety_filter_module.daqp, "solve", _FakeDaqp(None, -3))
+    res = _apply(flt, np.full(6, 1.0), np.zeros(6))
+    assert (res.feasible, res.intervened, res.reason) == (False, True, REASON_SOLVER)
+    assert res.correction_rad_s == np.inf and res.dq.tolist() == [0.0] * 6
+
+
+def test_built_problem_carries_the_lock_and_the_box(robot_factory):
+    robot, limits, _ = _ur5(robot_factory)
+    prev = np.zeros(6)
+    ref = _hold_reference(robot)
+    ref = ReferenceSample(ref.p_m, ref.R, ref.v_m_s, np.array([0.0, 0.0, 0.2]))
+    prob = build_filter_problem(
+        robot,
+        FilterParams(),
+        limits,
+        np.zeros(6),
+        q=Q_UR5,
+        dq_prev=prev,
+        dt_s=DT,
+        distances=None,
+        obstacles=None,
+        r_eff_m=None,
+        mode="reduced",
+        reference=ref,
+    )
+    J = robot.tool_jacobian()
+    np.testing.assert_allclose(prob.A, J[3:], atol=1e-12)
+    np.testing.assert_allclose(prob.b, [0.0, 0.0, 0.2], atol=1e-12)
+    bounds = limits.velocity_bounds(Q_UR5, prev)
+    assert prob.lb.tolist() == bounds.lower.tolist() and prob.ub.tolist() == bounds.upper.tolist()
+    full = build_filter_problem(
+        robot,
+        FilterParams(),
+        limits,
+        np.zeros(6),
+        q=Q_UR5,
+        dq_prev=prev,
+        dt_s=DT,
+        distances=None,
+        obstacles=None,
+        r_eff_m=None,
+    )
+    assert full.A is None and full.b is None
+    with pytest.raises(safety_filter_module.FilterInputError, match="non-finite input"):
+        build_filter_problem(
+            robot,
+            FilterParams(),
+            limits,
+            np.full(6, np.nan),
+            q=Q_UR5,
+            dq_prev=prev,
+            dt_s=DT,
+            distances=None,
+            obstacles=None,
+            r_eff_m=None,
+        )
+
+
+# ----------------------------------------------------------------------------- tasks
+
+
+def _spheres(centres, radii, velocities=None) -> ObstacleSet:
+    centres = np.asarray(centres, float)
+    m = centres.shape[0]
+    return ObstacleSet(
+        position_m=centres,
+        velocity_m_s=np.zeros((m, 3)) if velocities is None else np.asarray(velocities, float),
+        radius_m=np.asarray(radii, float),
+        ids=tuple(f"o{j}" for j in range(m)),
+    )
+
+
+def _strict_jacobians(n: int = 4):
+    """A Jacobian function that refuses mismatched k and t, like a real robot's would."""
+
+    def jac(k: np.ndarray, t: np.ndarray) -> np.ndarray:
+        if k.shape != t.shape:
+            raise InputError(f"k {k.shape} and t {t.shape} differ")
+        out = np.zeros((k.size, 3, n))
+        out[:, 0, 0] = 1.0
+        return out
+
+    return jac
+
+
+def _point_region_distances(obs: ObstacleSet) -> RegionDistances:
+    a = np.zeros((1, 3))
+    return region_distances(a, a.copy(), np.array([0.05]), obs)
+
+
+def test_damper_pair_exactly_at_its_influence_radius_has_no_row():
+    obs = _spheres([[0.25, 0.0, 0.0]], [0.05])
+    d = _point_region_distances(obs)
+    r = float(d.dist_m[0, 0])
+    rows = velocity_damper(d, obs, _strict_jacobians(), DamperParams(r_eff_m=r))
+    assert rows.n_active == 0
+    rows = velocity_damper(d, obs, _strict_jacobians(), DamperParams(r_eff_m=r + 1e-12))
+    assert rows.n_active == 1
+
+
+def test_damper_takes_a_0d_array_radius_and_refuses_a_flat_one():
+    obs = _spheres([[0.2, 0.0, 0.0]], [0.05])
+    d = _point_region_distances(obs)
+    rows = velocity_damper(d, obs, _strict_jacobians(), DamperParams(), r_eff_m=np.array(0.2))
+    assert rows.n_active == 1 and rows.r_eff_m.tolist() == [0.2]
+    with pytest.raises(InputError, match=r"r_eff_m must be a scalar or shape \(1, 1\)"):
+        velocity_damper(d, obs, _strict_jacobians(), DamperParams(), r_eff_m=np.array([0.2]))
+    with pytest.raises(InputError, match="2 obstacles but distances has 1 columns"):
+        velocity_damper(
+            d, _spheres(np.zeros((2, 3)), [0.0, 0.0]), _strict_jacobians(), DamperParams()
+        )
+
+
+def test_damper_speed_grown_radius_reaches_the_rows():
+    # Still, the pair at d = 0.2 is outside r_0 = 0.15; coming at 0.5 m/s its radius grows to
+    # 0.15 + 0.3 * 0.5 = 0.30 and the row appears, with that radius in its right side.
+    still = _spheres([[0.3, 0.0, 0.0]], [0.05])
+    moving = _spheres([[0.3, 0.0, 0.0]], [0.05], [[-0.5, 0.0, 0.0]])
+    params = RepulsionParams()
+    for obs, expect in ((still, 0), (moving, 1)):
+        d = _point_region_distances(obs)
+        r = influence_radius(d, obs, params)
+        rows = velocity_damper(d, obs, _strict_jacobians(), DamperParams(), r_eff_m=r)
+        assert rows.n_active == expect
+    np.testing.assert_allclose(rows.r_eff_m, [0.30])
+    xi, d_s = 0.5, 0.03
+    np.testing.assert_allclose(rows.constraint.h, [xi * (0.2 - d_s) / (0.30 - d_s) - 0.5])
+
+
+def _row_cloud():
+    # Five obstacles on the x axis, listed farthest first: distances 0.09 ... 0.05.
+    xs = np.array([0.19, 0.18, 0.17, 0.16, 0.15])
+    return _spheres(np.stack([xs, np.zeros(5), np.zeros(5)], axis=1), np.full(5, 0.05))
+
+
+@pytest.mark.parametrize(("cap", "kept"), [(0, []), (1, [4]), (2, [3, 4]), (3, [2, 3, 4])])
+def test_damper_cap_keeps_the_closest_rows_in_pair_order(cap, kept):
+    obs = _row_cloud()
+    d = _point_region_distances(obs)
+    rows = velocity_damper(d, obs, _strict_jacobians(), DamperParams(max_rows=cap))
+    assert rows.pairs[:, 1].tolist() == kept  # ascending pair index: stable for warm starts
+    assert rows.constraint.G.shape == (len(kept), 4)
+    padded = velocity_damper(d, obs, _strict_jacobians(), DamperParams(max_rows=cap, pad=True))
+    assert padded.constraint.G.shape == (cap, 4) and padded.n_active == len(kept)
+
+
+def test_damper_without_rows_learns_n_from_an_empty_call():
+    obs = _spheres([[5.0, 0.0, 0.0]], [0.05])
+    rows = velocity_damper(_point_region_distances(obs), obs, _strict_jacobians(7), DamperParams())
+    assert rows.constraint.G.shape == (0, 7) and rows.n_active == 0
+
+
+def test_damper_params_edges_name_the_field():
+    DamperParams(max_rows=0)
+    with pytest.raises(
+        InputError, match=re.escape("DamperParams.r_eff_m: must be > d_safe_m = 0.03")
+    ):
+        DamperParams(r_eff_m=0.03)
+    with pytest.raises(
+        InputError, match=re.escape("DamperParams.d_safe_m: must be >= 0, got -0.01")
+    ):
+        DamperParams(d_safe_m=-0.01)
+    with pytest.raises(InputError, match=r"DamperParams.pad: padding needs max_rows \(got None\)"):
+        DamperParams(pad=True)
+
+
+def test_repulsion_params_edges_name_the_field():
+    RepulsionParams(v_rep_m_s=0.0, d_crit_m=0.0, t_react_s=0.0)
+    with pytest.raises(
+        InputError, match=re.escape("RepulsionParams.r0_m: must be > d_crit_m = 0.06")
+    ):
+        RepulsionParams(r0_m=0.06)
+    with pytest.raises(
+        InputError, match=re.escape("RepulsionParams.d_crit_m: must be >= 0, got -0.01")
+    ):
+        RepulsionParams(d_crit_m=-0.01)
+    with pytest.raises(InputError, match="activation: r_eff_m must be > d_crit_m"):
+        activation(0.1, 0.06, 0.06)
+
+
+def test_closest_repulsion_boundaries_and_a_given_radius():
+    obs = _spheres([[0.3, 0.0, 0.0]], [0.05])  # d = 0.2, still: r_0 = 0.15 leaves it inactive
+    d = _point_region_distances(obs)
+    jac = _strict_jacobians()
+
+    def jac1(k, t):
+        return jac(np.array([k]), np.array([t]))[0]
+
+    params = RepulsionParams()
+    assert closest_repulsion(d, obs, jac1, params) is None
+    given = np.full((1, 1), 0.25)
+    rep = closest_repulsion(d, obs, jac1, params, r_eff_m=given)
+    assert rep is not None and rep.r_eff_m == 0.25 and 0.0 < rep.activation < 1.0
+    at_edge = np.full((1, 1), float(d.dist_m[0, 0]))  # s exactly 1: activation 0 -> None
+    assert closest_repulsion(d, obs, jac1, params, r_eff_m=at_edge) is None
+    with pytest.raises(InputError, match="2 obstacles but distances has 1 columns"):
+        closest_repulsion(d, _spheres(np.zeros((2, 3)), [0.0, 0.0]), jac1, params)
+    ls = rep.least_squares()
+    np.testing.assert_array_equal(ls.A, rep.jacobian)
+    np.testing.assert_array_equal(ls.b, rep.velocity_m_s)
+    obj = rep.objective()
+    np.testing.assert_allclose(obj.H, rep.least_squares().objective().H)
+
+
+def test_segment_closest_point_is_clipped_at_both_ends():
+    a, b = np.zeros(3), np.array([1.0, 0.0, 0.0])
+    t, p = segment_point_closest(a, b, np.array([2.5, 1.0, 0.0]))
+    assert float(t) == 1.0 and p.tolist() == [1.0, 0.0, 0.0]
+    t, p = segment_point_closest(a, b, np.array([-2.0, 1.0, 0.0]))
+    assert float(t) == 0.0 and p.tolist() == [0.0, 0.0, 0.0]
+
+
+def test_cloud_points_exactly_on_region_endpoints_and_axes_are_finite():
+    rng = np.random.default_rng(7)
+    k = 7
+    a = rng.uniform(-0.5, 0.5, (k, 3))
+    b = a + rng.uniform(-0.3, 0.3, (k, 3))
+    radius = np.full(k, 0.06)
+    ts = np.linspace(0.0, 1.0, 51)
+    on_axis = (a[:, None, :] + ts[None, :, None] * (b - a)[:, None, :]).reshape(-1, 3)
+    pts = np.concatenate([a, b, on_axis])
+    pts = np.concatenate([pts, rng.uniform(-1.0, 1.0, (CLOUD_PAIRS // k, 3))])
+    obs = _spheres(pts, np.zeros(len(pts)))
+    assert k * len(pts) > CLOUD_PAIRS
+    cloud = region_distances(a, b, radius, obs)
+    assert np.isfinite(cloud.dist_m).all()
+    # Each point on region i's axis is at surface distance -r from it, to rounding.
+    own = np.concatenate([np.arange(k), np.arange(k), np.repeat(np.arange(k), ts.size)])
+    on = cloud.dist_m[own, np.arange(own.size)]
+    np.testing.assert_allclose(on, -0.06, atol=1e-7)
+    # The gathered points and normals of a few pairs are those of the dense computation.
+    kk, jj = np.array([0, 3, 6]), np.array([2 * k + 5, 100, len(pts) - 1])
+    dense = region_distances(a[kk], b[kk], radius[kk], _spheres(pts[jj], np.zeros(3)))
+    np.testing.assert_allclose(cloud.pair_points(kk, jj), dense.p_robot_m[[0, 1, 2], [0, 1, 2]])
+
+
+def test_region_distances_gather_pairs_from_plain_arrays():
+    d = np.array([[0.1, 0.2]])
+    p = np.arange(6.0).reshape(1, 2, 3)
+    nrm = np.array([[[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]])
+    rd = RegionDistances(d, np.zeros((1, 2)), p, nrm)
+    assert rd.pair_points(np.array([0]), np.array([1])).tolist() == [[3.0, 4.0, 5.0]]
+    assert rd.pair_normals(np.array([0, 0]), np.array([1, 0])).tolist() == [
+        [0.0, 1.0, 0.0],
+        [1.0, 0.0, 0.0],
+    ]
