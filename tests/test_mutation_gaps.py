@@ -750,7 +750,9 @@ def test_damper_params_edges_name_the_field():
         InputError, match=re.escape("DamperParams.d_safe_m: must be >= 0, got -0.01")
     ):
         DamperParams(d_safe_m=-0.01)
-    with pytest.raises(InputError, match=r"DamperParams.pad: padding needs max_rows \(got None\)"):
+    with pytest.raises(
+        InputError, match=r"^DamperParams.pad: padding needs max_rows \(got None\)$"
+    ):
         DamperParams(pad=True)
 
 
@@ -834,3 +836,248 @@ def test_region_distances_gather_pairs_from_plain_arrays():
         [0.0, 1.0, 0.0],
         [1.0, 0.0, 0.0],
     ]
+
+
+# ----------------------------------------------------------------------------- filter rows
+
+
+def _close_cloud(robot, count: int, gap_m: float = 0.1):
+    """``count`` still obstacles beside the tool region at distances gap, gap + 1 cm, ..."""
+    a, b = robot.region_segments()
+    k = len(robot.region_names) - 1
+    mid = 0.5 * (a[k] + b[k])
+    r = robot.region_radius_m[k]
+    centres = [
+        mid + np.array([-(r + gap_m + 0.01 * (count - 1 - j)), 0.0, 0.0]) for j in range(count)
+    ]
+    obs = _spheres(centres, np.zeros(count))
+    return obs, region_distances(a, b, robot.region_radius_m, obs)
+
+
+@pytest.mark.parametrize("cap", [0, 1, 2])
+def test_filter_row_cap_keeps_the_closest_pairs_in_pair_order(robot_factory, cap):
+    robot, limits, _ = _ur5(robot_factory)
+    obs, distances = _close_cloud(robot, 4)  # obstacle 3 closest, then 2, 1, 0
+    prob = build_filter_problem(
+        robot,
+        FilterParams(max_rows=cap),
+        limits,
+        np.zeros(6),
+        q=Q_UR5,
+        dq_prev=np.zeros(6),
+        dt_s=DT,
+        distances=distances,
+        obstacles=obs,
+        r_eff_m=0.3,
+    )
+    full = build_filter_problem(
+        robot,
+        FilterParams(),
+        limits,
+        np.zeros(6),
+        q=Q_UR5,
+        dq_prev=np.zeros(6),
+        dt_s=DT,
+        distances=distances,
+        obstacles=obs,
+        r_eff_m=0.3,
+    )
+    dist = distances.dist_m.ravel()
+    close = np.flatnonzero(dist < 0.3)
+    kept = np.sort(close[np.argsort(dist[close], kind="stable")[:cap]])  # closest, pair order
+    d_m = FilterParams().d_margin_m
+    assert prob.G.shape[0] == cap and full.G.shape[0] == close.size > 2
+    np.testing.assert_allclose(prob.h, 0.5 * (dist[kept] - d_m) / (0.3 - d_m), rtol=1e-12)
+
+
+def test_filter_radius_and_reference_errors_name_the_field(robot_factory):
+    robot, _, flt = _ur5(robot_factory)
+    obs, distances = _close_cloud(robot, 1, gap_m=0.02)  # inside d_s + margin: a row
+    kw = dict(distances=distances, obstacles=obs)
+    d_m = flt.params.d_margin_m
+    for r_eff in (d_m, np.full(distances.dist_m.shape, d_m)):
+        with pytest.raises(ConfigError) as info:
+            _apply(flt, np.zeros(6), np.zeros(6), r_eff_m=r_eff, **kw)
+        assert (info.value.field, info.value.value) == ("filter.r_eff_m", pytest.approx(d_m))
+        assert info.value.valid == f"> d_s + margin = {d_m} m"
+    with pytest.raises(ConfigError) as info:
+        _apply(flt, np.zeros(6), np.zeros(6), r_eff_m=None, **kw)
+    assert (info.value.field, info.value.value) == ("filter.r_eff_m", None)
+    assert info.value.valid == "influence radii with obstacles"
+    with pytest.raises(ConfigError) as info:
+        _apply(flt, np.zeros(6), np.zeros(6), mode="reduced")
+    assert (info.value.field, info.value.value) == ("filter.reference", None)
+    assert info.value.valid == "a reference sample in Reduced mode"
+    limits2 = JointLimits(np.zeros(2), np.ones(2), 1.0, 1.0, DT, 0.5)
+    with pytest.raises(ConfigError) as info:
+        SafetyFilter(robot, FilterParams(), limits2)
+    assert (info.value.field, info.value.value, info.value.valid) == (
+        "filter.limits",
+        2,
+        "limits for 6 joints",
+    )
+
+
+def test_filter_rows_only_with_distances_and_obstacles(robot_factory):
+    robot, _, flt = _ur5(robot_factory)
+    obs, distances = _close_cloud(robot, 1)
+    # Obstacles but no distances, or distances of no obstacle: no rows, no radius needed.
+    res = _apply(flt, np.zeros(6), np.zeros(6), obstacles=obs)
+    assert res.feasible and res.n_rows == 0
+    a, b = robot.region_segments()
+    empty = ObstacleSet.empty()
+    none = region_distances(a, b, robot.region_radius_m, empty)
+    res = _apply(flt, np.zeros(6), np.zeros(6), distances=none, obstacles=empty)
+    assert res.feasible and res.n_rows == 0
+    # A pair exactly at its influence radius has no row.
+    at = np.full(distances.dist_m.shape, 10.0)
+    k = len(robot.region_names) - 1
+    at[k, 0] = distances.dist_m[k, 0]
+    far = distances.dist_m < at
+    res = _apply(
+        flt, np.zeros(6), np.zeros(6), r_eff_m=at, **dict(distances=distances, obstacles=obs)
+    )
+    assert res.n_rows == int(far.sum()) and not far[k, 0]
+
+
+def test_a_zero_period_is_refused_as_non_finite(robot_factory):
+    _, _, flt = _ur5(robot_factory)
+    res = flt.apply(
+        np.zeros(6),
+        q=Q_UR5,
+        dq_prev=np.zeros(6),
+        dt_s=0.0,
+        distances=None,
+        obstacles=None,
+        r_eff_m=None,
+    )
+    assert res.feasible is False and res.reason == REASON_NON_FINITE
+
+
+@pytest.mark.parametrize("offset", [1e-3, -1e-3])
+def test_a_solver_answer_outside_the_box_is_clipped_into_it(robot_factory, monkeypatch, offset):
+    _, limits, flt = _ur5(robot_factory)
+    prev = np.zeros(6)
+    bounds = limits.velocity_bounds(Q_UR5, prev)
+    edge = bounds.upper if offset > 0 else bounds.lower
+    monkeypatch.setattr(safety_filter_module.daqp, "solve", _FakeDaqp(edge + offset, 1))
+    res = _apply(flt, np.full(6, 1.0), prev)
+    assert res.feasible and res.dq.tolist() == edge.tolist()
+
+
+def test_built_problem_of_a_reduced_tick_with_rows(robot_factory):
+    robot, limits, _ = _ur5(robot_factory)
+    obs, distances = _close_cloud(robot, 2)
+    ref = _hold_reference(robot)
+    ref = ReferenceSample(ref.p_m, ref.R, ref.v_m_s, np.array([0.1, 0.0, 0.0]))
+    prob = build_filter_problem(
+        robot,
+        FilterParams(),
+        limits,
+        np.zeros(6),
+        q=Q_UR5,
+        dq_prev=np.zeros(6),
+        dt_s=DT,
+        distances=distances,
+        obstacles=obs,
+        r_eff_m=0.3,
+        mode="reduced",
+        reference=ref,
+    )
+    assert prob.G.shape[0] >= 2
+    np.testing.assert_allclose(prob.b, [0.1, 0.0, 0.0], atol=1e-12)
+    with pytest.raises(
+        safety_filter_module.FilterInputError,
+        match=r"^build_filter_problem: non-finite input, there is no QP to build$",
+    ):
+        build_filter_problem(
+            robot,
+            FilterParams(),
+            limits,
+            np.full(6, np.nan),
+            q=Q_UR5,
+            dq_prev=np.zeros(6),
+            dt_s=DT,
+            distances=None,
+            obstacles=None,
+            r_eff_m=None,
+        )
+
+
+# ----------------------------------------------------------------------------- limits, geometry
+
+
+def test_joint_limits_store_validated_arrays_and_accept_their_edges():
+    lim = JointLimits([0.0, -1.0], [0.0, 1.0], 2.0, [0.5, 0.5], DT, 1.0)  # q_min == q_max ok
+    for name in ("q_min_rad", "q_max_rad", "dq_max_rad_s", "ddq_max_rad_s2"):
+        value = getattr(lim, name)
+        assert isinstance(value, np.ndarray) and value.shape == (2,) and value.dtype == float
+    b = lim.velocity_bounds(np.array([0.0, 0.0]), np.zeros(2))
+    assert b.lower[0] == b.upper[0] == 0.0
+
+
+@pytest.mark.parametrize(
+    ("kw", "message"),
+    [
+        (
+            dict(q_min_rad=np.zeros((2, 2))),
+            r"^JointLimits.q_min_rad: expected shape \(n,\), got \(2, 2\)$",
+        ),
+        (dict(q_max_rad=np.zeros(3)), r"^JointLimits.q_max_rad: expected a scalar or shape \(2,\)"),
+        (dict(dq_max_rad_s=np.ones(3)), r"^JointLimits.dq_max_rad_s: expected a scalar or shape"),
+        (
+            dict(ddq_max_rad_s2=np.ones(3)),
+            r"^JointLimits.ddq_max_rad_s2: expected a scalar or shape",
+        ),
+        (
+            dict(q_max_rad=[1.0, -2.0]),
+            r"^JointLimits.q_min_rad: q_min > q_max \(or NaN\) at indices \[1\]$",
+        ),
+        (dict(q_max_rad=[1.0, np.inf]), r"^JointLimits.q_min_rad/q_max_rad: must be finite$"),
+        (dict(dq_max_rad_s=[1.0, 0.0]), r"^JointLimits.dq_max_rad_s: must be finite and > 0"),
+        (dict(gamma=1.5), r"^JointLimits.gamma: must be in \(0, 1\], got 1.5$"),
+    ],
+)
+def test_joint_limits_errors_name_the_field(kw, message):
+    args = dict(
+        q_min_rad=[-1.0, -1.0],
+        q_max_rad=[1.0, 1.0],
+        dq_max_rad_s=1.0,
+        ddq_max_rad_s2=1.0,
+        dt_s=DT,
+        gamma=0.5,
+    )
+    args.update(kw)
+    with pytest.raises(InputError, match=message):
+        JointLimits(**args)
+
+
+def test_joint_limits_refuse_nan_naming_the_call():
+    lim = JointLimits([-1.0], [1.0], 1.0, 1.0, DT, 0.5)
+    with pytest.raises(InputError, match=r"^JointLimits.velocity_bounds: q or dq_prev holds NaN$"):
+        lim.velocity_bounds(np.array([np.nan]), np.zeros(1))
+
+
+def test_region_distances_needs_points_and_normals_or_what_makes_them():
+    d, t = np.zeros((1, 1)), np.zeros((1, 1))
+    with pytest.raises(InputError, match=r"^RegionDistances: without p_robot_m and normal"):
+        RegionDistances(d, t, np.zeros((1, 1, 3)), None)
+    with pytest.raises(InputError, match=r"^RegionDistances: without p_robot_m and normal"):
+        RegionDistances(d, t, seg_a_m=np.zeros((1, 3)), seg_ab_m=np.zeros((1, 3)))
+    with pytest.raises(InputError, match=r"^RegionDistances: without p_robot_m and normal"):
+        RegionDistances(d, t, seg_a_m=np.zeros((1, 3)), obstacle_m=np.zeros((1, 3)))
+    with pytest.raises(InputError, match=r"^RegionDistances.dist_m: expected shape \(K, M\)"):
+        RegionDistances(np.zeros(2), t, np.zeros((1, 1, 3)), np.zeros((1, 1, 3)))
+    with pytest.raises(InputError, match=r"^RegionDistances.t: expected shape \(1, 1\)"):
+        RegionDistances(d, np.zeros(2), np.zeros((1, 1, 3)), np.zeros((1, 1, 3)))
+    with pytest.raises(InputError, match=r"^RegionDistances.p_robot_m: expected shape"):
+        RegionDistances(d, t, np.zeros((1, 3)), np.zeros((1, 1, 3)))
+
+
+def test_an_obstacle_centred_on_an_axis_gets_a_normal_across_it():
+    a, b = np.array([[1.0, 0.0, 0.0]]), np.array([[1.0, 0.0, 1.0]])
+    obs = _spheres([[1.0, 0.0, 0.5]], [0.01])
+    d = region_distances(a, b, np.array([0.05]), obs)
+    n = d.normal[0, 0]
+    assert abs(np.linalg.norm(n) - 1.0) < 1e-12 and abs(n @ np.array([0.0, 0.0, 1.0])) < 1e-12
+    assert d.dist_m[0, 0] == pytest.approx(-0.06)
