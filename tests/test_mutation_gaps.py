@@ -1030,7 +1030,7 @@ def test_joint_limits_store_validated_arrays_and_accept_their_edges():
             r"^JointLimits.ddq_max_rad_s2: expected a scalar or shape",
         ),
         (
-            dict(q_max_rad=[1.0, -2.0]),
+            dict(q_min_rad=[1.0, -1.0], q_max_rad=[1.0, -2.0]),  # joint 1 equal: fine
             r"^JointLimits.q_min_rad: q_min > q_max \(or NaN\) at indices \[1\]$",
         ),
         (dict(q_max_rad=[1.0, np.inf]), r"^JointLimits.q_min_rad/q_max_rad: must be finite$"),
@@ -1081,3 +1081,63 @@ def test_an_obstacle_centred_on_an_axis_gets_a_normal_across_it():
     n = d.normal[0, 0]
     assert abs(np.linalg.norm(n) - 1.0) < 1e-12 and abs(n @ np.array([0.0, 0.0, 1.0])) < 1e-12
     assert d.dist_m[0, 0] == pytest.approx(-0.06)
+
+
+def test_check_without_a_detail_reports_the_status_and_formats_its_numbers():
+    sup, prev = _sup(), np.zeros(N)
+    failed = sup.check(
+        np.zeros(N),
+        status=LawStatus.NON_FINITE,
+        slack=0.0,
+        dq_prev=prev,
+        q=np.zeros(N),
+        dt_s=DT,
+        min_dist_m=1.0,
+    )
+    assert failed.events == {LAW_FAILURE: "non_finite"}
+    late = _check(sup, prev, prev, obstacle_age_s=0.9)
+    assert late.events[STALE_OBSTACLES] == "obstacle data 900 ms old"
+    deep = _check(sup, prev, prev, min_dist_m=-0.5)
+    assert deep.events[PROTECTIVE_STOP] == "region at -500.0 mm < d_s"
+
+
+def test_a_world_without_a_filter_is_only_checked():
+    sup = _sup()
+    dq = np.array([0.1, 0.0, 0.0])
+    out = _check(sup, dq, dq, world=_world(), min_dist_m=0.02)
+    assert PROTECTIVE_STOP in out.events and out.stopping
+
+
+def test_obstacles_without_distances_reach_the_filter_without_radii():
+    obs = _spheres([[0.2, 0.0, 0.0]], [0.02])
+    out, stub, _, _ = _filtered(
+        FilterResult(np.zeros(N), True, False, 0.0, 0, REASON_OK), world=_world(obs, None)
+    )
+    assert stub.calls[0]["r_eff_m"] is None and stub.calls[0]["obstacles"] is obs
+    assert out.events == {} and out.stopping is False
+
+
+def test_infeasible_fallback_is_the_box_point_nearest_rest_from_either_side(robot_factory):
+    robot, limits, flt = _ur5(robot_factory)
+    prev = np.array([-0.5, 0.0, 0.0, 0.0, 0.0, 0.0])  # window [-0.508, -0.492]: upper < 0
+    obs, distances = _too_fast(robot)
+    res = _apply(flt, prev, prev, distances=distances, obstacles=obs, r_eff_m=0.3)
+    bounds = limits.velocity_bounds(Q_UR5, prev)
+    assert res.feasible is False and res.dq[0] == bounds.upper[0] < -0.49
+
+
+def test_approach_speed_of_a_cloud_is_the_dense_one():
+    from tasks.repulsion import approach_speed
+
+    rng = np.random.default_rng(11)
+    k, m = 4, 300  # 1200 pairs: above the dense limit
+    a = rng.uniform(-0.5, 0.5, (k, 3))
+    b = a + 0.2
+    obs = _spheres(rng.uniform(-1, 1, (m, 3)), np.zeros(m), rng.normal(size=(m, 3)))
+    cloud = region_distances(a, b, np.full(k, 0.05), obs)
+    speed = approach_speed(cloud, obs)
+    assert speed.shape == (k, m)
+    expect = np.einsum("kmi,mi->km", cloud.normal, obs.velocity_m_s)
+    np.testing.assert_allclose(speed, expect, rtol=1e-12, atol=1e-15)
+    sub = approach_speed(region_distances(a[:1], b[:1], np.full(1, 0.05), obs), obs)
+    np.testing.assert_allclose(sub[0], speed[0], atol=1e-12)
