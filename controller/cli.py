@@ -58,7 +58,9 @@ def build_parser() -> argparse.ArgumentParser:
     plan.add_argument("--out", type=Path, help="output folder (default out/NAME-plan)")
 
     cmp_ = sub.add_parser("compare", help="run scenarios under several laws and solvers")
-    cmp_.add_argument("--scenarios", default="paper", help="'paper' or comma-separated names")
+    cmp_.add_argument(
+        "--scenarios", default="paper", help="'paper', 'adv' or comma-separated names"
+    )
     cmp_.add_argument("--laws", default="dls,qp,hqp,mink", help="comma-separated laws")
     cmp_.add_argument("--solvers", default=None, help="comma-separated QP solvers (default: one)")
     cmp_.add_argument("--out", type=Path, required=True, help="output folder")

@@ -207,7 +207,7 @@ def test_no_tick_is_composed_outside_controller_tick():
     offenders = []
     for path in sorted(ROOT.rglob("*.py")):
         rel = path.relative_to(ROOT).as_posix()
-        if rel.startswith((".venv/", "build/")) or _ALLOWED.match(rel):
+        if rel.startswith((".venv/", "build/", "mutants/")) or _ALLOWED.match(rel):
             continue
         for number, line in enumerate(path.read_text().splitlines(), 1):
             for call in _TICK_CALLS.findall(line):
