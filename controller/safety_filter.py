@@ -71,6 +71,7 @@ __all__ = [
     "REASON_INFEASIBLE",
     "REASON_NON_FINITE",
     "REASON_OK",
+    "REASON_RETREAT",
     "REASON_SOLVER",
     "FilterInputError",
     "FilterParams",
@@ -85,6 +86,9 @@ REASON_OK = "ok"
 REASON_NON_FINITE = "non_finite"
 #: DAQP proved the filter's constraints have no common point.
 REASON_INFEASIBLE = "infeasible"
+#: No command keeps the close pairs retreating at the damper's rate; the command keeps
+#: every close pair from getting any closer instead (feasible, reported).
+REASON_RETREAT = "retreat"
 #: DAQP stopped without a solution (iteration limit, cycling, ...).
 REASON_SOLVER = "solver_failed"
 #: DAQP's solution violates a constraint by more than the acceptance tolerance.
@@ -238,6 +242,8 @@ class SafetyFilter:
         self._blower[n + 1 :] = -_DAQP_INF
         self._sense = np.zeros(m, dtype=np.intc)
         self._Cx = np.empty(rows)
+        # Each damper row's ξ(d − d_m)/(r_eff − d_m) term (negative inside the margin).
+        self._dterm = np.zeros(rows)
         self._settings = {
             "primal_tol": params.primal_tol,
             "iter_limit": params.iter_limit,
@@ -331,6 +337,7 @@ class SafetyFilter:
                     raise ConfigError("filter.r_eff_m", worst + d_m, f"> d_s + margin = {d_m} m")
                 h *= params.xi_m_s
                 h /= span
+                self._dterm[:p] = h
                 # The slack may relax a soft row only so far that its pair still cannot
                 # cross d_s + margin within this tick: ḋ ≥ −(d − d_m)/dt. Shared by the
                 # soft rows, it is capped by the tightest of them.
@@ -456,6 +463,26 @@ class SafetyFilter:
             sense,
             **self._settings,
         )
+        reason = REASON_OK
+        if exitflag == _DAQP_EXIT_INFEASIBLE and p:
+            # No command keeps every close pair retreating at the damper's rate (an obstacle
+            # faster than ξ, or parked inside the margin with the arm at rest): ask only that
+            # no close pair gets closer, ḋ ≥ 0, and let the soft rows and the law's proposal
+            # pull the rest. Stopping instead would leave the arm frozen next to the obstacle.
+            hard = self._C[:p, n] == 0.0
+            rows = self._bupper[o : o + p]
+            relax = np.where(hard, np.minimum(self._dterm[:p], 0.0), 0.0)
+            rows -= relax
+            x, _, exitflag, _ = daqp.solve(
+                self._H,
+                self._f,
+                self._C[: p + e],
+                self._bupper[:m],
+                blower,
+                sense,
+                **self._settings,
+            )
+            reason = REASON_RETREAT
         blower[o + p :] = -_DAQP_INF
         if exitflag != _DAQP_EXIT_OPTIMAL or not _finite(x):
             reason = REASON_INFEASIBLE if exitflag == _DAQP_EXIT_INFEASIBLE else REASON_SOLVER
@@ -468,7 +495,7 @@ class SafetyFilter:
                 self._fallback(q, dq_prev, dt_s), False, True, math.inf, p, REASON_INACCURATE
             )
         correction = float(np.abs(dq - dq_law).max())
-        return FilterResult(dq.copy(), True, True, correction, p, REASON_OK, slack)
+        return FilterResult(dq.copy(), True, True, correction, p, reason, slack)
 
 
 def build_filter_problem(

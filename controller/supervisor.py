@@ -10,7 +10,7 @@ import numpy as np
 
 from controller.errors import ConfigError
 from controller.laws.base import LawOutput, LawStatus
-from controller.safety_filter import REASON_NON_FINITE
+from controller.safety_filter import REASON_NON_FINITE, REASON_RETREAT
 from tasks.joint_limits import braking_speed
 from tasks.repulsion import RepulsionParams, influence_radius
 
@@ -29,6 +29,9 @@ LIMIT_SCALED = "LIMIT_SCALED"
 SLACK_ACTIVE = "SLACK_ACTIVE"
 #: The safety filter changed the law's command (detail: the largest correction).
 FILTERED = "FILTERED"
+#: The filter could not keep the damper's rate on a close pair; the command keeps every
+#: close pair from getting any closer instead (an obstacle faster than the damper allows).
+RETREAT = "RETREAT"
 #: The law failed or ran past its budget: the tick's command came from the DLS law.
 FALLBACK = "FALLBACK"
 #: A non-finite distance or obstacle datum: the world is unknown, so the arm stops.
@@ -322,6 +325,8 @@ class Supervisor:
             return SupervisedCommand(self.decelerate(dq_prev, dt_s), events, True)
         if result.intervened:
             events[FILTERED] = f"command corrected by {result.correction_rad_s:.3g} rad/s"
+        if result.reason == REASON_RETREAT:
+            events[RETREAT] = "no command keeps the damper's rate: no close pair gets closer"
         if result.slack_m_s > self.slack_tolerance:
             events[SLACK_ACTIVE] = f"filter damper slack {result.slack_m_s:.3g} m/s"
         return SupervisedCommand(result.dq, events, False, result.correction_rad_s)

@@ -554,7 +554,10 @@ class _FakeDaqp:
                 "kw": kw,
             }
         )
-        x = np.zeros(H.shape[0]) if self.x is None else self.x.copy()
+        # The filter's variables are [q̇ (n); slack]: a chosen q̇ gets a zero slack.
+        x = np.zeros(H.shape[0])
+        if self.x is not None:
+            x[: len(self.x)] = self.x
         return x, 0.0, self.exitflag, {}
 
 
@@ -567,10 +570,11 @@ def test_reduced_mode_passes_the_lock_as_equalities_and_resets_them(robot_factor
     res = _apply(flt, spin, np.zeros(6), mode="reduced", reference=ref)
     call = fake.calls[0]
     n = 6
-    assert call["sense"].tolist() == [0] * n + [5] * 3
-    np.testing.assert_array_equal(call["blower"][n:], call["bupper"][n:])
+    # Variables [q̇ (n); slack], then the lock rows as equalities.
+    assert call["sense"].tolist() == [0] * (n + 1) + [5] * 3
+    np.testing.assert_array_equal(call["blower"][n + 1 :], call["bupper"][n + 1 :])
     assert call["kw"] == {"primal_tol": flt.params.primal_tol, "iter_limit": flt.params.iter_limit}
-    assert np.all(flt._blower[n:] == -1e30)
+    assert np.all(flt._blower[n + 1 :] == -1e30)
     assert res.feasible is True and res.reason == REASON_OK  # x = 0 holds the lock
 
 
@@ -614,10 +618,13 @@ def test_built_problem_carries_the_lock_and_the_box(robot_factory):
         reference=ref,
     )
     J = robot.tool_jacobian()
-    np.testing.assert_allclose(prob.A, J[3:], atol=1e-12)
+    np.testing.assert_allclose(prob.A[:, :-1], J[3:], atol=1e-12)
+    np.testing.assert_array_equal(prob.A[:, -1], 0.0)  # the slack is not in the lock
     np.testing.assert_allclose(prob.b, [0.0, 0.0, 0.2], atol=1e-12)
     bounds = limits.velocity_bounds(Q_UR5, prev)
-    assert prob.lb.tolist() == bounds.lower.tolist() and prob.ub.tolist() == bounds.upper.tolist()
+    assert prob.lb[:-1].tolist() == bounds.lower.tolist()
+    assert prob.ub[:-1].tolist() == bounds.upper.tolist()
+    assert prob.lb[-1] == 0.0 and prob.ub[-1] == 0.0  # no damper row: no slack
     full = build_filter_problem(
         robot,
         FilterParams(),
@@ -743,7 +750,7 @@ def test_damper_without_rows_learns_n_from_an_empty_call():
 def test_damper_params_edges_name_the_field():
     DamperParams(max_rows=0)
     with pytest.raises(
-        InputError, match=re.escape("DamperParams.r_eff_m: must be > d_safe_m = 0.03")
+        InputError, match=re.escape("DamperParams.r_eff_m: must be > d_safe_m + margin_m = 0.03")
     ):
         DamperParams(r_eff_m=0.03)
     with pytest.raises(

@@ -204,17 +204,11 @@ def test_joint_limit_scenario_reaches_its_limit(adv_runs):
 
 
 #: Runs in which the last obstacle parks with its surface inside d_s + margin of the arm
-#: as the infeasible filter left it.
+#: as the infeasible filter left it. The filter's retreat (no close pair gets any closer,
+#: instead of a stop) lets the arm move off again; before it, the stop never ended.
 DEADLOCK = [("adv-elbow-behind-ur5", "dls"), ("adv-headon-ur5", "qp"), ("adv-sweep-iiwa", "mink")]
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="known gap: once stopped next to a parked obstacle inside d_s + margin the damper "
-    "row demands a retreat one tick from rest cannot give, so the filter stays infeasible "
-    "and the protective stop never ends (a fallback that retreats within the joint box "
-    "would end it)",
-)
 @pytest.mark.parametrize(("name", "law"), DEADLOCK)
 def test_filter_recovers_once_every_obstacle_has_stopped(adv_runs, name, law):
     run = adv_runs.get(name, law)
