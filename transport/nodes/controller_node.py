@@ -20,14 +20,29 @@ from transport.nodes import ROBOTS, add_session_arguments
 
 log = logging.getLogger("veer.controller")
 
-#: Allocations after which the young generation is collected between two ticks.
-GC_YOUNG_THRESHOLD = 700
+#: The collector's standard thresholds (allocations for the young generation, collections
+#: of the younger one for the older two), applied between two ticks.
+GC_THRESHOLDS = (700, 10, 10)
 #: Fallback telemetry period while no joint state arrives, s (50 Hz).
 IDLE_PERIOD_S = 0.02
 #: Longest the shutdown waits for states to decelerate on, s.
 SHUTDOWN_S = 3.0
 #: Poll period of the query worker, s.
 QUERY_POLL_S = 0.002
+
+
+def _collect_between_ticks() -> None:
+    """What the disabled automatic collector would do now, run after a tick's command went
+    out: the young generation past its threshold, an older one with it when due."""
+    young, middle, old = gc.get_count()
+    if young <= GC_THRESHOLDS[0]:
+        return
+    if middle <= GC_THRESHOLDS[1]:
+        gc.collect(0)
+    elif old <= GC_THRESHOLDS[2]:
+        gc.collect(1)
+    else:
+        gc.collect(2)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -353,8 +368,8 @@ def run(args: argparse.Namespace) -> int:
         return True
 
     # The garbage collector stays out of the ticks: what start-up built is frozen (never
-    # scanned again), automatic collection is off, and the young generation is collected
-    # right after a command went out, or in full while no joint state arrives.
+    # scanned again), automatic collection is off, and the collector runs right after a
+    # command went out, with the standard thresholds (or in full while no state arrives).
     gc.collect()
     gc.freeze()
     gc.disable()
@@ -367,8 +382,7 @@ def run(args: argparse.Namespace) -> int:
                 gc.collect()
                 continue
             tick_on(polled)
-            if gc.get_count()[0] > GC_YOUNG_THRESHOLD:
-                gc.collect(0)
+            _collect_between_ticks()
         # Shutdown: decelerate on the states that still arrive, then a zero command.
         service.stop()
         deadline = time.monotonic() + SHUTDOWN_S
