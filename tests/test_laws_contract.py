@@ -31,7 +31,7 @@ from controller.laws.qp import (
 )
 from controller.params import ControlParams
 from controller.solvers import available_solvers
-from controller.supervisor import FALLBACK, FILTERED, PROTECTIVE_STOP, SLACK_ACTIVE
+from controller.supervisor import FALLBACK, FILTERED, PROTECTIVE_STOP, RETREAT, SLACK_ACTIVE
 from controller.tick import Controller, ControllerConfig, TickInput, TickOutput
 from robots import RobotModel, load_robot
 from tasks.geometry import region_distances
@@ -519,7 +519,9 @@ def test_an_obstacle_too_fast_to_flee_degrades_instead_of_failing(
         assert loop.min_dist_m[0] < params.d_safe_m
     assert np.all(np.isfinite(loop.dq_cmd))
     assert np.all(np.abs(loop.dq_cmd) <= robot.dq_max_rad_s * (1 + TOL))
-    assert loop.event_kinds & {SLACK_ACTIVE, PROTECTIVE_STOP}
+    # Degraded, not failed: the slack is used, the filter retreats (no close pair gets any
+    # closer) or, when even that is impossible, the arm stops.
+    assert loop.event_kinds & {SLACK_ACTIVE, PROTECTIVE_STOP, RETREAT}
     if law_name in ("qp", "hqp"):
         assert max(loop.slack) > 0.0
         assert SLACK_ACTIVE in loop.event_kinds

@@ -193,10 +193,10 @@ def test_phase_timings_add_up(robot_factory):
 # ----------------------------------------------------------------------------- structure
 
 #: Files allowed to call a law's compute or the supervisor's check: the tick, the laws
-#: themselves, and the law and supervisor unit tests.
+#: themselves, and the law and supervisor unit tests (the mutation-gap tests among them).
 _ALLOWED = re.compile(
     r"^(controller/tick\.py|controller/laws/.*|tests/test_laws_.*|tests/test_supervisor\.py"
-    r"|tests/test_tick\.py)$"
+    r"|tests/test_tick\.py|tests/test_mutation_gaps\.py)$"
 )
 _TICK_CALLS = re.compile(r"(?<![\w.])(?:\w+\.)+(?:compute|check|check_law)\(")
 #: The object the call is made on names a law, a supervisor or a driver law.

@@ -430,7 +430,7 @@ def test_with_a_token_the_controls_appear_only_after_unlocking(
             token.press("Enter")
             page.get_by_role("button", name="Unlock").click()
             page.get_by_role("button", name="Start").wait_for(timeout=PAGE_TIMEOUT_MS)
-            assert app.snapshot()["unlocked"] == 1
+            assert app.snapshot()["unlocked"] >= 1  # a reconnecting page may hold a second
             screenshot(page)
         finally:
             page.close()

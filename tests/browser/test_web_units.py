@@ -72,7 +72,9 @@ def test_compare_row_metrics() -> None:
 
 def test_scenarios_are_listed_per_robot_from_the_toml_files() -> None:
     ur5 = scenarios_for("ur5")
-    assert list(ur5) == ["paper-fig4", "paper-test1", "paper-test2", "paper-test3"]
+    paper = [name for name in ur5 if name.startswith("paper-")]
+    assert paper == ["paper-fig4", "paper-test1", "paper-test2", "paper-test3"]
+    assert "adv-headon-ur5" in ur5 and "adv-headon-iiwa" not in ur5
     assert ur5["paper-test1"].q_start_rad == pytest.approx(np.deg2rad([0, -90, 90, -90, -90, 0]))
     assert set(scenarios_for("iiwa14")) >= {"paper-test4", "paper-test5"}
     assert scenarios_for("no-such-robot") == {}
