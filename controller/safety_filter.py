@@ -400,6 +400,15 @@ class SafetyFilter:
             worst = max(worst, float(np.abs(Cx[p:]).max()))
         return worst
 
+    def _solve(
+        self, rows: int, m: int, blower: np.ndarray, sense: np.ndarray
+    ) -> tuple[np.ndarray, int]:
+        """DAQP on the buffers: ``rows`` constraint rows, ``m`` bounds in all."""
+        x, _, exitflag, _ = daqp.solve(
+            self._H, self._f, self._C[:rows], self._bupper[:m], blower, sense, **self._settings
+        )
+        return x, exitflag
+
     def apply(
         self,
         dq_law: np.ndarray,
@@ -454,15 +463,7 @@ class SafetyFilter:
         sense[o + p :] = _SENSE_EQUALITY
         blower = self._blower[:m]
         blower[o + p :] = self._bupper[o + p : m]  # equality: lower = upper = b
-        x, _, exitflag, _ = daqp.solve(
-            self._H,
-            self._f,
-            self._C[: p + e],
-            self._bupper[:m],
-            blower,
-            sense,
-            **self._settings,
-        )
+        x, exitflag = self._solve(p + e, m, blower, sense)
         reason = REASON_OK
         if exitflag == _DAQP_EXIT_INFEASIBLE and p:
             # No command keeps every close pair retreating at the damper's rate (an obstacle
@@ -473,15 +474,7 @@ class SafetyFilter:
             rows = self._bupper[o : o + p]
             relax = np.where(hard, np.minimum(self._dterm[:p], 0.0), 0.0)
             rows -= relax
-            x, _, exitflag, _ = daqp.solve(
-                self._H,
-                self._f,
-                self._C[: p + e],
-                self._bupper[:m],
-                blower,
-                sense,
-                **self._settings,
-            )
+            x, exitflag = self._solve(p + e, m, blower, sense)
             reason = REASON_RETREAT
         blower[o + p :] = -_DAQP_INF
         if exitflag != _DAQP_EXIT_OPTIMAL or not _finite(x):
