@@ -84,6 +84,7 @@ import numpy as np
 from controller.laws import LAW_NAMES, LawStatus
 from controller.params import MODES, ControlParams, Mode
 from controller.planning.reference import LinearReference
+from controller.realtime import keep_heap
 from controller.solvers import available_solvers
 from controller.tick import Controller, ControllerConfig, PreparedConfig, TickInput, TickOutput
 from robots import RobotModel, load_robot
@@ -851,6 +852,8 @@ def main(argv: list[str] | None = None) -> None:
     # qpsolvers warns (once) that mink's dense matrices are converted for OSQP: the cost of
     # that conversion is part of mink/osqp's tick, the message is noise.
     warnings.filterwarnings("ignore", message="Converted matrix")
+    # As the controller node does: large freed blocks stay in the heap (controller.realtime).
+    heap_kept = keep_heap()
     params = ControlParams()
     if args.profile:
         profile(args, params)
@@ -869,7 +872,8 @@ def main(argv: list[str] | None = None) -> None:
         f"# tick_latency: python {platform.python_version()}, numpy {np.__version__}, "
         f"{platform.machine()}, dt {DT_S * 1e3:g} ms, mode {args.mode}, {ticks} ticks "
         f"after {warmup} warm-up per case (budget {args.case_budget_s:g} s per case), GC "
-        f"{'on' if args.gc_on else f'off in the timed ticks (gen-0 every {GC_EVERY})'}"
+        f"{'on' if args.gc_on else f'off in the timed ticks (gen-0 every {GC_EVERY})'}, "
+        f"heap kept {heap_kept}"
     )
     print(LEGEND)
     rows: list[CaseResult] = []

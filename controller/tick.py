@@ -389,8 +389,9 @@ class Controller:
         if len(obstacles):
             a, b = robot.region_segments()
             distances = region_distances(a, b, robot.region_radius_m, obstacles)
-            min_dist = float(distances.dist_m.min())
-            closest = distances.closest()[0]
+            # One pass over (K, M): argmin finds a NaN first, as min() would return it.
+            closest, j = distances.closest()
+            min_dist = float(distances.dist_m[closest, j])
         t3 = time.perf_counter_ns()
         dq_prev = self._dq_prev
         state = TickState(

@@ -145,6 +145,8 @@ class Loop:
         slack: (T,) the law's reported slack.
         status: the law's status per tick.
         events: the supervisor's event kinds per tick.
+        fallbacks: why the DLS fallback replaced the law on a tick ("" where it did not):
+            ``dq_law`` and ``status`` are then the fallback's.
     """
 
     q: np.ndarray
@@ -157,6 +159,7 @@ class Loop:
     slack: np.ndarray
     status: tuple[str, ...]
     events: tuple[frozenset[str], ...]
+    fallbacks: tuple[str, ...]
 
     @property
     def event_kinds(self) -> set[str]:
@@ -173,7 +176,7 @@ def _closed_loop(
 ) -> Loop:
     q = q0.copy()
     qs, laws, cmds, prevs, dists, errs, tools, slacks = [], [], [], [], [], [], [], []
-    status, events = [], []
+    status, events, fallbacks = [], [], []
 
     def observe(t: float) -> None:
         robot.update(q)
@@ -195,6 +198,7 @@ def _closed_loop(
         slacks.append(out.law_output.slack)
         status.append(out.law_output.status)
         events.append(frozenset(cmd.events))
+        fallbacks.append(out.fallback)
         q = q + cmd.dq * DT
     observe(n_ticks * DT)
     return Loop(
@@ -208,6 +212,7 @@ def _closed_loop(
         np.array(slacks),
         tuple(status),
         tuple(events),
+        tuple(fallbacks),
     )
 
 
@@ -232,6 +237,7 @@ def test_satisfied_task_gives_zero_velocity(
     # And it stays put over a short closed loop.
     loop = _closed_loop(robot, controller, lambda t: here, _no_obstacles, 20, q0)
     np.testing.assert_allclose(loop.q, np.broadcast_to(q0, loop.q.shape), atol=1e-9)
+    assert not any(loop.fallbacks)
     assert all(s is LawStatus.OK for s in loop.status)
 
 
@@ -281,10 +287,13 @@ def _position_excess(robot: RobotModel, loop: Loop, dq: np.ndarray) -> float:
 #: eps_abs 1e-9 on its scaled residuals (measured up to 1.6e-8 rad/s on the position bound);
 #: OSQP (ADMM) meets constraints only to its eps_abs = 1e-7 residuals, which
 #: measured up to 9e-7 rad/s on the acceleration bound (the supervisor scales that away).
+# D5, first half (mink with ProxQP past mink's own velocity and configuration boxes by up
+# to 0.3 % and 9e-5 rad: ProxQP's residual on Δq divided by dt) is fixed in MinkLaw: an
+# excess up to BOX_RESIDUAL_RAD is clipped, a larger one is a solver failure. What remains:
 _D5 = (
-    "D5: MinkLaw calls mink.solve_ik with ProxQP at its default tolerances: the returned "
-    "velocity exceeds mink's own VelocityLimit by up to 0.3 % and the configuration limit "
-    "by 9e-5 rad (tighter tolerances make it worse: 17 rad/s past the limit on the iiwa)"
+    "D5: on the iiwa's joint-limit drive ProxQP finds no solution to mink's problem on one "
+    "tick of 300 (tick 102; mink.NoSolutionFound), so the DLS fallback's proposal replaces "
+    "the law's there"
 )
 BOUND_TOL = {"daqp": TOL, "proxqp": 5e-8, "osqp": 2e-6}
 
@@ -299,6 +308,7 @@ def test_qp_laws_respect_speed_acceleration_and_position_limits_themselves(
     """The QP laws' own output, before the supervisor (position to a solver tolerance)."""
     robot, loop = _drive_past_joint_1_limit(robot_factory, law_name, solver, robot_name, tool)
     tol = BOUND_TOL[solver]
+    assert not any(loop.fallbacks)  # every proposal is the law's own
     assert all(s is LawStatus.OK for s in loop.status)
     assert _speed_excess(robot, loop.dq_law) <= tol
     assert _accel_excess(robot, loop, loop.dq_law) <= tol
@@ -309,8 +319,8 @@ def test_qp_laws_respect_speed_acceleration_and_position_limits_themselves(
 @pytest.mark.parametrize(
     ("law_name", "solver", "robot_name", "tool"),
     _cases(
-        (("mink", s) for s in MINK_BACKENDS),
-        xfail={("mink", "proxqp", r): _D5 for r, _ in ROBOTS},
+        tuple(("mink", s) for s in MINK_BACKENDS),
+        xfail={("mink", "proxqp", "iiwa14"): _D5},
     ),
 )
 def test_mink_respects_its_speed_and_position_limits(
@@ -318,6 +328,7 @@ def test_mink_respects_its_speed_and_position_limits(
 ):
     """mink has a velocity and a configuration limit (no acceleration limit)."""
     robot, loop = _drive_past_joint_1_limit(robot_factory, law_name, solver, robot_name, tool)
+    assert not any(loop.fallbacks)  # every proposal is the law's own
     assert all(s is LawStatus.OK for s in loop.status)
     assert _speed_excess(robot, loop.dq_law) <= TOL
     assert _position_excess(robot, loop, loop.dq_law) <= TOL
@@ -405,6 +416,7 @@ def test_qp_laws_rest_against_an_obstacle_with_their_margin_and_no_stop(
         f"\n{_id(law_name, solver)} {robot_name}: min distance "
         f"{loop.min_dist_m.min() * 1e3:.4f} mm, at the end {d_end * 1e3:.4f} mm"
     )
+    assert not any(loop.fallbacks)
     assert all(s is LawStatus.OK for s in loop.status)
     assert PROTECTIVE_STOP not in loop.event_kinds
     assert loop.min_dist_m.min() >= params.d_safe_m + 0.5 * QP_DAMPER_MARGIN_M

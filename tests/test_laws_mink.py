@@ -13,7 +13,7 @@ import pytest
 from controller.errors import ConfigError
 from controller.laws import LawStatus, make_law
 from controller.laws.base import TickState
-from controller.laws.mink_law import MinkLaw
+from controller.laws.mink_law import BOX_RESIDUAL_RAD, MinkLaw
 from controller.params import ControlParams
 from robots import RobotModel, load_robot
 from robots.mujoco_model import build_mujoco_model
@@ -352,3 +352,28 @@ def test_links_geometry_keeps_its_velocity_limit_near_obstacles() -> None:
 def test_unknown_geometry_is_a_config_error() -> None:
     with pytest.raises(ConfigError, match="regions, links"):
         MinkLaw(load_robot("ur5"), ControlParams(), geometry="mesh")
+
+
+@pytest.mark.parametrize(
+    ("excess_rad", "status"), [(0.5 * BOX_RESIDUAL_RAD, "ok"), (2.0 * BOX_RESIDUAL_RAD, "failed")]
+)
+def test_a_solver_residual_past_minks_own_box_is_clipped_and_a_gross_one_fails(
+    monkeypatch: pytest.MonkeyPatch, excess_rad: float, status: str
+) -> None:
+    """mink's answer past its VelocityLimit by a residual is clipped into the box; by more
+    than BOX_RESIDUAL_RAD of displacement it is a solver failure, never a proposal."""
+    robot = load_robot("iiwa14")
+    law = MinkLaw(robot, ControlParams())
+    q = robot.q_home_rad.copy()
+    v = robot.dq_max_rad_s.copy()
+    v[3] += excess_rad / DT
+    monkeypatch.setattr(mink, "solve_ik", lambda *args, **kwargs: v.copy())
+    out = law.compute(_state(robot, q, _hold(robot, q)))
+    assert out.info["box_excess_rad"] == pytest.approx(excess_rad, rel=1e-9)
+    if status == "ok":
+        assert out.status is LawStatus.OK
+        np.testing.assert_array_equal(out.dq, robot.dq_max_rad_s)
+    else:
+        assert out.status is LawStatus.SOLVER_FAILED
+        assert "past its own limits" in out.detail
+        assert np.isnan(out.dq).all()

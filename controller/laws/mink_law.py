@@ -9,7 +9,12 @@ Every tick:
 3. ``mink.solve_ik(configuration, tasks, dt, solver, damping, limits=..., constraints=...)``
    with ``ConfigurationLimit``, ``VelocityLimit`` (the robot's ``dq_max_rad_s``) and
    ``CollisionAvoidanceLimit`` between every robot geom and every obstacle geom;
-4. mink returns ``v = Δq/dt``, which for hinge joints is the joint velocity in rad/s.
+4. mink returns ``v = Δq/dt``, which for hinge joints is the joint velocity in rad/s;
+5. ``v`` is brought into mink's own boxes, ``VelocityLimit`` and ``ConfigurationLimit``
+   (``γ (q_min − q)/dt ≤ v ≤ γ (q_max − q)/dt``): an excess up to :data:`BOX_RESIDUAL_RAD`
+   of displacement is the solver's residual (ProxQP stops within its tolerance on ``Δq``,
+   which ``/dt`` magnifies 500-fold at 2 ms) and is clipped away; a larger one means the
+   solver failed, and the tick reports ``SOLVER_FAILED``.
 
 The robot geoms are veer's safety regions (``geometry="regions"``, the default: the same
 geometry as veer's laws) or one capsule per URDF link cylinder (``geometry="links"``, the
@@ -84,6 +89,12 @@ MINK_SOLVER_SETTINGS: dict[str, dict[str, float | bool]] = {
     "osqp": {"eps_abs": 1e-9, "eps_rel": 0.0, "polish": True},
 }
 """Fastest backend for mink's problems (benchmarks/README.md: daqp beats proxqp, osqp)."""
+
+#: Largest excess of mink's displacement ``Δq = v dt`` past its own velocity and
+#: configuration boxes taken as the solver's residual and clipped, rad (measured: ProxQP at
+#: its default tolerances, up to 9e-5 rad past the configuration box and 0.3 % past the
+#: velocity box on the iiwa). Beyond it the tick is a solver failure.
+BOX_RESIDUAL_RAD = 2e-4
 
 LM_DAMPING = 1.0
 """``FrameTask.lm_damping``: the value mink's arm examples use."""
@@ -338,4 +349,22 @@ class MinkLaw(Law):
                 detail=f"mink: non-finite velocity ({self._solver})",
                 info={"task_gain": gain},
             )
-        return LawOutput(dq=v, solve_time_s=solve_time, info={"task_gain": gain})
+        robot = self.robot
+        lower = np.maximum(-robot.dq_max_rad_s, p.gamma * (robot.q_min_rad - state.q) / dt)
+        upper = np.minimum(robot.dq_max_rad_s, p.gamma * (robot.q_max_rad - state.q) / dt)
+        excess = float(max((lower - v).max(), (v - upper).max(), 0.0)) * dt
+        if excess > BOX_RESIDUAL_RAD:
+            return LawOutput(
+                dq=np.full(robot.nq, np.nan),
+                solve_time_s=solve_time,
+                status=LawStatus.SOLVER_FAILED,
+                detail=(
+                    f"mink: velocity {excess / dt:.3g} rad/s past its own limits ({self._solver})"
+                ),
+                info={"task_gain": gain, "box_excess_rad": excess},
+            )
+        if excess > 0.0:
+            v = np.clip(v, lower, upper)
+        return LawOutput(
+            dq=v, solve_time_s=solve_time, info={"task_gain": gain, "box_excess_rad": excess}
+        )
