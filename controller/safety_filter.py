@@ -56,15 +56,19 @@ import daqp
 import numpy as np
 import qpsolvers
 
+from controller import filter_kernels as fk
 from controller.errors import ConfigError, VeerError
+from robots.errors import InputError
 from tasks.joint_limits import JointLimits
 from tasks.orientation_lock import orientation_lock
+from tasks.repulsion import _DENSE_PAIRS
 
 if TYPE_CHECKING:
     from robots import RobotModel
     from tasks.geometry import RegionDistances
     from tasks.obstacles import ObstacleSet
     from tasks.reference_sample import ReferenceSample
+    from tasks.repulsion import RepulsionParams
 
 __all__ = [
     "REASON_INACCURATE",
@@ -209,8 +213,19 @@ def _finite(x: np.ndarray) -> bool:
     return math.isfinite(np.dot(flat, flat))
 
 
+def _vector(name: str, x: np.ndarray, n: int) -> np.ndarray:
+    """``x`` as a C-contiguous float64 (n,) array (the kernels' type), or InputError."""
+    x = np.ascontiguousarray(x, dtype=np.float64)
+    if x.shape != (n,):
+        raise InputError(f"SafetyFilter.apply: {name} must have shape ({n},), got {x.shape}")
+    return x
+
+
 class SafetyFilter:
     """The filter for one robot: buffers allocated once, :meth:`apply` every tick.
+
+    The tick's arithmetic runs in the compiled kernels of ``controller.filter_kernels``
+    (one call builds the joint box, the damper rows and the pass-through check).
 
     Args:
         robot: Kinematic model; :meth:`apply` reads it as last updated (at ``q``).
@@ -225,13 +240,12 @@ class SafetyFilter:
         n = robot.nq
         if limits.n != n:
             raise ConfigError("filter.limits", limits.n, f"limits for {n} joints")
-        self.limits = limits
         self.n = n
         rows = params.max_rows + 3  # damper rows, then the orientation lock
         # Variables x = [q̇ (n); s]: simple bounds on all n + 1, then the rows.
         m = n + 1 + rows
-        self._w_rows = np.array([params.w_position] * 3 + [params.w_orientation] * 3)[:, None]
-        self._Jw = np.empty((6, n))
+        self._w = np.array([params.w_position] * 3 + [params.w_orientation] * 3)
+        self._Jt = np.empty((6, n))  # the tool Jacobian, a writable copy for the kernel
         self._H = np.zeros((n + 1, n + 1))
         self._H[n, n] = 2.0 * params.slack_weight
         self._f = np.empty(n + 1)
@@ -241,20 +255,178 @@ class SafetyFilter:
         self._blower = np.empty(m)
         self._blower[n + 1 :] = -_DAQP_INF
         self._sense = np.zeros(m, dtype=np.intc)
-        self._Cx = np.empty(rows)
         # Each damper row's ξ(d − d_m)/(r_eff − d_m) term (negative inside the margin).
         self._dterm = np.zeros(rows)
         self._settings = {
             "primal_tol": params.primal_tol,
             "iter_limit": params.iter_limit,
         }
+        self._kn = fk.kernels()
+        fp = self._fp = np.zeros(fk.F_SIZE)
+        fp[fk.F_XI] = params.xi_m_s
+        fp[fk.F_D_MARGIN] = params.d_margin_m
+        fp[fk.F_TOL] = params.tol
+        fp[fk.F_SLACK_MAX] = params.slack_max_m_s
+        self._repulsion: RepulsionParams | None = None  # whose gains are in fp
+        self._set_limits(limits)
+        # The robot's region point Jacobian data (robots.kernels._point_jacobians' inputs).
+        frame_ids = robot._kernel_frame_ids
+        head = [robot._ia64.shape[0], frame_ids.shape[0]]
+        self._ip = np.concatenate([head, frame_ids, robot._ia64, robot._ib64]).astype(np.int64)
+        self._support = np.ascontiguousarray(robot._endpoint_support, dtype=np.float64)
+        self._hf = np.zeros(max(params.max_rows, 1), dtype=np.int64)
+        self._fwork = np.zeros(1 + params.max_rows + 64)
+        # Stand-ins for the arrays a tick without them does not read.
+        self._no_km = np.zeros((1, 1))
+        self._no_3km = np.zeros((3, 1, 1))
+        self._no_k3 = np.zeros((1, 3))
 
     # ------------------------------------------------------------------ per tick
 
+    def _set_limits(self, limits: JointLimits) -> None:
+        self.limits = limits
+        self._dt_s = limits.dt_s
+        self._lim = np.array(
+            [limits.q_min_rad, limits.q_max_rad, limits.dq_max_rad_s, limits.ddq_max_rad_s2]
+        )
+        self._fp[fk.F_K_POSITION] = limits.gamma / limits.dt_s
+        self._fp[fk.F_BRAKING] = 1.0 if limits.braking else 0.0
+
     def _limits_for(self, dt_s: float) -> JointLimits:
         if self.limits.dt_s != dt_s:
-            self.limits = dataclasses.replace(self.limits, dt_s=dt_s)
+            self._set_limits(dataclasses.replace(self.limits, dt_s=dt_s))
         return self.limits
+
+    def _kernel_fill(
+        self,
+        dq_law: np.ndarray,
+        q: np.ndarray,
+        dq_prev: np.ndarray,
+        dt_s: float,
+        distances: RegionDistances | None,
+        obstacles: ObstacleSet | None,
+        r_eff_m: np.ndarray | float | None,
+        repulsion: RepulsionParams | None,
+        check: bool,
+    ) -> int:
+        """The joint box and the damper rows into the buffers (``filter_kernels.fill``).
+
+        Returns:
+            ``2 p + passed`` (p damper rows; passed only with ``check``), or
+            ``CODE_NON_FINITE`` / ``CODE_NON_FINITE_BOX`` on a non-finite input.
+
+        Raises:
+            ConfigError: radii missing with obstacles, or not above ``d_s + margin``.
+            InputError: an array of the wrong shape; a pair of no region of the robot.
+        """
+        if dt_s != self._dt_s and dt_s > 0.0 and dt_s < math.inf:
+            self._limits_for(dt_s)
+        flags = fk.FLAG_CHECK if check else 0
+        no_km, no_k3 = self._no_km, self._no_k3
+        dist = t = r_mat = no_km
+        n3, seg_a, seg_ab, po, vel = self._no_3km, no_k3, no_k3, no_k3, no_k3
+        if distances is not None and obstacles is not None and len(obstacles) > 0:
+            dist = distances.dist_m
+            t = distances.t
+            vel = obstacles.velocity_m_s
+            if r_eff_m is not None:
+                if np.ndim(r_eff_m):
+                    r_mat = np.asarray(r_eff_m, dtype=np.float64)
+                    if r_mat.shape != dist.shape:
+                        r_mat = np.broadcast_to(r_mat, dist.shape)
+                    rmode = fk.RADIUS_GIVEN
+                else:
+                    self._fp[fk.F_R_SCALAR] = float(r_eff_m)
+                    rmode = fk.RADIUS_SCALAR
+            elif repulsion is not None:
+                if repulsion is not self._repulsion:
+                    fp = self._fp
+                    fp[fk.F_R0] = repulsion.r0_m
+                    fp[fk.F_T_REACT] = repulsion.t_react_s
+                    fp[fk.F_R_MAX] = repulsion.r_max_m
+                    self._repulsion = repulsion
+                # tasks.repulsion.influence_radius' three cases
+                if dist.size <= _DENSE_PAIRS:
+                    rmode = fk.RADIUS_DENSE
+                elif distances.has_stored_normals():
+                    rmode = fk.RADIUS_SPARSE_STORED
+                else:
+                    rmode = fk.RADIUS_SPARSE
+            else:
+                code = self._call(
+                    dq_law, q, dq_prev, dt_s, 0, dist, t, r_mat, n3, seg_a, seg_ab, po, vel
+                )
+                if code < 0:
+                    return code
+                raise ConfigError("filter.r_eff_m", None, "influence radii with obstacles")
+            if rmode == fk.RADIUS_DENSE or rmode == fk.RADIUS_SPARSE_STORED:
+                n3 = distances._normals3()
+            if distances.has_stored_normals():
+                flags |= fk.FLAG_STORED_NORMALS
+                n3 = distances._normals3()
+            if not flags & fk.FLAG_STORED_NORMALS or rmode == fk.RADIUS_SPARSE:
+                seg_a, seg_ab, po = distances._seg_a, distances._seg_ab, distances._obstacle_m
+            need = 1 + self.params.max_rows + dist.shape[1]
+            if self._fwork.shape[0] < need:
+                self._fwork = np.zeros(need)
+            flags |= fk.FLAG_ROWS | (rmode << fk._RADIUS_SHIFT)
+        code = self._call(
+            dq_law, q, dq_prev, dt_s, flags, dist, t, r_mat, n3, seg_a, seg_ab, po, vel
+        )
+        if code >= fk.CODE_NON_FINITE_BOX:
+            return code
+        if code == fk.CODE_BAD_RADIUS:
+            d_m = self.params.d_margin_m
+            raise ConfigError(
+                "filter.r_eff_m", float(self._fwork[0]) + d_m, f"> d_s + margin = {d_m} m"
+            )
+        if code == fk.CODE_BAD_REGION:
+            p = int(self._fwork[0])
+            kk = self._hf[:p] // dist.shape[1]
+            raise InputError(f"k must be in [0, {self._ip[0]}), got values {kk.min()}..{kk.max()}")
+        if code == fk.CODE_BAD_T:
+            raise InputError("t must be finite and in [0, 1]")
+        raise InputError(
+            f"SafetyFilter.apply: shapes do not fit {self.n} joints and the distances: dq_law "
+            f"{np.shape(dq_law)}, q {np.shape(q)}, dq_prev {np.shape(dq_prev)}, distances "
+            f"{np.shape(dist)} and t {np.shape(t)}, radii {np.shape(r_mat)}, obstacle "
+            f"velocities {np.shape(vel)}"
+        )
+
+    def _call(self, dq_law, q, dq_prev, dt_s, flags, dist, t, r_mat, n3, seg_a, seg_ab, po, vel):
+        """``filter_kernels.fill`` on the buffers (inputs converted once when their dtype or
+        rank is not the kernel's)."""
+        robot = self.robot
+        args = (
+            self._lim, self._fp, self._ip, self._support, robot._J_world,
+            robot._kernel_positions(), dist, t, r_mat, flags, n3, seg_a, seg_ab, po, vel,
+            self._C, self._bupper, self._blower, self._dterm, self._hf, self._fwork,
+        )  # fmt: skip
+        try:
+            return self._kn.fill(dq_law, q, dq_prev, float(dt_s), *args)
+        except TypeError:  # no compiled signature: another dtype or rank
+            n = self.n
+            vectors = (
+                _vector("dq_law", dq_law, n),
+                _vector("q", q, n),
+                _vector("dq_prev", dq_prev, n),
+            )
+            return self._kn.fill(*vectors, float(dt_s), *args)
+
+    def _lock(self, p: int, reference: ReferenceSample | None) -> int:
+        """The Reduced mode's lock rows after the p damper rows; -1 when non-finite."""
+        if reference is None:
+            raise ConfigError("filter.reference", None, "a reference sample in Reduced mode")
+        n, C, o = self.n, self._C, self.n + 1
+        J = self.robot.tool_jacobian()
+        T = self.robot.T_world_tool()
+        lock = orientation_lock(J[3:], T[:3, :3], reference.R, reference.w_rad_s, self.params.k_o)
+        if not _finite(lock.b):
+            return -1
+        C[p : p + 3, :n] = lock.A
+        C[p : p + 3, n] = 0.0
+        self._bupper[o + p : o + p + 3] = lock.b
+        return 3
 
     def _fill(
         self,
@@ -267,6 +439,7 @@ class SafetyFilter:
         r_eff_m: np.ndarray | float | None,
         mode: str,
         reference: ReferenceSample | None,
+        repulsion: RepulsionParams | None = None,
     ) -> tuple[np.ndarray, np.ndarray, int, int] | None:
         """Write the tick's constraint rows into the buffers; None on a non-finite input.
 
@@ -275,107 +448,26 @@ class SafetyFilter:
             ``bupper[n+1:n+1+p]``) and lock rows e (``C[p:p+e]``, ``bupper[n+1+p:n+1+p+e]``);
             ``C``'s last column is the slack's (−1 on the soft damper rows).
         """
-        params = self.params
-        n = self.n
         if mode != "full" and mode != "reduced":
             raise ConfigError("filter.mode", mode, "'full' or 'reduced'")
-        if not (
-            math.isfinite(dt_s)
-            and dt_s > 0.0
-            and _finite(dq_law)
-            and _finite(q)
-            and _finite(dq_prev)
-        ):
+        code = self._kernel_fill(
+            dq_law, q, dq_prev, dt_s, distances, obstacles, r_eff_m, repulsion, False
+        )
+        if code < 0:
             return None
-        bounds = self._limits_for(dt_s).velocity_bounds(q, dq_prev)
-        C, bupper = self._C, self._bupper
-        bupper[:n] = bounds.upper
-        self._blower[:n] = bounds.lower
-        bupper[n] = 0.0  # no damper row, no slack
-        self._blower[n] = 0.0
-        o = n + 1  # the rows' first index in bupper
-        p = 0
-        if distances is not None and obstacles is not None and len(obstacles) > 0:
-            if r_eff_m is None:
-                raise ConfigError("filter.r_eff_m", None, "influence radii with obstacles")
-            dist = distances.dist_m
-            # dist − r_eff: NaN/inf in a distance (an obstacle's position or radius) or in a
-            # radius (an obstacle's velocity) shows here; a NaN would otherwise drop its row.
-            gap = dist - r_eff_m
-            velocity = obstacles.velocity_m_s
-            if not (_finite(gap) and _finite(velocity)):
-                return None
-            flat = np.flatnonzero(gap < 0.0)
-            p = flat.size
-            cap = params.max_rows
-            if p > cap:
-                keep = np.argpartition(dist.ravel().take(flat), cap - 1)[:cap] if cap else flat[:0]
-                keep.sort()
-                flat = flat.take(keep)
-                p = cap
-            if p:
-                m_count = dist.shape[1]
-                kk, jj = np.divmod(flat, m_count)
-                jac = self.robot.region_point_jacobians(kk, distances.t.ravel().take(flat))
-                normal = distances.pair_normals(kk, jj)  # (P, 3) obstacle centre -> robot
-                G = C[:p, :n]
-                np.matmul(normal[:, None, :], jac, out=G[:, None, :])
-                np.negative(G, out=G)
-                d_m = params.d_margin_m
-                h = bupper[o : o + p]
-                pair_dist = dist.ravel().take(flat)
-                # The slack relaxes the rows of pairs outside d_s + margin only.
-                np.copyto(C[:p, n], np.where(pair_dist >= d_m, -1.0, 0.0))
-                np.subtract(pair_dist, d_m, out=h)
-                if np.ndim(r_eff_m):
-                    span = np.asarray(r_eff_m, dtype=np.float64).ravel().take(flat)
-                    span -= d_m
-                    worst = float(span.min())
-                else:
-                    span = worst = float(r_eff_m) - d_m
-                if not worst > 0.0:
-                    raise ConfigError("filter.r_eff_m", worst + d_m, f"> d_s + margin = {d_m} m")
-                h *= params.xi_m_s
-                h /= span
-                self._dterm[:p] = h
-                # The slack may relax a soft row only so far that its pair still cannot
-                # cross d_s + margin within this tick: ḋ ≥ −(d − d_m)/dt. Shared by the
-                # soft rows, it is capped by the tightest of them.
-                soft = pair_dist >= d_m
-                if soft.any():
-                    room = (pair_dist - d_m) / dt_s - h
-                    bupper[n] = min(params.slack_max_m_s, float(room[soft].min()))
-                else:
-                    bupper[n] = 0.0
-                h -= np.vecdot(normal, velocity.take(jj, axis=0))
-                if not _finite(h):
-                    return None
+        p = code >> 1
         e = 0
         if mode == "reduced":
-            if reference is None:
-                raise ConfigError("filter.reference", None, "a reference sample in Reduced mode")
-            J = self.robot.tool_jacobian()
-            T = self.robot.T_world_tool()
-            lock = orientation_lock(J[3:], T[:3, :3], reference.R, reference.w_rad_s, params.k_o)
-            if not _finite(lock.b):
+            e = self._lock(p, reference)
+            if e < 0:
                 return None
-            C[p : p + 3, :n] = lock.A
-            C[p : p + 3, n] = 0.0
-            bupper[o + p : o + p + 3] = lock.b
-            e = 3
-        return bounds.lower, bounds.upper, p, e
+        n = self.n
+        return self._blower[:n].copy(), self._bupper[:n].copy(), p, e
 
     def _objective(self, dq_law: np.ndarray) -> None:
         """``H = 2 (J_toolᵀ W² J_tool + μ I)``, ``f = −H q̇_law`` into the buffers."""
-        n = self.n
-        Jw, H = self._Jw, self._H[:n, :n]
-        np.multiply(self.robot.tool_jacobian(), self._w_rows, out=Jw)
-        np.matmul(Jw.T, Jw, out=H)
-        H[np.diag_indices(n)] += self.params.mu
-        H *= 2.0
-        f = self._f[:n]
-        np.matmul(H, dq_law, out=f)
-        np.negative(f, out=f)
+        np.copyto(self._Jt, self.robot.tool_jacobian())
+        self._kn.objective(self._Jt, self._w, self.params.mu, dq_law, self._H, self._f)
 
     def _fallback(self, q: np.ndarray, dq_prev: np.ndarray, dt_s: float) -> np.ndarray:
         """The joint box's point nearest to rest; zeros when the box cannot be computed."""
@@ -383,22 +475,6 @@ class SafetyFilter:
             return np.zeros(self.n)
         bounds = self._limits_for(dt_s).velocity_bounds(q, dq_prev)
         return np.clip(0.0, bounds.lower, bounds.upper)
-
-    def _violation(self, dq: np.ndarray, p: int, e: int, slack: float = 0.0) -> float:
-        """Largest violation of the damper rows (with ``slack`` m/s) and the lock by ``dq``,
-        m/s or rad/s."""
-        if not p + e:
-            return 0.0
-        n = self.n
-        Cx = self._Cx[: p + e]
-        np.matmul(self._C[: p + e, :n], dq, out=Cx)
-        if slack:
-            Cx += self._C[: p + e, n] * slack
-        Cx -= self._bupper[n + 1 : n + 1 + p + e]
-        worst = float(Cx[:p].max()) if p else 0.0
-        if e:
-            worst = max(worst, float(np.abs(Cx[p:]).max()))
-        return worst
 
     def _solve(
         self, rows: int, m: int, blower: np.ndarray, sense: np.ndarray
@@ -421,6 +497,7 @@ class SafetyFilter:
         r_eff_m: np.ndarray | float | None,
         mode: str = "full",
         reference: ReferenceSample | None = None,
+        repulsion: RepulsionParams | None = None,
     ) -> FilterResult:
         """Filter one proposal.
 
@@ -434,26 +511,61 @@ class SafetyFilter:
                 None without obstacles.
             obstacles: The M obstacles the distances came from (their velocities are used).
             r_eff_m: (K, M) influence radii (``tasks.repulsion.influence_radius``) or a
-                scalar, m (> ``d_safe_m + margin_m``); None only without obstacles.
+                scalar, m (> ``d_safe_m + margin_m``); None without obstacles, or to have
+                them computed from ``repulsion``.
             mode: ``"full"`` or ``"reduced"`` (orientation lock as an equality).
             reference: Desired tool motion (``R``, ``w_rad_s`` used), Reduced mode only.
+            repulsion: With ``r_eff_m=None``: the radii are ``influence_radius(distances,
+                obstacles, repulsion)``, computed in the kernel for the pairs they decide
+                (the same numbers, without the (K, M) array).
         """
-        filled = self._fill(
-            dq_law, q, dq_prev, dt_s, distances, obstacles, r_eff_m, mode, reference
+        return self._apply(
+            dq_law, q, dq_prev, dt_s, distances, obstacles, r_eff_m, mode, reference, repulsion
         )
-        if filled is None:
+
+    def _apply(
+        self,
+        dq_law: np.ndarray,
+        q: np.ndarray,
+        dq_prev: np.ndarray,
+        dt_s: float,
+        distances: RegionDistances | None,
+        obstacles: ObstacleSet | None,
+        r_eff_m: np.ndarray | float | None,
+        mode: str,
+        reference: ReferenceSample | None,
+        repulsion: RepulsionParams | None,
+    ) -> FilterResult:
+        """:meth:`apply` with positional arguments (the supervisor's call)."""
+        if mode == "full":
+            full = True
+        elif mode == "reduced":
+            full = False
+        else:
+            raise ConfigError("filter.mode", mode, "'full' or 'reduced'")
+        code = self._kernel_fill(
+            dq_law, q, dq_prev, dt_s, distances, obstacles, r_eff_m, repulsion, full
+        )
+        if code < 0:
             return FilterResult(
                 self._fallback(q, dq_prev, dt_s), False, True, math.inf, 0, REASON_NON_FINITE
             )
-        lower, upper, p, e = filled
+        p = code >> 1
+        C, bupper = self._C, self._bupper
+        kn = self._kn
         tol = self.params.tol
-        # Fast path: a proposal that already holds every constraint passes bit for bit.
-        if (
-            (dq_law >= lower - tol).all()
-            and (dq_law <= upper + tol).all()
-            and self._violation(dq_law, p, e) <= tol
-        ):
-            return FilterResult(dq_law.copy(), True, False, 0.0, p, REASON_OK)
+        if full:
+            e = 0
+            if code & 1:  # holds every constraint: passes bit for bit
+                return FilterResult(dq_law.copy(), True, False, 0.0, p, REASON_OK)
+        else:
+            e = self._lock(p, reference)
+            if e < 0:
+                return FilterResult(
+                    self._fallback(q, dq_prev, dt_s), False, True, math.inf, 0, REASON_NON_FINITE
+                )
+            if kn.passes(dq_law, C, bupper, self._blower, p, e, tol):
+                return FilterResult(dq_law.copy(), True, False, 0.0, p, REASON_OK)
         self._objective(dq_law)
         n = self.n
         o = n + 1
@@ -462,7 +574,7 @@ class SafetyFilter:
         sense[: o + p] = _SENSE_INEQUALITY
         sense[o + p :] = _SENSE_EQUALITY
         blower = self._blower[:m]
-        blower[o + p :] = self._bupper[o + p : m]  # equality: lower = upper = b
+        blower[o + p :] = bupper[o + p : m]  # equality: lower = upper = b
         x, exitflag = self._solve(p + e, m, blower, sense)
         reason = REASON_OK
         if exitflag == _DAQP_EXIT_INFEASIBLE and p:
@@ -470,25 +582,26 @@ class SafetyFilter:
             # faster than ξ, or parked inside the margin with the arm at rest): ask only that
             # no close pair gets closer, ḋ ≥ 0, and let the soft rows and the law's proposal
             # pull the rest. Stopping instead would leave the arm frozen next to the obstacle.
-            hard = self._C[:p, n] == 0.0
-            rows = self._bupper[o : o + p]
+            hard = C[:p, n] == 0.0
+            rows = bupper[o : o + p]
             relax = np.where(hard, np.minimum(self._dterm[:p], 0.0), 0.0)
             rows -= relax
             x, exitflag = self._solve(p + e, m, blower, sense)
             reason = REASON_RETREAT
         blower[o + p :] = -_DAQP_INF
-        if exitflag != _DAQP_EXIT_OPTIMAL or not _finite(x):
+        if exitflag != _DAQP_EXIT_OPTIMAL:
             reason = REASON_INFEASIBLE if exitflag == _DAQP_EXIT_INFEASIBLE else REASON_SOLVER
             return FilterResult(self._fallback(q, dq_prev, dt_s), False, True, math.inf, p, reason)
-        dq = x[:n]
+        if type(x) is not np.ndarray or x.dtype != np.float64 or not x.flags.writeable:
+            x = np.array(x, dtype=np.float64)
+        # Clip x[:n] into the joint box (it moves by at most DAQP's primal tolerance), then
+        # check the rows with the solution's slack.
+        correction = kn.accept(x, dq_law, C, bupper, self._blower, p, e, self.params.accept_tol)
+        if correction < 0.0:
+            reason = REASON_SOLVER if correction == -1.0 else REASON_INACCURATE
+            return FilterResult(self._fallback(q, dq_prev, dt_s), False, True, math.inf, p, reason)
         slack = max(float(x[n]), 0.0)
-        np.clip(dq, lower, upper, out=dq)  # moves q̇ by at most DAQP's primal tolerance
-        if self._violation(dq, p, e, slack) > self.params.accept_tol:
-            return FilterResult(
-                self._fallback(q, dq_prev, dt_s), False, True, math.inf, p, REASON_INACCURATE
-            )
-        correction = float(np.abs(dq - dq_law).max())
-        return FilterResult(dq.copy(), True, True, correction, p, reason, slack)
+        return FilterResult(x[:n].copy(), True, True, correction, p, reason, slack)
 
 
 def build_filter_problem(

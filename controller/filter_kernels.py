@@ -1,0 +1,665 @@
+"""Compiled kernels of the supervisor's safety filter (numba; docs/architecture.md §7).
+
+The filter's per-tick work -- finite checks, joint bounds, the influence radius of every
+(region, obstacle) pair, the selection of the pairs inside it (capped to the closest
+``max_rows``), the damper rows ``G = −n̂ᵀ J_p``, ``h``, the slack column and cap, the
+pass-through check, then (only when the QP runs) ``H, f`` and the acceptance of DAQP's
+answer -- is a few dozen numbers on a few spheres, and one pass over (K, M) for a point
+cloud. Written with numpy it was dominated by the per-call overhead of numpy's functions;
+here it is one compiled call per step, writing into the buffers ``SafetyFilter`` allocates
+once.
+
+The formulas, and their order of operations, are those of the numpy code they replace
+(kept as the reference in ``tests/test_filter_kernels.py``) and of the kernels they fuse:
+``tasks.kernels._joint_bounds`` (joint bounds), ``tasks.kernels._radius_dense`` /
+``_radius_sparse`` / ``_radius_sparse_stored`` (``tasks.repulsion.influence_radius``),
+``tasks.kernels._pair_geometry`` (pair normals) and ``robots.kernels._point_jacobians`` (the
+batched region point Jacobian). They are written again here rather than called, because a
+cached numba function that calls another module's kernel is not recompiled when that module
+changes; the tests compare this module with those kernels on every run.
+
+Finite checks: a vector counts as finite when the sum of its squares is (as
+``controller.safety_filter._finite`` did with ``x · x``): NaN/inf, or a magnitude beyond
+~1e154 that no joint velocity, distance or radius has, fails it (failing safe).
+
+numba is imported, and the kernels compiled (or loaded from numba's on-disk cache), on the
+first :func:`kernels` call; :func:`warmup` is registered with ``robots.kernels`` so that it
+runs when a ``RobotModel`` is built, never inside a timed tick.
+"""
+
+from __future__ import annotations
+
+import math
+from types import SimpleNamespace
+
+import numpy as np
+
+from robots.kernels import register_warmup
+
+__all__ = [
+    "CODE_BAD_RADIUS",
+    "CODE_BAD_REGION",
+    "CODE_BAD_SHAPE",
+    "CODE_BAD_T",
+    "CODE_NON_FINITE",
+    "CODE_NON_FINITE_BOX",
+    "FLAG_CHECK",
+    "FLAG_ROWS",
+    "FLAG_STORED_NORMALS",
+    "F_BRAKING",
+    "F_D_MARGIN",
+    "F_K_POSITION",
+    "F_R0",
+    "F_R_MAX",
+    "F_R_SCALAR",
+    "F_SIZE",
+    "F_SLACK_MAX",
+    "F_TOL",
+    "F_T_REACT",
+    "F_XI",
+    "RADIUS_DENSE",
+    "RADIUS_GIVEN",
+    "RADIUS_SCALAR",
+    "RADIUS_SPARSE",
+    "RADIUS_SPARSE_STORED",
+    "kernels",
+    "warmup",
+]
+
+# Same threshold as tasks.geometry / tasks.kernels: below it a pair is coincident.
+MIN_CENTRE_DIST_M = 1e-12
+
+# Slots of the float parameter vector ``fp`` (float64, F_SIZE).
+F_XI = 0  # damper gain ξ, m/s
+F_D_MARGIN = 1  # d_s + margin, m
+F_TOL = 2  # pass-through tolerance
+F_SLACK_MAX = 3  # largest slack, m/s
+F_R0 = 4  # influence radius of a still obstacle, m
+F_T_REACT = 5  # reaction time, s
+F_R_MAX = 6  # largest influence radius, m
+F_K_POSITION = 7  # gamma / dt of the joint limits, 1/s
+F_BRAKING = 8  # 1.0: braking bound on
+F_R_SCALAR = 9  # the one influence radius of RADIUS_SCALAR, m
+F_SIZE = 10
+
+# Bits and fields of the kernel's ``flags``.
+FLAG_ROWS = 1  # there are obstacles: build damper rows
+FLAG_CHECK = 2  # run the pass-through check (no lock rows follow)
+FLAG_STORED_NORMALS = 4  # pair normals from the stored (3, K, M) field, else from geometry
+_RADIUS_SHIFT = 3
+RADIUS_SCALAR = 0  # one radius fp[F_R_SCALAR] for every pair
+RADIUS_GIVEN = 1  # a (K, M) radius matrix
+RADIUS_DENSE = 2  # computed, every pair (tasks.kernels._radius_dense)
+RADIUS_SPARSE_STORED = 3  # computed for the reachable pairs, stored normals
+RADIUS_SPARSE = 4  # computed for the reachable pairs, normals from the geometry
+
+# Negative return codes of ``fill`` (>= 0: 2 p + passed).
+CODE_NON_FINITE = -1  # a non-finite input, the joint box unknown (fallback: zeros)
+CODE_NON_FINITE_BOX = -2  # a non-finite input, the joint box known (fallback: its point)
+CODE_BAD_SHAPE = -3  # an array of the wrong shape
+CODE_BAD_REGION = -4  # a selected pair's region is not one of the robot's
+CODE_BAD_T = -5  # a selected pair's axis parameter is outside [0, 1]
+CODE_BAD_RADIUS = -6  # an influence radius <= d_s + margin (worst r − d_m in fwork[0])
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def _sumsq(x):
+    """Sum of squares of a 1-D array, four partial sums (only its finiteness is used)."""
+    s0 = s1 = s2 = s3 = 0.0
+    n = x.shape[0]
+    i = 0
+    while i + 4 <= n:
+        s0 += x[i] * x[i]
+        s1 += x[i + 1] * x[i + 1]
+        s2 += x[i + 2] * x[i + 2]
+        s3 += x[i + 3] * x[i + 3]
+        i += 4
+    while i < n:
+        s0 += x[i] * x[i]
+        i += 1
+    return (s0 + s1) + (s2 + s3)
+
+
+def _perpendicular(abx, aby, abz):
+    """Unit vector perpendicular to ``ab`` (+z for a zero ``ab``): tasks.kernels'."""
+    norm = math.sqrt(abx * abx + aby * aby + abz * abz)
+    if not norm > 0.0:
+        return 0.0, 0.0, 1.0
+    ux, uy, uz = abx / norm, aby / norm, abz / norm
+    ax, ay, az = abs(ux), abs(uy), abs(uz)
+    if ax <= ay and ax <= az:
+        px, py, pz = 0.0, uz, -uy
+    elif ay <= az:
+        px, py, pz = -uz, 0.0, ux
+    else:
+        px, py, pz = uy, -ux, 0.0
+    pn = math.sqrt(px * px + py * py + pz * pz)
+    return px / pn, py / pn, pz / pn
+
+
+def _geometry_normal(k, j, t, seg_a, seg_ab, po):
+    """Unit normal of pair (k, j) from its axis parameter (tasks.kernels._pair_geometry)."""
+    tk = t[k, j]
+    px = seg_a[k, 0] + seg_ab[k, 0] * tk
+    py = seg_a[k, 1] + seg_ab[k, 1] * tk
+    pz = seg_a[k, 2] + seg_ab[k, 2] * tk
+    dx, dy, dz = px - po[j, 0], py - po[j, 1], pz - po[j, 2]
+    cd = math.sqrt(dx * dx + dy * dy + dz * dz)
+    if cd <= MIN_CENTRE_DIST_M:
+        return _perpendicular(seg_ab[k, 0], seg_ab[k, 1], seg_ab[k, 2])
+    return dx / cd, dy / cd, dz / cd
+
+
+def _pair_radius(rmode, k, j, d, fp, r_mat, n3, t, seg_a, seg_ab, po, vel, reach):
+    """Influence radius of pair (k, j), as tasks.repulsion.influence_radius gives it."""
+    if rmode == RADIUS_SCALAR:
+        return fp[F_R_SCALAR]
+    if rmode == RADIUS_GIVEN:
+        return r_mat[k, j]
+    r0 = fp[F_R0]
+    if rmode != RADIUS_DENSE:
+        rj = reach[j]
+        if not (rj > r0 and d < rj):
+            return r0
+    if rmode == RADIUS_SPARSE:
+        nx, ny, nz = _geometry_normal(k, j, t, seg_a, seg_ab, po)
+        s = nx * vel[j, 0] + ny * vel[j, 1] + nz * vel[j, 2]
+    else:
+        s = n3[0, k, j] * vel[j, 0] + n3[1, k, j] * vel[j, 1] + n3[2, k, j] * vel[j, 2]
+    s = max(s, 0.0) * fp[F_T_REACT] + r0
+    return min(s, fp[F_R_MAX])
+
+
+def _heap_less(d1, f1, d2, f2):
+    """(d1, f1) < (d2, f2), lexicographic."""
+    return d1 < d2 or (d1 == d2 and f1 < f2)
+
+
+def _heap_push(hd, hf, size, d, f):
+    """Push (d, f) on the max-heap hd/hf[:size]; returns the new size."""
+    i = size
+    while i > 0:
+        parent = (i - 1) >> 1
+        if _heap_less(hd[parent], hf[parent], d, f):
+            hd[i] = hd[parent]
+            hf[i] = hf[parent]
+            i = parent
+        else:
+            break
+    hd[i] = d
+    hf[i] = f
+    return size + 1
+
+
+def _heap_replace_top(hd, hf, size, d, f):
+    """Replace the heap's largest entry by (d, f) (smaller than it) and restore the heap."""
+    i = 0
+    while True:
+        child = 2 * i + 1
+        if child >= size:
+            break
+        if child + 1 < size and _heap_less(hd[child], hf[child], hd[child + 1], hf[child + 1]):
+            child += 1
+        if _heap_less(d, f, hd[child], hf[child]):
+            hd[i] = hd[child]
+            hf[i] = hf[child]
+            i = child
+        else:
+            break
+    hd[i] = d
+    hf[i] = f
+
+
+def _joint_box(q, dq_prev, lim, k_pos, dt, braking, lower, upper):
+    """tasks.kernels._joint_bounds (tasks.joint_limits.JointLimits.velocity_bounds):
+    lim rows q_min, q_max, v_max, a_max."""
+    for i in range(q.shape[0]):
+        qi = q[i]
+        prev = dq_prev[i]
+        a_max = lim[3, i]
+        v_max = lim[2, i]
+        hi = max(lim[1, i] - qi, 0.0)
+        lo = max(qi - lim[0, i], 0.0)
+        reach_hi = hi * k_pos
+        reach_lo = lo * k_pos
+        if braking:
+            a_dt = a_max * dt
+            reach_hi = min(reach_hi, math.sqrt(a_dt * a_dt + 2.0 * a_max * hi) - a_dt)
+            reach_lo = min(reach_lo, math.sqrt(a_dt * a_dt + 2.0 * a_max * lo) - a_dt)
+        up = min(reach_hi, v_max)
+        down = min(reach_lo, v_max)
+        a_dt = a_max * dt
+        upper[i] = min(up, max(prev + a_dt, -down))
+        lower[i] = max(-down, min(prev - a_dt, up))
+
+
+def _row_passes(dq, C, bupper, blower, p, e, tol):
+    """The proposal within ``tol`` of the joint box (``blower/bupper[:n]``), of the damper
+    rows ``C[:p]`` and of the lock rows ``C[p:p+e]`` (``bupper[n+1:]``)."""
+    n = dq.shape[0]
+    for i in range(n):
+        v = dq[i]
+        if not (v >= blower[i] - tol and v <= bupper[i] + tol):
+            return False
+    o = n + 1
+    for i in range(p + e):
+        s = 0.0
+        for c in range(n):
+            s += C[i, c] * dq[c]
+        v = s - bupper[o + i]
+        if i < p:
+            if not v <= tol:
+                return False
+        elif not abs(v) <= tol:
+            return False
+    return True
+
+
+# --------------------------------------------------------------------------- kernels
+
+
+def _fill(
+    dq_law, q, dq_prev, dt, lim, fp, ip, support, J, pos,
+    dist, t, r_mat, flags, n3, seg_a, seg_ab, po, vel,
+    C, bupper, blower, dterm, hf, fwork,
+):  # fmt: skip
+    """One tick's joint box, damper rows, slack column and cap (and pass-through check).
+
+    Args:
+        dq_law, q, dq_prev: (n,) proposal rad/s, positions rad, previous command rad/s.
+        dt: control period, s.
+        lim: (4, n) q_min, q_max, v_max, a_max. fp: (F_SIZE,) float parameters.
+        ip: int64 ``[K_robot, E, frame_ids (E), ia (K_robot), ib (K_robot)]`` of the robot.
+        support: (E, n) 1 where joint c moves endpoint e. J: (6, n) ``data.J``.
+        pos: (F, 3) frame positions ``frame_ids`` indexes.
+        dist, t: (K, M) distances m, axis parameters. r_mat: (K, M) radii (RADIUS_GIVEN).
+        flags: FLAG_* bits | radius mode << 3.
+        n3: (3, K, M) stored normals (FLAG_STORED_NORMALS, RADIUS_DENSE, _SPARSE_STORED).
+        seg_a, seg_ab: (K, 3) axis starts and ``b − a``; po: (M, 3) obstacle centres.
+        vel: (M, 3) obstacle velocities, m/s.
+        C: (max_rows + 3, n + 1) out rows [G | slack column]. bupper, blower: (n + 1 + rows,)
+            out: the joint box in [:n], the slack box in [n], the rows' h in [n + 1:].
+        dterm: (max_rows + 3,) out: each row's ξ (d − d_m)/(r − d_m).
+        hf: (max_rows,) int64 scratch. fwork: float64 scratch, >= 1 + max_rows + M.
+
+    Returns:
+        ``2 p + passed`` (p damper rows; passed: FLAG_CHECK and the proposal holds every
+        constraint within fp[F_TOL]), or a negative CODE_*.
+    """
+    n = q.shape[0]
+    if dq_law.shape[0] != n or dq_prev.shape[0] != n or lim.shape[1] != n or J.shape[1] != n:
+        return CODE_BAD_SHAPE
+    # ---- finite inputs and the joint box
+    box = math.isfinite(dt) and dt > 0.0
+    box = box and math.isfinite(_sumsq(q)) and math.isfinite(_sumsq(dq_prev))
+    if not box:
+        return CODE_NON_FINITE
+    _joint_box(q, dq_prev, lim, fp[F_K_POSITION], dt, fp[F_BRAKING] != 0.0, blower, bupper)
+    bupper[n] = 0.0  # no damper row, no slack
+    blower[n] = 0.0
+    if not math.isfinite(_sumsq(dq_law)):
+        return CODE_NON_FINITE_BOX
+    p = 0
+    if flags & FLAG_ROWS:
+        k_count = dist.shape[0]
+        m_count = dist.shape[1]
+        rmode = flags >> _RADIUS_SHIFT
+        stored = (flags & FLAG_STORED_NORMALS) != 0
+        cap = C.shape[0] - 3
+        if t.shape[0] != k_count or t.shape[1] != m_count:
+            return CODE_BAD_SHAPE
+        if vel.shape[0] != m_count or vel.shape[1] != 3:
+            return CODE_BAD_SHAPE
+        if rmode == RADIUS_GIVEN and (r_mat.shape[0] != k_count or r_mat.shape[1] != m_count):
+            return CODE_BAD_SHAPE
+        if stored or rmode == RADIUS_DENSE or rmode == RADIUS_SPARSE_STORED:
+            if n3.shape[0] != 3 or n3.shape[1] != k_count or n3.shape[2] != m_count:
+                return CODE_BAD_SHAPE
+        if not stored or rmode == RADIUS_SPARSE:
+            if seg_a.shape[0] < k_count or seg_ab.shape[0] < k_count or po.shape[0] < m_count:
+                return CODE_BAD_SHAPE
+        if fwork.shape[0] < 1 + cap + m_count or hf.shape[0] < cap:
+            return CODE_BAD_SHAPE
+        # ---- every pair: radius, gap finite, the cap closest with d < r_eff (a max-heap)
+        hd = fwork[1 : 1 + cap]
+        reach = fwork[1 + cap : 1 + cap + m_count]
+        if rmode == RADIUS_SPARSE or rmode == RADIUS_SPARSE_STORED:
+            r0, t_react, r_max = fp[F_R0], fp[F_T_REACT], fp[F_R_MAX]
+            for j in range(m_count):
+                v = math.sqrt(vel[j, 0] * vel[j, 0] + vel[j, 1] * vel[j, 1] + vel[j, 2] * vel[j, 2])
+                reach[j] = min(v * t_react + r0, r_max)
+        s0 = s1 = 0.0
+        size = 0
+        if rmode == RADIUS_SCALAR or rmode == RADIUS_SPARSE or rmode == RADIUS_SPARSE_STORED:
+            # One radius for most pairs (every pair, or those no moving obstacle can reach):
+            # the hot loop of a point cloud.
+            r_all = fp[F_R_SCALAR] if rmode == RADIUS_SCALAR else fp[F_R0]
+            moving = False
+            if rmode != RADIUS_SCALAR:
+                for j in range(m_count):
+                    if reach[j] > r_all:
+                        moving = True
+            for k in range(k_count):
+                base = k * m_count
+                for j in range(m_count):
+                    d = dist[k, j]
+                    if moving:
+                        r = _pair_radius(
+                            rmode, k, j, d, fp, r_mat, n3, t, seg_a, seg_ab, po, vel, reach
+                        )
+                    else:
+                        r = r_all
+                    g = d - r
+                    if j & 1:
+                        s1 += g * g
+                    else:
+                        s0 += g * g
+                    if g < 0.0 and cap > 0:
+                        if size < cap:
+                            size = _heap_push(hd, hf, size, d, base + j)
+                        elif d < hd[0]:
+                            _heap_replace_top(hd, hf, size, d, base + j)
+        else:
+            for k in range(k_count):
+                base = k * m_count
+                for j in range(m_count):
+                    d = dist[k, j]
+                    r = _pair_radius(
+                        rmode, k, j, d, fp, r_mat, n3, t, seg_a, seg_ab, po, vel, reach
+                    )
+                    g = d - r
+                    s0 += g * g
+                    if g < 0.0 and cap > 0:
+                        if size < cap:
+                            size = _heap_push(hd, hf, size, d, base + j)
+                        elif d < hd[0]:
+                            _heap_replace_top(hd, hf, size, d, base + j)
+        vsum = 0.0
+        for j in range(m_count):
+            vsum += vel[j, 0] * vel[j, 0] + vel[j, 1] * vel[j, 1] + vel[j, 2] * vel[j, 2]
+        if not (math.isfinite(s0 + s1) and math.isfinite(vsum)):
+            return CODE_NON_FINITE_BOX
+        p = size
+        # the kept pairs in ascending flat index (insertion sort: p <= max_rows)
+        for i in range(1, p):
+            f = hf[i]
+            m = i
+            while m > 0 and hf[m - 1] > f:
+                hf[m] = hf[m - 1]
+                m -= 1
+            hf[m] = f
+        # ---- the pairs' Jacobians must exist (robots.kernels._point_jacobians' checks)
+        n_regions = ip[0]
+        for i in range(p):
+            k = hf[i] // m_count
+            if k < 0 or k >= n_regions:
+                return CODE_BAD_REGION
+        for i in range(p):
+            f = hf[i]
+            tk = t[f // m_count, f % m_count]
+            if not (tk >= 0.0 and tk <= 1.0):
+                return CODE_BAD_T
+        d_m = fp[F_D_MARGIN]
+        worst = math.inf
+        for i in range(p):
+            f = hf[i]
+            k = f // m_count
+            j = f % m_count
+            r = _pair_radius(
+                rmode, k, j, dist[k, j], fp, r_mat, n3, t, seg_a, seg_ab, po, vel, reach
+            )
+            worst = min(worst, r - d_m)
+        if p and not worst > 0.0:
+            fwork[0] = worst
+            return CODE_BAD_RADIUS
+        # ---- the rows
+        e_count = ip[1]
+        xi = fp[F_XI]
+        room_min = math.inf
+        any_soft = False
+        hsum = 0.0
+        o = n + 1
+        for i in range(p):
+            f = hf[i]
+            k = f // m_count
+            j = f % m_count
+            d = dist[k, j]
+            tk = t[k, j]
+            r = _pair_radius(rmode, k, j, d, fp, r_mat, n3, t, seg_a, seg_ab, po, vel, reach)
+            if stored:
+                n0, n1, n2 = n3[0, k, j], n3[1, k, j], n3[2, k, j]
+            else:
+                n0, n1, n2 = _geometry_normal(k, j, t, seg_a, seg_ab, po)
+            ea = ip[2 + e_count + k]
+            eb = ip[2 + e_count + n_regions + k]
+            fa = ip[2 + ea]
+            fb = ip[2 + eb]
+            pax, pay, paz = pos[fa, 0], pos[fa, 1], pos[fa, 2]
+            pbx, pby, pbz = pos[fb, 0], pos[fb, 1], pos[fb, 2]
+            for c in range(n):
+                wx, wy, wz = J[3, c], J[4, c], J[5, c]
+                sa = support[ea, c]
+                jx = (J[0, c] + (wy * paz - wz * pay)) * sa
+                jy = (J[1, c] + (wz * pax - wx * paz)) * sa
+                jz = (J[2, c] + (wx * pay - wy * pax)) * sa
+                if ea != eb:
+                    sb = support[eb, c]
+                    bx = (J[0, c] + (wy * pbz - wz * pby)) * sb
+                    by = (J[1, c] + (wz * pbx - wx * pbz)) * sb
+                    bz = (J[2, c] + (wx * pby - wy * pbx)) * sb
+                    jx = (bx - jx) * tk + jx
+                    jy = (by - jy) * tk + jy
+                    jz = (bz - jz) * tk + jz
+                C[i, c] = -(n0 * jx + n1 * jy + n2 * jz)
+            soft = d >= d_m
+            C[i, n] = -1.0 if soft else 0.0
+            h0 = (d - d_m) * xi / (r - d_m)
+            dterm[i] = h0
+            if soft:
+                room_min = min(room_min, (d - d_m) / dt - h0)
+                any_soft = True
+            h = h0 - (n0 * vel[j, 0] + n1 * vel[j, 1] + n2 * vel[j, 2])
+            hsum += h * h
+            bupper[o + i] = h
+        if any_soft:
+            slack_max = fp[F_SLACK_MAX]
+            bupper[n] = room_min if room_min < slack_max else slack_max
+        if not math.isfinite(hsum):
+            return CODE_NON_FINITE_BOX
+    passed = 0
+    if flags & FLAG_CHECK and _row_passes(dq_law, C, bupper, blower, p, 0, fp[F_TOL]):
+        passed = 1
+    return 2 * p + passed
+
+
+def _passes(dq, C, bupper, blower, p, e, tol):
+    """Kernel form of the pass-through check (after the Reduced mode's lock rows)."""
+    return _row_passes(dq, C, bupper, blower, p, e, tol)
+
+
+def _objective(J, w, mu, dq_law, H, f):
+    """``H[:n, :n] = 2 (J_toolᵀ W² J_tool + μ I)``, ``f[:n] = −H q̇_law``; J (6, n), w (6,)."""
+    n = J.shape[1]
+    for a in range(n):
+        for b in range(a, n):
+            s = 0.0
+            for r in range(6):
+                s += (J[r, a] * w[r]) * (J[r, b] * w[r])
+            if a == b:
+                s += mu
+            s *= 2.0
+            H[a, b] = s
+            H[b, a] = s
+    for a in range(n):
+        s = 0.0
+        for b in range(n):
+            s += H[a, b] * dq_law[b]
+        f[a] = -s
+
+
+def _accept(x, dq_law, C, bupper, blower, p, e, accept_tol):
+    """Clip DAQP's ``x[:n]`` into the joint box (in place) and check the rows with its slack.
+
+    Returns:
+        ``max |dq − dq_law|`` (>= 0), -1.0 when x is not finite, -2.0 when a damper row or a
+        lock row is violated by more than ``accept_tol`` (the solution is inaccurate).
+    """
+    n = dq_law.shape[0]
+    if not math.isfinite(_sumsq(x)):
+        return -1.0
+    xs = x[n]
+    slack = 0.0 if 0.0 > xs else xs
+    for i in range(n):
+        v = x[i]
+        lo = blower[i]
+        hi = bupper[i]
+        v = lo if lo > v else v
+        v = hi if v > hi else v
+        x[i] = v
+    o = n + 1
+    for i in range(p + e):
+        s = 0.0
+        for c in range(n):
+            s += C[i, c] * x[c]
+        if slack != 0.0:
+            s += C[i, n] * slack
+        v = s - bupper[o + i]
+        if i < p:
+            if v > accept_tol:
+                return -2.0
+        elif abs(v) > accept_tol:
+            return -2.0
+    worst = 0.0
+    for i in range(n):
+        a = abs(x[i] - dq_law[i])
+        if a > worst:
+            worst = a
+    return worst
+
+
+# --------------------------------------------------------------------------- compilation
+
+_HELPERS = (
+    "_sumsq",
+    "_perpendicular",
+    "_geometry_normal",
+    "_pair_radius",
+    "_heap_less",
+    "_heap_push",
+    "_heap_replace_top",
+    "_joint_box",
+    "_row_passes",
+)
+_compiled: SimpleNamespace | None = None
+
+
+def _general(x: np.ndarray, writable: bool) -> np.ndarray:
+    """A strided (numba layout 'A') copy of ``x``, read-only unless ``writable``."""
+    big = np.zeros(tuple(2 * n for n in x.shape), dtype=x.dtype)
+    view = big[(slice(None, None, 2),) * x.ndim]
+    view[...] = x
+    view.setflags(write=writable)
+    return view
+
+
+def _fill_args(layout: str) -> tuple:
+    """A tiny ``fill`` call: ``general`` (every input strided read-only, outputs strided),
+    ``tick`` (C-contiguous writable; ``data.J`` Fortran-ordered and the frame positions a
+    strided writable view, as RobotModel holds them) or ``contiguous``."""
+    n, k, m, cap = 2, 2, 1, 2
+    ins = {
+        "dq_law": np.zeros(n),
+        "q": np.zeros(n),
+        "dq_prev": np.zeros(n),
+        "lim": np.array([[-1.0, -1.0], [1.0, 1.0], [1.0, 1.0], [1.0, 1.0]]),
+        "fp": np.array([0.5, 0.031, 1e-9, 10.0, 0.15, 0.3, 0.3, 250.0, 1.0, 0.15]),
+        "ip": np.array([2, 2, 0, 1, 0, 1, 0, 1], dtype=np.int64),
+        "support": np.ones((2, n)),
+        "J": np.zeros((6, n)),
+        "pos": np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 0.1]]),
+        "dist": np.full((k, m), 0.05),
+        "t": np.zeros((k, m)),
+        "r_mat": np.full((k, m), 0.15),
+        "n3": np.zeros((3, k, m)),
+        "seg_a": np.zeros((k, 3)),
+        "seg_ab": np.zeros((k, 3)),
+        "po": np.array([[0.1, 0.0, 0.0]]),
+        "vel": np.zeros((m, 3)),
+    }
+    outs = {
+        "C": np.zeros((cap + 3, n + 1)),
+        "bupper": np.zeros(n + 1 + cap + 3),
+        "blower": np.zeros(n + 1 + cap + 3),
+        "dterm": np.zeros(cap + 3),
+        "hf": np.zeros(cap, dtype=np.int64),
+        "fwork": np.zeros(1 + cap + m),
+    }
+    if layout == "general":
+        ins = {key: _general(x, False) for key, x in ins.items()}
+        outs = {key: _general(x, True) for key, x in outs.items()}
+    elif layout == "tick":
+        ins["J"] = np.asfortranarray(ins["J"])
+        ins["pos"] = _general(ins["pos"], True)
+    i, o = ins, outs
+    return (
+        i["dq_law"], i["q"], i["dq_prev"], 0.002, i["lim"], i["fp"], i["ip"], i["support"],
+        i["J"], i["pos"], i["dist"], i["t"], i["r_mat"], FLAG_ROWS | FLAG_CHECK, i["n3"],
+        i["seg_a"], i["seg_ab"], i["po"], i["vel"],
+        o["C"], o["bupper"], o["blower"], o["dterm"], o["hf"], o["fwork"],
+    )  # fmt: skip
+
+
+def _warm_calls() -> list[tuple[str, tuple]]:
+    """One call per kernel and array layout (general, the tick's, all C-contiguous)."""
+    calls: list[tuple[str, tuple]] = []
+    for layout in ("general", "tick", "contiguous"):
+        calls.append(("fill", _fill_args(layout)))
+    n = 2
+    for general in (True, False):
+        ro = (lambda x: _general(x, False)) if general else (lambda x: x)
+        rw = (lambda x: _general(x, True)) if general else (lambda x: x)
+        C, bu, bl = ro(np.zeros((5, n + 1))), ro(np.zeros(n + 6)), ro(np.zeros(n + 6))
+        dq = ro(np.zeros(n))
+        calls.append(("passes", (dq, C, bu, bl, 1, 1, 1e-9)))
+        H, f = rw(np.zeros((n + 1, n + 1))), rw(np.zeros(n + 1))
+        calls.append(("objective", (ro(np.zeros((6, n))), ro(np.ones(6)), 1e-3, dq, H, f)))
+        calls.append(("accept", (rw(np.zeros(n + 1)), dq, C, bu, bl, 1, 1, 1e-7)))
+    return calls
+
+
+def kernels() -> SimpleNamespace:
+    """The compiled kernels (``fill``, ``passes``, ``objective``, ``accept``).
+
+    The first call imports numba, compiles them (or loads them from numba's cache) for the
+    layouts of :func:`_warm_calls`, runs each once and closes them to further compilation,
+    so that a later call never compiles.
+    """
+    global _compiled
+    if _compiled is None:
+        import numba  # deferred: importing the controller must not import numba
+
+        space = globals()
+        options = {"cache": True, "nogil": True, "error_model": "numpy"}
+        for name in _HELPERS:
+            space[name] = numba.njit(**options)(space[name])
+        compiled = {}
+        for name, args in _warm_calls():
+            fn = compiled.get(name)
+            if fn is None:
+                fn = compiled[name] = numba.njit(**options)(space["_" + name])
+            fn(*args)
+        for name, fn in compiled.items():
+            fn.disable_compile()
+            space["_" + name] = fn
+        _compiled = SimpleNamespace(**compiled)
+    return _compiled
+
+
+def warmup() -> None:
+    """Compile (or load from numba's cache) every kernel; idempotent, call it off the tick."""
+    kernels()
+
+
+register_warmup(warmup)
