@@ -139,77 +139,79 @@ def _perpendicular(abx, aby, abz):
     return px / pn, py / pn, pz / pn
 
 
-def _geometry_normal(k, j, t, seg_a, seg_ab, po):
-    """Unit normal of pair (k, j) from its axis parameter (tasks.kernels._pair_geometry)."""
-    tk = t[k, j]
-    px = seg_a[k, 0] + seg_ab[k, 0] * tk
-    py = seg_a[k, 1] + seg_ab[k, 1] * tk
-    pz = seg_a[k, 2] + seg_ab[k, 2] * tk
-    dx, dy, dz = px - po[j, 0], py - po[j, 1], pz - po[j, 2]
+def _unit_normal(dx, dy, dz, abx, aby, abz):
+    """(P_r − P_o)/|P_r − P_o|, or a unit vector across the axis ``ab`` for a coincident
+    pair (tasks.kernels' rule); scalars only, so that it inlines into the loops."""
     cd = math.sqrt(dx * dx + dy * dy + dz * dz)
     if cd <= MIN_CENTRE_DIST_M:
-        return _perpendicular(seg_ab[k, 0], seg_ab[k, 1], seg_ab[k, 2])
+        return _perpendicular(abx, aby, abz)
     return dx / cd, dy / cd, dz / cd
 
 
-def _pair_radius(rmode, k, j, d, fp, r_mat, n3, t, seg_a, seg_ab, po, vel, reach):
-    """Influence radius of pair (k, j), as tasks.repulsion.influence_radius gives it."""
-    if rmode == RADIUS_SCALAR:
-        return fp[F_R_SCALAR]
-    if rmode == RADIUS_GIVEN:
-        return r_mat[k, j]
-    r0 = fp[F_R0]
-    if rmode != RADIUS_DENSE:
-        rj = reach[j]
-        if not (rj > r0 and d < rj):
-            return r0
-    if rmode == RADIUS_SPARSE:
-        nx, ny, nz = _geometry_normal(k, j, t, seg_a, seg_ab, po)
-        s = nx * vel[j, 0] + ny * vel[j, 1] + nz * vel[j, 2]
-    else:
-        s = n3[0, k, j] * vel[j, 0] + n3[1, k, j] * vel[j, 1] + n3[2, k, j] * vel[j, 2]
-    s = max(s, 0.0) * fp[F_T_REACT] + r0
-    return min(s, fp[F_R_MAX])
+def _speed_radius(s, r0, t_react, r_max):
+    """``min(max(s, 0) T + r0, r_max)`` for the approach speed s (tasks.kernels' order)."""
+    s = max(s, 0.0) * t_react + r0
+    return min(s, r_max)
 
 
-def _heap_less(d1, f1, d2, f2):
-    """(d1, f1) < (d2, f2), lexicographic."""
-    return d1 < d2 or (d1 == d2 and f1 < f2)
+def _select(cand_f, cand_d, cand_r, count, cap, heap):
+    """Keep the ``cap`` closest of ``count`` candidates (ties: the lower flat index), in
+    ascending flat index, compacted into the first entries; returns how many.
 
-
-def _heap_push(hd, hf, size, d, f):
-    """Push (d, f) on the max-heap hd/hf[:size]; returns the new size."""
-    i = size
-    while i > 0:
-        parent = (i - 1) >> 1
-        if _heap_less(hd[parent], hf[parent], d, f):
-            hd[i] = hd[parent]
-            hf[i] = hf[parent]
-            i = parent
-        else:
-            break
-    hd[i] = d
-    hf[i] = f
-    return size + 1
-
-
-def _heap_replace_top(hd, hf, size, d, f):
-    """Replace the heap's largest entry by (d, f) (smaller than it) and restore the heap."""
-    i = 0
-    while True:
-        child = 2 * i + 1
-        if child >= size:
-            break
-        if child + 1 < size and _heap_less(hd[child], hf[child], hd[child + 1], hf[child + 1]):
-            child += 1
-        if _heap_less(d, f, hd[child], hf[child]):
-            hd[i] = hd[child]
-            hf[i] = hf[child]
-            i = child
-        else:
-            break
-    hd[i] = d
-    hf[i] = f
+    The candidates are in ascending flat index; heap: (cap,) int64 scratch.
+    """
+    if count <= cap:
+        return count
+    if cap <= 0:
+        return 0
+    # max-heap of candidate indices keyed by (d, index)
+    size = 0
+    for i in range(count):
+        d = cand_d[i]
+        if size < cap:
+            m = size
+            while m > 0:
+                parent = (m - 1) >> 1
+                top = heap[parent]
+                if cand_d[top] < d or (cand_d[top] == d and top < i):
+                    heap[m] = top
+                    m = parent
+                else:
+                    break
+            heap[m] = i
+            size += 1
+        elif d < cand_d[heap[0]]:
+            m = 0
+            while True:
+                child = 2 * m + 1
+                if child >= size:
+                    break
+                c1 = heap[child]
+                if child + 1 < size:
+                    c2 = heap[child + 1]
+                    if cand_d[c1] < cand_d[c2] or (cand_d[c1] == cand_d[c2] and c1 < c2):
+                        child += 1
+                        c1 = c2
+                if d < cand_d[c1] or (d == cand_d[c1] and i < c1):
+                    heap[m] = c1
+                    m = child
+                else:
+                    break
+            heap[m] = i
+    # ascending index (insertion sort, cap entries), then compact
+    for a in range(1, cap):
+        v = heap[a]
+        m = a
+        while m > 0 and heap[m - 1] > v:
+            heap[m] = heap[m - 1]
+            m -= 1
+        heap[m] = v
+    for a in range(cap):
+        i = heap[a]
+        cand_f[a] = cand_f[i]
+        cand_d[a] = cand_d[i]
+        cand_r[a] = cand_r[i]
+    return cap
 
 
 def _joint_box(q, dq_prev, lim, k_pos, dt, braking, lower, upper):
@@ -263,7 +265,7 @@ def _row_passes(dq, C, bupper, blower, p, e, tol):
 def _fill(
     dq_law, q, dq_prev, dt, lim, fp, ip, support, J, pos,
     dist, t, r_mat, flags, n3, seg_a, seg_ab, po, vel,
-    C, bupper, blower, dterm, hf, fwork,
+    C, bupper, blower, dterm, iwork, fwork,
 ):  # fmt: skip
     """One tick's joint box, damper rows, slack column and cap (and pass-through check).
 
@@ -282,11 +284,14 @@ def _fill(
         C: (max_rows + 3, n + 1) out rows [G | slack column]. bupper, blower: (n + 1 + rows,)
             out: the joint box in [:n], the slack box in [n], the rows' h in [n + 1:].
         dterm: (max_rows + 3,) out: each row's ξ (d − d_m)/(r − d_m).
-        hf: (max_rows,) int64 scratch. fwork: float64 scratch, >= 1 + max_rows + M.
+        iwork: int64 scratch, >= K M + max_rows: the candidate pairs' flat indices, then
+            the kept pairs' (in ascending order, iwork[:p]).
+        fwork: float64 scratch, >= 1 + M + 2 K M.
 
     Returns:
         ``2 p + passed`` (p damper rows; passed: FLAG_CHECK and the proposal holds every
-        constraint within fp[F_TOL]), or a negative CODE_*.
+        constraint within fp[F_TOL]), or a negative CODE_* (CODE_BAD_REGION, CODE_BAD_T:
+        p in fwork[0]; CODE_BAD_RADIUS: the least r − d_m in fwork[0]).
     """
     n = q.shape[0]
     if dq_law.shape[0] != n or dq_prev.shape[0] != n or lim.shape[1] != n or J.shape[1] != n:
@@ -305,6 +310,7 @@ def _fill(
     if flags & FLAG_ROWS:
         k_count = dist.shape[0]
         m_count = dist.shape[1]
+        km = k_count * m_count
         rmode = flags >> _RADIUS_SHIFT
         stored = (flags & FLAG_STORED_NORMALS) != 0
         cap = C.shape[0] - 3
@@ -320,97 +326,124 @@ def _fill(
         if not stored or rmode == RADIUS_SPARSE:
             if seg_a.shape[0] < k_count or seg_ab.shape[0] < k_count or po.shape[0] < m_count:
                 return CODE_BAD_SHAPE
-        if fwork.shape[0] < 1 + cap + m_count or hf.shape[0] < cap:
+        if fwork.shape[0] < 1 + m_count + 2 * km or iwork.shape[0] < km + max(cap, 0):
             return CODE_BAD_SHAPE
-        # ---- every pair: radius, gap finite, the cap closest with d < r_eff (a max-heap)
-        hd = fwork[1 : 1 + cap]
-        reach = fwork[1 + cap : 1 + cap + m_count]
+        r0, t_react, r_max = fp[F_R0], fp[F_T_REACT], fp[F_R_MAX]
+        reach = fwork[1 : 1 + m_count]
+        cand_d = fwork[1 + m_count : 1 + m_count + km]
+        cand_r = fwork[1 + m_count + km : 1 + m_count + 2 * km]
+        cand_f = iwork[:km]
+        # ---- every pair: its radius (tasks.repulsion.influence_radius' case), the gap
+        # d − r (finite?) and the candidates d < r, in ascending flat index
+        moving = False
         if rmode == RADIUS_SPARSE or rmode == RADIUS_SPARSE_STORED:
-            r0, t_react, r_max = fp[F_R0], fp[F_T_REACT], fp[F_R_MAX]
             for j in range(m_count):
-                v = math.sqrt(vel[j, 0] * vel[j, 0] + vel[j, 1] * vel[j, 1] + vel[j, 2] * vel[j, 2])
+                vx, vy, vz = vel[j, 0], vel[j, 1], vel[j, 2]
+                v = math.sqrt(vx * vx + vy * vy + vz * vz)
                 reach[j] = min(v * t_react + r0, r_max)
-        s0 = s1 = 0.0
-        size = 0
-        if rmode == RADIUS_SCALAR or rmode == RADIUS_SPARSE or rmode == RADIUS_SPARSE_STORED:
-            # One radius for most pairs (every pair, or those no moving obstacle can reach):
-            # the hot loop of a point cloud.
-            r_all = fp[F_R_SCALAR] if rmode == RADIUS_SCALAR else fp[F_R0]
-            moving = False
-            if rmode != RADIUS_SCALAR:
-                for j in range(m_count):
-                    if reach[j] > r_all:
-                        moving = True
+                if reach[j] > r0:
+                    moving = True
+        r_one = fp[F_R_SCALAR] if rmode == RADIUS_SCALAR else r0
+        one = rmode == RADIUS_SCALAR or (rmode != RADIUS_GIVEN and rmode != RADIUS_DENSE)
+        one = one and not moving
+        s0 = s1 = s2 = s3 = 0.0
+        count = 0
+        if one:
+            # One radius for every pair (a scalar, or a cloud no moving obstacle can reach):
+            # the hot loop of a point cloud, four partial sums.
             for k in range(k_count):
                 base = k * m_count
-                for j in range(m_count):
+                j = 0
+                while j + 4 <= m_count:
+                    g0 = dist[k, j] - r_one
+                    g1 = dist[k, j + 1] - r_one
+                    g2 = dist[k, j + 2] - r_one
+                    g3 = dist[k, j + 3] - r_one
+                    s0 += g0 * g0
+                    s1 += g1 * g1
+                    s2 += g2 * g2
+                    s3 += g3 * g3
+                    if g0 < 0.0 or g1 < 0.0 or g2 < 0.0 or g3 < 0.0:
+                        for u in range(4):
+                            d = dist[k, j + u]
+                            if d - r_one < 0.0:
+                                cand_f[count] = base + j + u
+                                cand_d[count] = d
+                                cand_r[count] = r_one
+                                count += 1
+                    j += 4
+                while j < m_count:
                     d = dist[k, j]
-                    if moving:
-                        r = _pair_radius(
-                            rmode, k, j, d, fp, r_mat, n3, t, seg_a, seg_ab, po, vel, reach
-                        )
-                    else:
-                        r = r_all
-                    g = d - r
-                    if j & 1:
-                        s1 += g * g
-                    else:
-                        s0 += g * g
-                    if g < 0.0 and cap > 0:
-                        if size < cap:
-                            size = _heap_push(hd, hf, size, d, base + j)
-                        elif d < hd[0]:
-                            _heap_replace_top(hd, hf, size, d, base + j)
+                    g = d - r_one
+                    s0 += g * g
+                    if g < 0.0:
+                        cand_f[count] = base + j
+                        cand_d[count] = d
+                        cand_r[count] = r_one
+                        count += 1
+                    j += 1
         else:
             for k in range(k_count):
                 base = k * m_count
                 for j in range(m_count):
                     d = dist[k, j]
-                    r = _pair_radius(
-                        rmode, k, j, d, fp, r_mat, n3, t, seg_a, seg_ab, po, vel, reach
-                    )
+                    if rmode == RADIUS_GIVEN:
+                        r = r_mat[k, j]
+                    elif rmode == RADIUS_DENSE:
+                        s = (
+                            n3[0, k, j] * vel[j, 0]
+                            + n3[1, k, j] * vel[j, 1]
+                            + n3[2, k, j] * vel[j, 2]
+                        )
+                        r = _speed_radius(s, r0, t_react, r_max)
+                    elif reach[j] > r0 and d < reach[j]:
+                        if rmode == RADIUS_SPARSE:
+                            tk = t[k, j]
+                            abx, aby, abz = seg_ab[k, 0], seg_ab[k, 1], seg_ab[k, 2]
+                            nx, ny, nz = _unit_normal(
+                                seg_a[k, 0] + abx * tk - po[j, 0],
+                                seg_a[k, 1] + aby * tk - po[j, 1],
+                                seg_a[k, 2] + abz * tk - po[j, 2],
+                                abx, aby, abz,
+                            )  # fmt: skip
+                        else:
+                            nx, ny, nz = n3[0, k, j], n3[1, k, j], n3[2, k, j]
+                        s = nx * vel[j, 0] + ny * vel[j, 1] + nz * vel[j, 2]
+                        r = _speed_radius(s, r0, t_react, r_max)
+                    else:
+                        r = r0
                     g = d - r
-                    s0 += g * g
-                    if g < 0.0 and cap > 0:
-                        if size < cap:
-                            size = _heap_push(hd, hf, size, d, base + j)
-                        elif d < hd[0]:
-                            _heap_replace_top(hd, hf, size, d, base + j)
+                    if j & 1:
+                        s1 += g * g
+                    else:
+                        s0 += g * g
+                    if g < 0.0:
+                        cand_f[count] = base + j
+                        cand_d[count] = d
+                        cand_r[count] = r
+                        count += 1
         vsum = 0.0
         for j in range(m_count):
             vsum += vel[j, 0] * vel[j, 0] + vel[j, 1] * vel[j, 1] + vel[j, 2] * vel[j, 2]
-        if not (math.isfinite(s0 + s1) and math.isfinite(vsum)):
+        if not (math.isfinite((s0 + s1) + (s2 + s3)) and math.isfinite(vsum)):
             return CODE_NON_FINITE_BOX
-        p = size
-        # the kept pairs in ascending flat index (insertion sort: p <= max_rows)
-        for i in range(1, p):
-            f = hf[i]
-            m = i
-            while m > 0 and hf[m - 1] > f:
-                hf[m] = hf[m - 1]
-                m -= 1
-            hf[m] = f
+        p = _select(cand_f, cand_d, cand_r, count, cap, iwork[km : km + max(cap, 0)])
         # ---- the pairs' Jacobians must exist (robots.kernels._point_jacobians' checks)
         n_regions = ip[0]
+        fwork[0] = p
         for i in range(p):
-            k = hf[i] // m_count
+            k = cand_f[i] // m_count
             if k < 0 or k >= n_regions:
                 return CODE_BAD_REGION
         for i in range(p):
-            f = hf[i]
+            f = cand_f[i]
             tk = t[f // m_count, f % m_count]
             if not (tk >= 0.0 and tk <= 1.0):
                 return CODE_BAD_T
         d_m = fp[F_D_MARGIN]
         worst = math.inf
         for i in range(p):
-            f = hf[i]
-            k = f // m_count
-            j = f % m_count
-            r = _pair_radius(
-                rmode, k, j, dist[k, j], fp, r_mat, n3, t, seg_a, seg_ab, po, vel, reach
-            )
-            worst = min(worst, r - d_m)
+            worst = min(worst, cand_r[i] - d_m)
         if p and not worst > 0.0:
             fwork[0] = worst
             return CODE_BAD_RADIUS
@@ -422,16 +455,22 @@ def _fill(
         hsum = 0.0
         o = n + 1
         for i in range(p):
-            f = hf[i]
+            f = cand_f[i]
             k = f // m_count
             j = f % m_count
-            d = dist[k, j]
+            d = cand_d[i]
+            r = cand_r[i]
             tk = t[k, j]
-            r = _pair_radius(rmode, k, j, d, fp, r_mat, n3, t, seg_a, seg_ab, po, vel, reach)
             if stored:
                 n0, n1, n2 = n3[0, k, j], n3[1, k, j], n3[2, k, j]
             else:
-                n0, n1, n2 = _geometry_normal(k, j, t, seg_a, seg_ab, po)
+                abx, aby, abz = seg_ab[k, 0], seg_ab[k, 1], seg_ab[k, 2]
+                n0, n1, n2 = _unit_normal(
+                    seg_a[k, 0] + abx * tk - po[j, 0],
+                    seg_a[k, 1] + aby * tk - po[j, 1],
+                    seg_a[k, 2] + abz * tk - po[j, 2],
+                    abx, aby, abz,
+                )  # fmt: skip
             ea = ip[2 + e_count + k]
             eb = ip[2 + e_count + n_regions + k]
             fa = ip[2 + ea]
@@ -544,11 +583,9 @@ def _accept(x, dq_law, C, bupper, blower, p, e, accept_tol):
 _HELPERS = (
     "_sumsq",
     "_perpendicular",
-    "_geometry_normal",
-    "_pair_radius",
-    "_heap_less",
-    "_heap_push",
-    "_heap_replace_top",
+    "_unit_normal",
+    "_speed_radius",
+    "_select",
     "_joint_box",
     "_row_passes",
 )
@@ -593,8 +630,8 @@ def _fill_args(layout: str) -> tuple:
         "bupper": np.zeros(n + 1 + cap + 3),
         "blower": np.zeros(n + 1 + cap + 3),
         "dterm": np.zeros(cap + 3),
-        "hf": np.zeros(cap, dtype=np.int64),
-        "fwork": np.zeros(1 + cap + m),
+        "iwork": np.zeros(k * m + cap, dtype=np.int64),
+        "fwork": np.zeros(1 + m + 2 * k * m),
     }
     if layout == "general":
         ins = {key: _general(x, False) for key, x in ins.items()}
@@ -607,7 +644,7 @@ def _fill_args(layout: str) -> tuple:
         i["dq_law"], i["q"], i["dq_prev"], 0.002, i["lim"], i["fp"], i["ip"], i["support"],
         i["J"], i["pos"], i["dist"], i["t"], i["r_mat"], FLAG_ROWS | FLAG_CHECK, i["n3"],
         i["seg_a"], i["seg_ab"], i["po"], i["vel"],
-        o["C"], o["bupper"], o["blower"], o["dterm"], o["hf"], o["fwork"],
+        o["C"], o["bupper"], o["blower"], o["dterm"], o["iwork"], o["fwork"],
     )  # fmt: skip
 
 

@@ -274,8 +274,9 @@ class SafetyFilter:
         head = [robot._ia64.shape[0], frame_ids.shape[0]]
         self._ip = np.concatenate([head, frame_ids, robot._ia64, robot._ib64]).astype(np.int64)
         self._support = np.ascontiguousarray(robot._endpoint_support, dtype=np.float64)
-        self._hf = np.zeros(max(params.max_rows, 1), dtype=np.int64)
-        self._fwork = np.zeros(1 + params.max_rows + 64)
+        # Kernel scratch, grown to the largest scene seen (K M candidate pairs at most).
+        self._iwork = np.zeros(params.max_rows + 64, dtype=np.int64)
+        self._fwork = np.zeros(1 + 64 * 3)
         # Stand-ins for the arrays a tick without them does not read.
         self._no_km = np.zeros((1, 1))
         self._no_3km = np.zeros((3, 1, 1))
@@ -366,9 +367,11 @@ class SafetyFilter:
                 n3 = distances._normals3()
             if not flags & fk.FLAG_STORED_NORMALS or rmode == fk.RADIUS_SPARSE:
                 seg_a, seg_ab, po = distances._seg_a, distances._seg_ab, distances._obstacle_m
-            need = 1 + self.params.max_rows + dist.shape[1]
-            if self._fwork.shape[0] < need:
-                self._fwork = np.zeros(need)
+            km = dist.size
+            if self._fwork.shape[0] < 1 + dist.shape[1] + 2 * km:
+                self._fwork = np.zeros(1 + dist.shape[1] + 2 * km)
+            if self._iwork.shape[0] < km + self.params.max_rows:
+                self._iwork = np.zeros(km + self.params.max_rows, dtype=np.int64)
             flags |= fk.FLAG_ROWS | (rmode << fk._RADIUS_SHIFT)
         code = self._call(
             dq_law, q, dq_prev, dt_s, flags, dist, t, r_mat, n3, seg_a, seg_ab, po, vel
@@ -382,7 +385,7 @@ class SafetyFilter:
             )
         if code == fk.CODE_BAD_REGION:
             p = int(self._fwork[0])
-            kk = self._hf[:p] // dist.shape[1]
+            kk = self._iwork[:p] // dist.shape[1]
             raise InputError(f"k must be in [0, {self._ip[0]}), got values {kk.min()}..{kk.max()}")
         if code == fk.CODE_BAD_T:
             raise InputError("t must be finite and in [0, 1]")
@@ -400,7 +403,7 @@ class SafetyFilter:
         args = (
             self._lim, self._fp, self._ip, self._support, robot._J_world,
             robot._kernel_positions(), dist, t, r_mat, flags, n3, seg_a, seg_ab, po, vel,
-            self._C, self._bupper, self._blower, self._dterm, self._hf, self._fwork,
+            self._C, self._bupper, self._blower, self._dterm, self._iwork, self._fwork,
         )  # fmt: skip
         try:
             return self._kn.fill(dq_law, q, dq_prev, float(dt_s), *args)

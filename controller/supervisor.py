@@ -10,13 +10,12 @@ import numpy as np
 
 from controller.errors import ConfigError
 from controller.laws.base import LawOutput, LawStatus
-from controller.safety_filter import REASON_NON_FINITE, REASON_RETREAT
+from controller.safety_filter import REASON_NON_FINITE, REASON_RETREAT, SafetyFilter
 from tasks.joint_limits import braking_speed
 from tasks.repulsion import RepulsionParams, influence_radius
 
 if TYPE_CHECKING:
     from controller.params import Mode
-    from controller.safety_filter import SafetyFilter
     from tasks.geometry import RegionDistances
     from tasks.obstacles import ObstacleSet
     from tasks.reference_sample import ReferenceSample
@@ -168,6 +167,9 @@ class Supervisor:
         self.d_safe_m = d_safe_m
         self.obstacle_timeout_s = obstacle_timeout_s
         self.slack_tolerance = slack_tolerance
+        # The project's own filter takes the repulsion gains and computes the radii in its
+        # kernel; any other (a test's stand-in) gets the radii as an array.
+        self._own_filter = type(safety_filter) is SafetyFilter
 
     def decelerate(self, dq_prev: np.ndarray, dt_s: float) -> np.ndarray:
         """One tick of a stop within the acceleration limit, direction kept."""
@@ -261,6 +263,42 @@ class Supervisor:
         shutting down) always gives a decelerating stop within the acceleration limit,
         reported as ``HOLD``.
         """
+        return self._check(
+            dq_law, status, slack, dq_prev, q, dt_s, min_dist_m, obstacle_age_s, detail, world,
+            hold,
+        )  # fmt: skip
+
+    def _check(
+        self,
+        dq_law: np.ndarray,
+        status: LawStatus,
+        slack: float,
+        dq_prev: np.ndarray,
+        q: np.ndarray,
+        dt_s: float,
+        min_dist_m: float,
+        obstacle_age_s: float,
+        detail: str,
+        world: World | None,
+        hold: bool,
+    ) -> SupervisedCommand:
+        """:meth:`check` with positional arguments: the tick's call."""
+        filtering = self.safety_filter is not None and world is not None
+        # The usual tick: nothing to report before the filter or the scaling.
+        if (
+            not hold
+            and status is LawStatus.OK
+            and not obstacle_age_s > self.obstacle_timeout_s
+            and not math.isnan(min_dist_m)
+            and (filtering or not min_dist_m < self.d_safe_m)
+            and not slack > self.slack_tolerance
+            and _sum_finite(dq_law)
+        ):
+            if filtering:
+                return self._filter(dq_law, dq_prev, q, dt_s, world, {})
+            dq, scaled = self._limit(dq_law, dq_prev, q, dt_s)
+            events = {LIMIT_SCALED: "command scaled into joint limits"} if scaled else {}
+            return SupervisedCommand(dq, events, False)
         events: dict[str, str] = {}
         reason = None
         if hold:
@@ -269,7 +307,7 @@ class Supervisor:
         if status is not LawStatus.OK:
             events[LAW_FAILURE] = detail or status.value
             reason = reason or LAW_FAILURE
-        elif not math.isfinite(float(dq_law.sum())):
+        elif not _sum_finite(dq_law):
             events[NON_FINITE] = "law returned a non-finite joint velocity"
             reason = reason or NON_FINITE
         if obstacle_age_s > self.obstacle_timeout_s:
@@ -278,7 +316,6 @@ class Supervisor:
         if math.isnan(min_dist_m):
             events[WORLD_UNKNOWN] = "non-finite region-obstacle distance"
             reason = reason or WORLD_UNKNOWN
-        filtering = self.safety_filter is not None and world is not None
         if not filtering and min_dist_m < self.d_safe_m:
             events[PROTECTIVE_STOP] = f"region at {min_dist_m * 1e3:.1f} mm < d_s"
             reason = reason or PROTECTIVE_STOP
@@ -305,20 +342,27 @@ class Supervisor:
         """The safety filter's command, or a decelerating stop when it has none."""
         flt = self.safety_filter
         distances, obstacles = world.distances, world.obstacles
-        r_eff = None
-        if distances is not None and len(obstacles):
-            r_eff = influence_radius(distances, obstacles, self.repulsion)
-        result = flt.apply(
-            dq_law,
-            q=q,
-            dq_prev=dq_prev,
-            dt_s=dt_s,
-            distances=distances,
-            obstacles=obstacles,
-            r_eff_m=r_eff,
-            mode=world.mode,
-            reference=world.reference,
-        )
+        if self._own_filter:
+            # The radii are computed inside the filter's kernel, for the pairs they decide.
+            result = flt._apply(
+                dq_law, q, dq_prev, dt_s, distances, obstacles, None, world.mode,
+                world.reference, self.repulsion,
+            )  # fmt: skip
+        else:
+            r_eff = None
+            if distances is not None and len(obstacles):
+                r_eff = influence_radius(distances, obstacles, self.repulsion)
+            result = flt.apply(
+                dq_law,
+                q=q,
+                dq_prev=dq_prev,
+                dt_s=dt_s,
+                distances=distances,
+                obstacles=obstacles,
+                r_eff_m=r_eff,
+                mode=world.mode,
+                reference=world.reference,
+            )
         if not result.feasible:
             kind = WORLD_UNKNOWN if result.reason == REASON_NON_FINITE else PROTECTIVE_STOP
             events[kind] = f"safety filter: {result.reason}"
@@ -344,16 +388,16 @@ class Supervisor:
         hold: bool = False,
     ) -> SupervisedCommand:
         """:meth:`check` a law's whole output (its velocity, status and slack)."""
-        return self.check(
-            out.dq,
-            status=out.status,
-            detail=out.detail,
-            slack=out.slack,
-            dq_prev=dq_prev,
-            q=q,
-            dt_s=dt_s,
-            min_dist_m=min_dist_m,
-            obstacle_age_s=obstacle_age_s,
-            world=world,
-            hold=hold,
-        )
+        return self._check(
+            out.dq, out.status, out.slack, dq_prev, q, dt_s, min_dist_m, obstacle_age_s,
+            out.detail, world, hold,
+        )  # fmt: skip
+
+
+def _sum_finite(dq: np.ndarray) -> bool:
+    """``dq.sum()`` is finite (no NaN/inf, no overflow). For fewer than 8 entries numpy sums
+    in order from 0, as Python's ``sum`` of the floats does: the same test, a fraction of
+    the call overhead."""
+    if dq.ndim == 1 and dq.shape[0] < 8:
+        return math.isfinite(sum(dq.tolist()))
+    return math.isfinite(float(dq.sum()))
