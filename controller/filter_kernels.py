@@ -335,22 +335,27 @@ def _fill(
         cand_f = iwork[:km]
         # ---- every pair: its radius (tasks.repulsion.influence_radius' case), the gap
         # d − r (finite?) and the candidates d < r, in ascending flat index
-        moving = False
-        if rmode == RADIUS_SPARSE or rmode == RADIUS_SPARSE_STORED:
+        sparse = rmode == RADIUS_SPARSE or rmode == RADIUS_SPARSE_STORED
+        one = sparse or rmode == RADIUS_SCALAR
+        uniform = rmode == RADIUS_SCALAR  # one radius for every pair
+        r_one = fp[F_R_SCALAR] if uniform else r0
+        if sparse:
+            # the largest radius obstacle j's speed can give (tasks.kernels._reach)
+            uniform = True
             for j in range(m_count):
                 vx, vy, vz = vel[j, 0], vel[j, 1], vel[j, 2]
                 v = math.sqrt(vx * vx + vy * vy + vz * vz)
                 reach[j] = min(v * t_react + r0, r_max)
-                if reach[j] > r0:
-                    moving = True
-        r_one = fp[F_R_SCALAR] if rmode == RADIUS_SCALAR else r0
-        one = rmode == RADIUS_SCALAR or (rmode != RADIUS_GIVEN and rmode != RADIUS_DENSE)
-        one = one and not moving
+                if reach[j] > r0 or not v == v:
+                    uniform = False
+        elif one:
+            for j in range(m_count):
+                reach[j] = r_one
         s0 = s1 = s2 = s3 = 0.0
         count = 0
-        if one:
-            # One radius for every pair (a scalar, or a cloud no moving obstacle can reach):
-            # the hot loop of a point cloud, four partial sums.
+        if uniform:
+            # Every pair's radius is r_one (a scalar, or a cloud of still points): the hot
+            # loop of a point cloud, four pairs at a time, four partial sums.
             for k in range(k_count):
                 base = k * m_count
                 j = 0
@@ -364,10 +369,10 @@ def _fill(
                     s2 += g2 * g2
                     s3 += g3 * g3
                     if g0 < 0.0 or g1 < 0.0 or g2 < 0.0 or g3 < 0.0:
-                        for u in range(4):
-                            d = dist[k, j + u]
+                        for jj in range(j, j + 4):
+                            d = dist[k, jj]
                             if d - r_one < 0.0:
-                                cand_f[count] = base + j + u
+                                cand_f[count] = base + jj
                                 cand_d[count] = d
                                 cand_r[count] = r_one
                                 count += 1
@@ -382,6 +387,63 @@ def _fill(
                         cand_r[count] = r_one
                         count += 1
                     j += 1
+        elif one:
+            # A pair can have d < r only when d < reach[j] (>= its radius, r0 if it is not
+            # computed). The hot loop of a point cloud tests that, four pairs at a time, four
+            # partial sums of (d − reach)² (finite iff every d is: reach is finite); the
+            # pairs it lets through get their radius as influence_radius computes it.
+            for k in range(k_count):
+                base = k * m_count
+                j = 0
+                while j < m_count:
+                    if j + 4 <= m_count:
+                        g0 = dist[k, j] - reach[j]
+                        g1 = dist[k, j + 1] - reach[j + 1]
+                        g2 = dist[k, j + 2] - reach[j + 2]
+                        g3 = dist[k, j + 3] - reach[j + 3]
+                        s0 += g0 * g0
+                        s1 += g1 * g1
+                        s2 += g2 * g2
+                        s3 += g3 * g3
+                        width = 4
+                        hit = g0 < 0.0 or g1 < 0.0 or g2 < 0.0 or g3 < 0.0
+                    else:
+                        g0 = dist[k, j] - reach[j]
+                        s0 += g0 * g0
+                        width = 1
+                        hit = g0 < 0.0
+                    if hit:
+                        for jj in range(j, j + width):
+                            d = dist[k, jj]
+                            rj = reach[jj]
+                            if not d - rj < 0.0:
+                                continue
+                            if not sparse:
+                                r = rj
+                            elif rj > r0 and d < rj:
+                                if rmode == RADIUS_SPARSE:
+                                    tk = t[k, jj]
+                                    abx, aby, abz = seg_ab[k, 0], seg_ab[k, 1], seg_ab[k, 2]
+                                    nx, ny, nz = _unit_normal(
+                                        seg_a[k, 0] + abx * tk - po[jj, 0],
+                                        seg_a[k, 1] + aby * tk - po[jj, 1],
+                                        seg_a[k, 2] + abz * tk - po[jj, 2],
+                                        abx, aby, abz,
+                                    )  # fmt: skip
+                                else:
+                                    nx, ny, nz = n3[0, k, jj], n3[1, k, jj], n3[2, k, jj]
+                                s = nx * vel[jj, 0] + ny * vel[jj, 1] + nz * vel[jj, 2]
+                                r = _speed_radius(s, r0, t_react, r_max)
+                            else:
+                                r = r0
+                            g = d - r
+                            s1 += g * g
+                            if g < 0.0:
+                                cand_f[count] = base + jj
+                                cand_d[count] = d
+                                cand_r[count] = r
+                                count += 1
+                    j += width
         else:
             for k in range(k_count):
                 base = k * m_count
@@ -395,20 +457,6 @@ def _fill(
                             + n3[1, k, j] * vel[j, 1]
                             + n3[2, k, j] * vel[j, 2]
                         )
-                        r = _speed_radius(s, r0, t_react, r_max)
-                    elif reach[j] > r0 and d < reach[j]:
-                        if rmode == RADIUS_SPARSE:
-                            tk = t[k, j]
-                            abx, aby, abz = seg_ab[k, 0], seg_ab[k, 1], seg_ab[k, 2]
-                            nx, ny, nz = _unit_normal(
-                                seg_a[k, 0] + abx * tk - po[j, 0],
-                                seg_a[k, 1] + aby * tk - po[j, 1],
-                                seg_a[k, 2] + abz * tk - po[j, 2],
-                                abx, aby, abz,
-                            )  # fmt: skip
-                        else:
-                            nx, ny, nz = n3[0, k, j], n3[1, k, j], n3[2, k, j]
-                        s = nx * vel[j, 0] + ny * vel[j, 1] + nz * vel[j, 2]
                         r = _speed_radius(s, r0, t_react, r_max)
                     else:
                         r = r0

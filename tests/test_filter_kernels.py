@@ -530,10 +530,18 @@ def test_radii_computed_in_the_kernel_are_influence_radius(name, robot_factory):
     rng = np.random.default_rng(21)
     limits = _limits(robot)
     a_flt, b_flt = SafetyFilter(robot, PARAMS, limits), SafetyFilter(robot, PARAMS, limits)
-    # spheres (dense), 100 points (stored normals, K M in (1024, 2048]), 400 points (cloud)
-    for count, cloud in ((3, False), (100, True), (400, True)):
-        for _ in range(4):
+    # spheres (dense), 100 points (stored normals, K M in (1024, 2048]), 400 points (cloud),
+    # with a few moving points and with none
+    for count, cloud, still in ((3, False, False), (100, True, False), (400, True, False),
+                                (100, True, True), (400, True, True)):  # fmt: skip
+        for _ in range(3):
             q, dq_prev, obstacles, distances = _state(robot, rng, count, cloud=cloud)
+            if still:
+                obstacles = ObstacleSet(
+                    obstacles.position_m, 0.0 * obstacles.velocity_m_s, obstacles.radius_m
+                )
+                a, b = robot.region_segments()
+                distances = region_distances(a, b, robot.region_radius_m, obstacles)
             r_eff = influence_radius(distances, obstacles, REPULSION)
             given = a_flt._fill(dq_prev, **_kw(q, dq_prev, distances, obstacles, r_eff))
             kw = _kw(q, dq_prev, distances, obstacles, None)
