@@ -262,6 +262,7 @@ class SafetyFilter:
             "iter_limit": params.iter_limit,
         }
         self._kn = fk.kernels()
+        self._fill_kernel = self._kn.fill
         fp = self._fp = np.zeros(fk.F_SIZE)
         fp[fk.F_XI] = params.xi_m_s
         fp[fk.F_D_MARGIN] = params.d_margin_m
@@ -323,13 +324,15 @@ class SafetyFilter:
         if dt_s != self._dt_s and dt_s > 0.0 and dt_s < math.inf:
             self._limits_for(dt_s)
         flags = fk.FLAG_CHECK if check else 0
-        no_km, no_k3 = self._no_km, self._no_k3
-        dist = t = r_mat = no_km
-        n3, seg_a, seg_ab, po, vel = self._no_3km, no_k3, no_k3, no_k3, no_k3
-        if distances is not None and obstacles is not None and len(obstacles) > 0:
+        if distances is None or obstacles is None or not len(obstacles):
+            no_km, no_k3 = self._no_km, self._no_k3
+            code = self._call(
+                dq_law, q, dq_prev, dt_s, flags, no_km, no_km, no_km, self._no_3km, no_k3,
+                no_k3, no_k3, no_k3,
+            )  # fmt: skip
+        else:
             dist = distances.dist_m
-            t = distances.t
-            vel = obstacles.velocity_m_s
+            r_mat = self._no_km
             if r_eff_m is not None:
                 if np.ndim(r_eff_m):
                     r_mat = np.asarray(r_eff_m, dtype=np.float64)
@@ -354,18 +357,23 @@ class SafetyFilter:
                 else:
                     rmode = fk.RADIUS_SPARSE
             else:
+                no_km, no_k3 = self._no_km, self._no_k3
                 code = self._call(
-                    dq_law, q, dq_prev, dt_s, 0, dist, t, r_mat, n3, seg_a, seg_ab, po, vel
-                )
+                    dq_law, q, dq_prev, dt_s, 0, no_km, no_km, no_km, self._no_3km, no_k3,
+                    no_k3, no_k3, no_k3,
+                )  # fmt: skip
                 if code < 0:
                     return code
                 raise ConfigError("filter.r_eff_m", None, "influence radii with obstacles")
-            if rmode == fk.RADIUS_DENSE or rmode == fk.RADIUS_SPARSE_STORED:
-                n3 = distances._normals3()
-            if distances.has_stored_normals():
+            # Normals: the stored field when there is one (computing it first where
+            # influence_radius would: every pair of a small scene), else from the geometry.
+            n3, seg_a, seg_ab, po = self._no_3km, self._no_k3, self._no_k3, self._no_k3
+            if rmode == fk.RADIUS_DENSE or distances.has_stored_normals():
+                n3 = distances._n3
+                if n3 is None:
+                    n3 = distances._normals3()
                 flags |= fk.FLAG_STORED_NORMALS
-                n3 = distances._normals3()
-            if not flags & fk.FLAG_STORED_NORMALS or rmode == fk.RADIUS_SPARSE:
+            else:
                 seg_a, seg_ab, po = distances._seg_a, distances._seg_ab, distances._obstacle_m
             km = dist.size
             if self._fwork.shape[0] < 1 + dist.shape[1] + 2 * km:
@@ -373,48 +381,61 @@ class SafetyFilter:
             if self._iwork.shape[0] < km + self.params.max_rows:
                 self._iwork = np.zeros(km + self.params.max_rows, dtype=np.int64)
             flags |= fk.FLAG_ROWS | (rmode << fk._RADIUS_SHIFT)
-        code = self._call(
-            dq_law, q, dq_prev, dt_s, flags, dist, t, r_mat, n3, seg_a, seg_ab, po, vel
-        )
+            code = self._call(
+                dq_law, q, dq_prev, dt_s, flags, dist, distances.t, r_mat, n3, seg_a, seg_ab,
+                po, obstacles.velocity_m_s,
+            )  # fmt: skip
         if code >= fk.CODE_NON_FINITE_BOX:
             return code
+        return self._raise(code, dq_law, q, dq_prev, distances, obstacles, r_eff_m)
+
+    def _raise(self, code, dq_law, q, dq_prev, distances, obstacles, r_eff_m) -> int:
+        """The error of a negative kernel code other than non-finite."""
+        m_count = 1 if distances is None else max(distances.dist_m.shape[1], 1)
         if code == fk.CODE_BAD_RADIUS:
             d_m = self.params.d_margin_m
-            raise ConfigError(
-                "filter.r_eff_m", float(self._fwork[0]) + d_m, f"> d_s + margin = {d_m} m"
-            )
+            worst = float(self._fwork[0]) + d_m
+            raise ConfigError("filter.r_eff_m", worst, f"> d_s + margin = {d_m} m")
         if code == fk.CODE_BAD_REGION:
             p = int(self._fwork[0])
-            kk = self._iwork[:p] // dist.shape[1]
+            kk = self._iwork[:p] // m_count
             raise InputError(f"k must be in [0, {self._ip[0]}), got values {kk.min()}..{kk.max()}")
         if code == fk.CODE_BAD_T:
             raise InputError("t must be finite and in [0, 1]")
+        shapes = {
+            "dq_law": np.shape(dq_law),
+            "q": np.shape(q),
+            "dq_prev": np.shape(dq_prev),
+            "distances": None if distances is None else distances.dist_m.shape,
+            "t": None if distances is None else distances.t.shape,
+            "r_eff_m": np.shape(r_eff_m),
+            "velocity_m_s": None if obstacles is None else obstacles.velocity_m_s.shape,
+        }
         raise InputError(
-            f"SafetyFilter.apply: shapes do not fit {self.n} joints and the distances: dq_law "
-            f"{np.shape(dq_law)}, q {np.shape(q)}, dq_prev {np.shape(dq_prev)}, distances "
-            f"{np.shape(dist)} and t {np.shape(t)}, radii {np.shape(r_mat)}, obstacle "
-            f"velocities {np.shape(vel)}"
+            f"SafetyFilter.apply: shapes do not fit {self.n} joints and the distances: {shapes}"
         )
 
     def _call(self, dq_law, q, dq_prev, dt_s, flags, dist, t, r_mat, n3, seg_a, seg_ab, po, vel):
         """``filter_kernels.fill`` on the buffers (inputs converted once when their dtype or
         rank is not the kernel's)."""
         robot = self.robot
-        args = (
-            self._lim, self._fp, self._ip, self._support, robot._J_world,
-            robot._kernel_positions(), dist, t, r_mat, flags, n3, seg_a, seg_ab, po, vel,
-            self._C, self._bupper, self._blower, self._dterm, self._iwork, self._fwork,
-        )  # fmt: skip
         try:
-            return self._kn.fill(dq_law, q, dq_prev, float(dt_s), *args)
+            return self._fill_kernel(
+                dq_law, q, dq_prev, dt_s, self._lim, self._fp, self._ip, self._support,
+                robot._J_world, robot._kernel_positions(), dist, t, r_mat, flags, n3, seg_a,
+                seg_ab, po, vel, self._C, self._bupper, self._blower, self._dterm, self._iwork,
+                self._fwork,
+            )  # fmt: skip
         except TypeError:  # no compiled signature: another dtype or rank
             n = self.n
-            vectors = (
-                _vector("dq_law", dq_law, n),
-                _vector("q", q, n),
-                _vector("dq_prev", dq_prev, n),
-            )
-            return self._kn.fill(*vectors, float(dt_s), *args)
+            return self._fill_kernel(
+                _vector("dq_law", dq_law, n), _vector("q", q, n), _vector("dq_prev", dq_prev, n),
+                float(dt_s), self._lim, self._fp, self._ip, self._support, robot._J_world,
+                robot._kernel_positions(), np.asarray(dist, dtype=np.float64),
+                np.asarray(t, dtype=np.float64), r_mat, flags, n3, seg_a, seg_ab, po,
+                np.asarray(vel, dtype=np.float64), self._C, self._bupper, self._blower,
+                self._dterm, self._iwork, self._fwork,
+            )  # fmt: skip
 
     def _lock(self, p: int, reference: ReferenceSample | None) -> int:
         """The Reduced mode's lock rows after the p damper rows; -1 when non-finite."""
