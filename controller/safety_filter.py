@@ -206,6 +206,38 @@ class FilterResult:
     slack_m_s: float = 0.0
 
 
+_new = object.__new__
+_set = object.__setattr__
+
+
+def _result(
+    dq: np.ndarray,
+    feasible: bool,
+    intervened: bool,
+    correction_rad_s: float,
+    n_rows: int,
+    reason: str,
+    slack_m_s: float = 0.0,
+) -> FilterResult:
+    """A :class:`FilterResult` built without the frozen dataclass's seven
+    ``object.__setattr__`` calls (the same object; a microsecond off every tick)."""
+    r = _new(FilterResult)
+    _set(
+        r,
+        "__dict__",
+        {
+            "dq": dq,
+            "feasible": feasible,
+            "intervened": intervened,
+            "correction_rad_s": correction_rad_s,
+            "n_rows": n_rows,
+            "reason": reason,
+            "slack_m_s": slack_m_s,
+        },
+    )
+    return r
+
+
 def _finite(x: np.ndarray) -> bool:
     """Every entry of the contiguous ``x`` finite: ``x · x`` is NaN/inf iff one is (or |x| is
     beyond 1e154, which no joint velocity, distance or radius is: failing safe)."""
@@ -571,7 +603,7 @@ class SafetyFilter:
             dq_law, q, dq_prev, dt_s, distances, obstacles, r_eff_m, repulsion, full
         )
         if code < 0:
-            return FilterResult(
+            return _result(
                 self._fallback(q, dq_prev, dt_s), False, True, math.inf, 0, REASON_NON_FINITE
             )
         p = code >> 1
@@ -581,15 +613,15 @@ class SafetyFilter:
         if full:
             e = 0
             if code & 1:  # holds every constraint: passes bit for bit
-                return FilterResult(dq_law.copy(), True, False, 0.0, p, REASON_OK)
+                return _result(dq_law.copy(), True, False, 0.0, p, REASON_OK)
         else:
             e = self._lock(p, reference)
             if e < 0:
-                return FilterResult(
+                return _result(
                     self._fallback(q, dq_prev, dt_s), False, True, math.inf, 0, REASON_NON_FINITE
                 )
             if kn.passes(dq_law, C, bupper, self._blower, p, e, tol):
-                return FilterResult(dq_law.copy(), True, False, 0.0, p, REASON_OK)
+                return _result(dq_law.copy(), True, False, 0.0, p, REASON_OK)
         self._objective(dq_law)
         n = self.n
         o = n + 1
@@ -615,7 +647,7 @@ class SafetyFilter:
         blower[o + p :] = -_DAQP_INF
         if exitflag != _DAQP_EXIT_OPTIMAL:
             reason = REASON_INFEASIBLE if exitflag == _DAQP_EXIT_INFEASIBLE else REASON_SOLVER
-            return FilterResult(self._fallback(q, dq_prev, dt_s), False, True, math.inf, p, reason)
+            return _result(self._fallback(q, dq_prev, dt_s), False, True, math.inf, p, reason)
         if type(x) is not np.ndarray or x.dtype != np.float64 or not x.flags.writeable:
             x = np.array(x, dtype=np.float64)
         # Clip x[:n] into the joint box (it moves by at most DAQP's primal tolerance), then
@@ -623,9 +655,9 @@ class SafetyFilter:
         correction = kn.accept(x, dq_law, C, bupper, self._blower, p, e, self.params.accept_tol)
         if correction < 0.0:
             reason = REASON_SOLVER if correction == -1.0 else REASON_INACCURATE
-            return FilterResult(self._fallback(q, dq_prev, dt_s), False, True, math.inf, p, reason)
+            return _result(self._fallback(q, dq_prev, dt_s), False, True, math.inf, p, reason)
         slack = max(float(x[n]), 0.0)
-        return FilterResult(x[:n].copy(), True, True, correction, p, reason, slack)
+        return _result(x[:n].copy(), True, True, correction, p, reason, slack)
 
 
 def build_filter_problem(

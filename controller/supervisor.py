@@ -373,7 +373,7 @@ class Supervisor:
             events[RETREAT] = "no command keeps the damper's rate: no close pair gets closer"
         if result.slack_m_s > self.slack_tolerance:
             events[SLACK_ACTIVE] = f"filter damper slack {result.slack_m_s:.3g} m/s"
-        return SupervisedCommand(result.dq, events, False, result.correction_rad_s)
+        return _command(result.dq, events, False, result.correction_rad_s)
 
     def check_law(
         self,
@@ -392,6 +392,20 @@ class Supervisor:
             out.dq, out.status, out.slack, dq_prev, q, dt_s, min_dist_m, obstacle_age_s,
             out.detail, world, hold,
         )  # fmt: skip
+
+
+def _command(
+    dq: np.ndarray, events: dict[str, str], stopping: bool, correction_rad_s: float
+) -> SupervisedCommand:
+    """A :class:`SupervisedCommand` built without the frozen dataclass's per-field
+    ``object.__setattr__`` calls (the same object, for the tick's hot path)."""
+    cmd = object.__new__(SupervisedCommand)
+    object.__setattr__(
+        cmd,
+        "__dict__",
+        {"dq": dq, "events": events, "stopping": stopping, "correction_rad_s": correction_rad_s},
+    )
+    return cmd
 
 
 def _sum_finite(dq: np.ndarray) -> bool:

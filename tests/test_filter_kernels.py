@@ -865,3 +865,21 @@ def test_kernels_are_compiled_before_the_tick_and_never_in_it(robot_factory):
             flt.apply(dq_law, **_kw(q, dq_prev, distances, obstacles, None), repulsion=REPULSION)
     assert {name: len(fn.signatures) for name, fn in vars(kn).items()} == before
     assert all(not fn._can_compile for fn in vars(kn).values())
+
+
+def test_fast_constructors_build_the_frozen_dataclasses():
+    from controller.safety_filter import _result
+    from controller.supervisor import SupervisedCommand, _command
+
+    dq = np.arange(3.0)
+    got = _result(dq, True, False, 0.5, 2, REASON_OK, 0.25)
+    assert type(got) is FilterResult and got == FilterResult(dq, True, False, 0.5, 2, "ok", 0.25)
+    assert dataclasses.replace(got, n_rows=4).n_rows == 4 and got.dq is dq
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        got.reason = "x"
+    cmd = _command(dq, {"FILTERED": "x"}, False, 0.5)
+    assert type(cmd) is SupervisedCommand and cmd == SupervisedCommand(
+        dq, {"FILTERED": "x"}, False, 0.5
+    )
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        cmd.stopping = True
