@@ -66,6 +66,9 @@ __all__ = [
     "warmup",
 ]
 
+# Entries of ``ip`` before the robot's frame ids: K_robot, E, rows.
+_IP_HEAD = 3
+
 # Same threshold as tasks.geometry / tasks.kernels: below it a pair is coincident.
 MIN_CENTRE_DIST_M = 1e-12
 
@@ -262,7 +265,7 @@ def _row_passes(dq, C, bupper, blower, p, e, tol):
 # --------------------------------------------------------------------------- kernels
 
 
-def _fill(
+def _fill_views(
     dq_law, q, dq_prev, dt, lim, fp, ip, support, J, pos,
     dist, t, r_mat, flags, n3, seg_a, seg_ab, po, vel,
     C, bupper, blower, dterm, iwork, fwork,
@@ -273,7 +276,7 @@ def _fill(
         dq_law, q, dq_prev: (n,) proposal rad/s, positions rad, previous command rad/s.
         dt: control period, s.
         lim: (4, n) q_min, q_max, v_max, a_max. fp: (F_SIZE,) float parameters.
-        ip: int64 ``[K_robot, E, frame_ids (E), ia (K_robot), ib (K_robot)]`` of the robot.
+        ip: int64 ``[K_robot, E, rows, frame_ids (E), ia (K_robot), ib (K_robot)]``.
         support: (E, n) 1 where joint c moves endpoint e. J: (6, n) ``data.J``.
         pos: (F, 3) frame positions ``frame_ids`` indexes.
         dist, t: (K, M) distances m, axis parameters. r_mat: (K, M) radii (RADIUS_GIVEN).
@@ -519,10 +522,10 @@ def _fill(
                     seg_a[k, 2] + abz * tk - po[j, 2],
                     abx, aby, abz,
                 )  # fmt: skip
-            ea = ip[2 + e_count + k]
-            eb = ip[2 + e_count + n_regions + k]
-            fa = ip[2 + ea]
-            fb = ip[2 + eb]
+            ea = ip[_IP_HEAD + e_count + k]
+            eb = ip[_IP_HEAD + e_count + n_regions + k]
+            fa = ip[_IP_HEAD + ea]
+            fb = ip[_IP_HEAD + eb]
             pax, pay, paz = pos[fa, 0], pos[fa, 1], pos[fa, 2]
             pbx, pby, pbz = pos[fb, 0], pos[fb, 1], pos[fb, 2]
             for c in range(n):
@@ -559,6 +562,42 @@ def _fill(
     if flags & FLAG_CHECK and _row_passes(dq_law, C, bupper, blower, p, 0, fp[F_TOL]):
         passed = 1
     return 2 * p + passed
+
+
+def _layout(n, e_count, rows):
+    """Offsets in the workspace ``ws`` of lim (4, n), fp (F_SIZE,), support (E, n),
+    C (rows, n + 1), bupper (m,), blower (m,), dterm (rows,) with m = n + 1 + rows, and its
+    size: (o_fp, o_support, o_C, o_bupper, o_blower, o_dterm, size)."""
+    m = n + 1 + rows
+    o_fp = 4 * n
+    o_support = o_fp + F_SIZE
+    o_c = o_support + e_count * n
+    o_bupper = o_c + rows * (n + 1)
+    o_blower = o_bupper + m
+    o_dterm = o_blower + m
+    return o_fp, o_support, o_c, o_bupper, o_blower, o_dterm, o_dterm + rows
+
+
+def _fill(
+    dq_law, q, dq_prev, dt, ws, ip, J, pos, dist, t, r_mat, flags, n3, seg_a, seg_ab, po,
+    vel, iwork, fwork,
+):  # fmt: skip
+    """:func:`_fill_views` on the filter's one workspace ``ws`` (float64, laid out by
+    :func:`_layout` from n, ``ip[1]`` = E and ``ip[2]`` = rows): seven arrays passed as one,
+    numba's call costs per argument."""
+    n = q.shape[0]
+    e_count = ip[1]
+    rows = ip[2]
+    o_fp, o_sup, o_c, o_bu, o_bl, o_dt, size = _layout(n, e_count, rows)
+    if ws.shape[0] != size:
+        return CODE_BAD_SHAPE
+    m = n + 1 + rows
+    return _fill_views(
+        dq_law, q, dq_prev, dt, ws[:o_fp].reshape((4, n)), ws[o_fp:o_sup], ip,
+        ws[o_sup:o_c].reshape((e_count, n)), J, pos, dist, t, r_mat, flags, n3, seg_a, seg_ab,
+        po, vel, ws[o_c:o_bu].reshape((rows, n + 1)), ws[o_bu : o_bu + m],
+        ws[o_bl : o_bl + m], ws[o_dt : o_dt + rows], iwork, fwork,
+    )  # fmt: skip
 
 
 def _passes(dq, C, bupper, blower, p, e, tol):
@@ -636,6 +675,8 @@ _HELPERS = (
     "_select",
     "_joint_box",
     "_row_passes",
+    "_layout",
+    "_fill_views",
 )
 _compiled: SimpleNamespace | None = None
 
@@ -652,16 +693,17 @@ def _general(x: np.ndarray, writable: bool) -> np.ndarray:
 def _fill_args(layout: str) -> tuple:
     """A tiny ``fill`` call: ``general`` (every input strided read-only, outputs strided),
     ``tick`` (C-contiguous writable; ``data.J`` Fortran-ordered and the frame positions a
-    strided writable view, as RobotModel holds them) or ``contiguous``."""
-    n, k, m, cap = 2, 2, 1, 2
+    strided writable view, as RobotModel holds them)."""
+    n, k, m, e_count, rows = 2, 2, 1, 2, 5
+    size = _layout(n, e_count, rows)[-1]
+    ws = np.zeros(size)
+    ws[: 4 * n] = [-1.0, -1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0]
+    ws[4 * n : 4 * n + F_SIZE] = [0.5, 0.031, 1e-9, 10.0, 0.15, 0.3, 0.3, 250.0, 1.0, 0.15]
     ins = {
         "dq_law": np.zeros(n),
         "q": np.zeros(n),
         "dq_prev": np.zeros(n),
-        "lim": np.array([[-1.0, -1.0], [1.0, 1.0], [1.0, 1.0], [1.0, 1.0]]),
-        "fp": np.array([0.5, 0.031, 1e-9, 10.0, 0.15, 0.3, 0.3, 250.0, 1.0, 0.15]),
-        "ip": np.array([2, 2, 0, 1, 0, 1, 0, 1], dtype=np.int64),
-        "support": np.ones((2, n)),
+        "ip": np.array([2, e_count, rows, 0, 1, 0, 1, 0, 1], dtype=np.int64),
         "J": np.zeros((6, n)),
         "pos": np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 0.1]]),
         "dist": np.full((k, m), 0.05),
@@ -674,32 +716,28 @@ def _fill_args(layout: str) -> tuple:
         "vel": np.zeros((m, 3)),
     }
     outs = {
-        "C": np.zeros((cap + 3, n + 1)),
-        "bupper": np.zeros(n + 1 + cap + 3),
-        "blower": np.zeros(n + 1 + cap + 3),
-        "dterm": np.zeros(cap + 3),
-        "iwork": np.zeros(k * m + cap, dtype=np.int64),
+        "ws": ws,
+        "iwork": np.zeros(k * m + rows, dtype=np.int64),
         "fwork": np.zeros(1 + m + 2 * k * m),
     }
-    if layout == "general":
+    if layout == "general":  # (the workspace is always the filter's own C array)
         ins = {key: _general(x, False) for key, x in ins.items()}
-        outs = {key: _general(x, True) for key, x in outs.items()}
+        outs = {key: _general(x, True) for key, x in outs.items() if key != "ws"} | {"ws": ws}
     elif layout == "tick":
         ins["J"] = np.asfortranarray(ins["J"])
         ins["pos"] = _general(ins["pos"], True)
     i, o = ins, outs
     return (
-        i["dq_law"], i["q"], i["dq_prev"], 0.002, i["lim"], i["fp"], i["ip"], i["support"],
-        i["J"], i["pos"], i["dist"], i["t"], i["r_mat"], FLAG_ROWS | FLAG_CHECK, i["n3"],
-        i["seg_a"], i["seg_ab"], i["po"], i["vel"],
-        o["C"], o["bupper"], o["blower"], o["dterm"], o["iwork"], o["fwork"],
+        i["dq_law"], i["q"], i["dq_prev"], 0.002, o["ws"], i["ip"], i["J"], i["pos"],
+        i["dist"], i["t"], i["r_mat"], FLAG_ROWS | FLAG_CHECK, i["n3"], i["seg_a"],
+        i["seg_ab"], i["po"], i["vel"], o["iwork"], o["fwork"],
     )  # fmt: skip
 
 
 def _warm_calls() -> list[tuple[str, tuple]]:
-    """One call per kernel and array layout (general, the tick's, all C-contiguous)."""
+    """One call per kernel and array layout (general, and the tick's)."""
     calls: list[tuple[str, tuple]] = []
-    for layout in ("general", "tick", "contiguous"):
+    for layout in ("general", "tick"):
         calls.append(("fill", _fill_args(layout)))
     n = 2
     for general in (True, False):

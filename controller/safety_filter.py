@@ -282,20 +282,30 @@ class SafetyFilter:
         self._H[n, n] = 2.0 * params.slack_weight
         self._f = np.empty(n + 1)
         self._f[n] = params.slack_weight
-        self._C = np.zeros((rows, n + 1))  # [damper rows; lock rows], last column: slack
-        self._bupper = np.empty(m)
-        self._blower = np.empty(m)
+        # One float64 workspace holds the kernel's fixed arrays (one argument instead of
+        # seven: numba's call costs per argument); the attributes are views of it.
+        frame_ids = robot._kernel_frame_ids
+        e_count = frame_ids.shape[0]
+        o_fp, o_sup, o_c, o_bu, o_bl, o_dt, size = fk._layout(n, e_count, rows)
+        ws = self._ws = np.zeros(size)
+        self._lim = ws[:o_fp].reshape(4, n)  # q_min, q_max, v_max, a_max
+        self._fp = ws[o_fp:o_sup]
+        self._support = ws[o_sup:o_c].reshape(e_count, n)
+        self._support[...] = robot._endpoint_support
+        self._C = ws[o_c:o_bu].reshape(rows, n + 1)  # [damper rows; lock rows], slack column
+        self._bupper = ws[o_bu : o_bu + m]
+        self._blower = ws[o_bl : o_bl + m]
         self._blower[n + 1 :] = -_DAQP_INF
         self._sense = np.zeros(m, dtype=np.intc)
         # Each damper row's ξ(d − d_m)/(r_eff − d_m) term (negative inside the margin).
-        self._dterm = np.zeros(rows)
+        self._dterm = ws[o_dt : o_dt + rows]
         self._settings = {
             "primal_tol": params.primal_tol,
             "iter_limit": params.iter_limit,
         }
         self._kn = fk.kernels()
         self._fill_kernel = self._kn.fill
-        fp = self._fp = np.zeros(fk.F_SIZE)
+        fp = self._fp
         fp[fk.F_XI] = params.xi_m_s
         fp[fk.F_D_MARGIN] = params.d_margin_m
         fp[fk.F_TOL] = params.tol
@@ -303,10 +313,8 @@ class SafetyFilter:
         self._repulsion: RepulsionParams | None = None  # whose gains are in fp
         self._set_limits(limits)
         # The robot's region point Jacobian data (robots.kernels._point_jacobians' inputs).
-        frame_ids = robot._kernel_frame_ids
-        head = [robot._ia64.shape[0], frame_ids.shape[0]]
+        head = [robot._ia64.shape[0], e_count, rows]
         self._ip = np.concatenate([head, frame_ids, robot._ia64, robot._ib64]).astype(np.int64)
-        self._support = np.ascontiguousarray(robot._endpoint_support, dtype=np.float64)
         # Kernel scratch, grown to the largest scene seen (K M candidate pairs at most).
         self._iwork = np.zeros(params.max_rows + 64, dtype=np.int64)
         self._fwork = np.zeros(1 + 64 * 3)
@@ -320,8 +328,11 @@ class SafetyFilter:
     def _set_limits(self, limits: JointLimits) -> None:
         self.limits = limits
         self._dt_s = limits.dt_s
-        self._lim = np.array(
-            [limits.q_min_rad, limits.q_max_rad, limits.dq_max_rad_s, limits.ddq_max_rad_s2]
+        self._lim[...] = (
+            limits.q_min_rad,
+            limits.q_max_rad,
+            limits.dq_max_rad_s,
+            limits.ddq_max_rad_s2,
         )
         self._fp[fk.F_K_POSITION] = limits.gamma / limits.dt_s
         self._fp[fk.F_BRAKING] = 1.0 if limits.braking else 0.0
@@ -453,20 +464,18 @@ class SafetyFilter:
         robot = self.robot
         try:
             return self._fill_kernel(
-                dq_law, q, dq_prev, dt_s, self._lim, self._fp, self._ip, self._support,
-                robot._J_world, robot._kernel_positions(), dist, t, r_mat, flags, n3, seg_a,
-                seg_ab, po, vel, self._C, self._bupper, self._blower, self._dterm, self._iwork,
-                self._fwork,
+                dq_law, q, dq_prev, dt_s, self._ws, self._ip, robot._J_world,
+                robot._kernel_positions(), dist, t, r_mat, flags, n3, seg_a, seg_ab, po, vel,
+                self._iwork, self._fwork,
             )  # fmt: skip
         except TypeError:  # no compiled signature: another dtype or rank
             n = self.n
             return self._fill_kernel(
                 _vector("dq_law", dq_law, n), _vector("q", q, n), _vector("dq_prev", dq_prev, n),
-                float(dt_s), self._lim, self._fp, self._ip, self._support, robot._J_world,
-                robot._kernel_positions(), np.asarray(dist, dtype=np.float64),
-                np.asarray(t, dtype=np.float64), r_mat, flags, n3, seg_a, seg_ab, po,
-                np.asarray(vel, dtype=np.float64), self._C, self._bupper, self._blower,
-                self._dterm, self._iwork, self._fwork,
+                float(dt_s), self._ws, self._ip, robot._J_world, robot._kernel_positions(),
+                np.asarray(dist, dtype=np.float64), np.asarray(t, dtype=np.float64), r_mat,
+                flags, n3, seg_a, seg_ab, po, np.asarray(vel, dtype=np.float64), self._iwork,
+                self._fwork,
             )  # fmt: skip
 
     def _lock(self, p: int, reference: ReferenceSample | None) -> int:
