@@ -41,6 +41,13 @@ contradicts the bounds or the lock) or a non-finite input gives ``feasible=False
 supervisor then makes its decelerating protective stop. The filter never returns a
 non-finite command.
 
+The tick's arithmetic (finite checks, joint box, influence radii, the pairs' selection,
+damper rows, slack, pass-through check, ``H, f`` and the acceptance of DAQP's answer) runs in
+the compiled kernels of ``controller.filter_kernels``, one call per step, on the buffers;
+given ``repulsion`` instead of ``r_eff_m``, the radii are computed there for the pairs that
+need them (the supervisor's call: a point cloud costs one pass over its (K, M) distances).
+The numpy implementation they replaced is the reference of ``tests/test_filter_kernels.py``.
+
 :func:`build_filter_problem` builds the same QP as a :class:`qpsolvers.Problem` (tests,
 replay, any other backend).
 """

@@ -119,7 +119,9 @@ class Supervisor:
     - With a safety filter (``controller.safety_filter``, docs/architecture.md §7): the
       proposal becomes the closest command that keeps every damper row, the joint bounds
       and, in Reduced mode, the orientation lock (``FILTERED`` when it changed anything);
-      an infeasible filter → protective stop (``PROTECTIVE_STOP``).
+      an infeasible filter → protective stop (``PROTECTIVE_STOP``). The damper rows' radii
+      are ``tasks.repulsion.influence_radius``'s, computed inside the filter's kernel (a
+      filter of another type gets them as an array).
     - Without one: a region closer than ``d_safe_m`` → protective stop until clear
       (``PROTECTIVE_STOP``); otherwise the proposal is scaled uniformly (direction kept)
       into the velocity limit, a braking bound (no joint faster towards its position limit
