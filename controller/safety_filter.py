@@ -374,15 +374,11 @@ class SafetyFilter:
         if dt_s != self._dt_s and dt_s > 0.0 and dt_s < math.inf:
             self._limits_for(dt_s)
         flags = fk.FLAG_CHECK if check else 0
-        if distances is None or obstacles is None or not len(obstacles):
-            no_km, no_k3 = self._no_km, self._no_k3
-            code = self._call(
-                dq_law, q, dq_prev, dt_s, flags, no_km, no_km, no_km, self._no_3km, no_k3,
-                no_k3, no_k3, no_k3,
-            )  # fmt: skip
-        else:
+        no_km, no_k3 = self._no_km, self._no_k3
+        dist = t = r_mat = no_km
+        n3, seg_a, seg_ab, po, vel = self._no_3km, no_k3, no_k3, no_k3, no_k3
+        if distances is not None and obstacles is not None and len(obstacles):
             dist = distances.dist_m
-            r_mat = self._no_km
             if r_eff_m is not None:
                 if np.ndim(r_eff_m):
                     r_mat = np.asarray(r_eff_m, dtype=np.float64)
@@ -407,17 +403,14 @@ class SafetyFilter:
                 else:
                     rmode = fk.RADIUS_SPARSE
             else:
-                no_km, no_k3 = self._no_km, self._no_k3
                 code = self._call(
-                    dq_law, q, dq_prev, dt_s, 0, no_km, no_km, no_km, self._no_3km, no_k3,
-                    no_k3, no_k3, no_k3,
-                )  # fmt: skip
+                    dq_law, q, dq_prev, dt_s, 0, dist, t, r_mat, n3, seg_a, seg_ab, po, vel
+                )
                 if code < 0:
                     return code
                 raise ConfigError("filter.r_eff_m", None, "influence radii with obstacles")
             # Normals: the stored field when there is one (computing it first where
             # influence_radius would: every pair of a small scene), else from the geometry.
-            n3, seg_a, seg_ab, po = self._no_3km, self._no_k3, self._no_k3, self._no_k3
             if rmode == fk.RADIUS_DENSE or distances.has_stored_normals():
                 n3 = distances._n3
                 if n3 is None:
@@ -431,10 +424,19 @@ class SafetyFilter:
             if self._iwork.shape[0] < km + self.params.max_rows:
                 self._iwork = np.zeros(km + self.params.max_rows, dtype=np.int64)
             flags |= fk.FLAG_ROWS | (rmode << fk._RADIUS_SHIFT)
-            code = self._call(
-                dq_law, q, dq_prev, dt_s, flags, dist, distances.t, r_mat, n3, seg_a, seg_ab,
-                po, obstacles.velocity_m_s,
+            t = distances.t
+            vel = obstacles.velocity_m_s
+        robot = self.robot
+        try:
+            code = self._fill_kernel(
+                dq_law, q, dq_prev, dt_s, self._ws, self._ip, robot._J_world,
+                robot._kernel_positions(), dist, t, r_mat, flags, n3, seg_a, seg_ab, po, vel,
+                self._iwork, self._fwork,
             )  # fmt: skip
+        except TypeError:  # no compiled signature: another dtype or rank
+            code = self._call(
+                dq_law, q, dq_prev, dt_s, flags, dist, t, r_mat, n3, seg_a, seg_ab, po, vel
+            )
         if code >= fk.CODE_NON_FINITE_BOX:
             return code
         return self._raise(code, dq_law, q, dq_prev, distances, obstacles, r_eff_m)
