@@ -140,6 +140,22 @@ class JointLimits:
             raise InputError("JointLimits.velocity_bounds: q or dq_prev holds NaN")
         return Bounds(lower, upper)
 
+    def velocity_bounds_into(
+        self, q: np.ndarray, dq_prev: np.ndarray, lower: np.ndarray, upper: np.ndarray
+    ) -> None:
+        """:meth:`velocity_bounds` written into ``lower``, ``upper`` (n,) float64 (the QP laws'
+        buffers; same values), without the shape checks: q, dq_prev (n,) float64.
+
+        Raises:
+            InputError: when q or dq_prev holds NaN.
+        """
+        ok = self._kernel(
+            q, dq_prev, *self._kernel_limits,
+            self.gamma / self.dt_s, float(self.dt_s), bool(self.braking), lower, upper,
+        )  # fmt: skip
+        if not ok:
+            raise InputError("JointLimits.velocity_bounds_into: q or dq_prev holds NaN")
+
 
 def joint_velocity_bounds(
     q: np.ndarray,

@@ -22,19 +22,27 @@ solver from :mod:`controller.solvers`, kept alive and warm-started between ticks
 
 from __future__ import annotations
 
+import math
+import time
 from dataclasses import dataclass
+from typing import Any
 
+import daqp
 import numpy as np
 import qpsolvers
 
+from controller.laws import qp_kernels
 from controller.laws.base import Law, LawOutput, LawStatus, TickState
 from controller.laws.dls import smallest_singular_value, variable_damping
 from controller.params import ControlParams
 from controller.solvers import DEFAULT_SOLVER, QPSolver, SolverError, make_solver
+from controller.solvers.base import SolveStatus
+from controller.solvers.daqp_backend import DAQPSolver, exit_status
 from robots import RobotModel
 from tasks.base import Constraint
 from tasks.ee_tracking import ee_tracking
 from tasks.joint_limits import JointLimits
+from tasks.kernels import kernels as task_kernels
 from tasks.orientation_lock import orientation_lock
 from tasks.regularization import null_space_posture_objective, regularization_objective
 from tasks.repulsion import closest_repulsion, influence_radius
@@ -50,6 +58,8 @@ HQP_LEVEL2_PULL = 1e-2
 #: Room below which a level-3 row counts as tight at level 2's answer, rad/s (see
 #: :func:`hqp_level3_basis`).
 HQP_PIN_TOL = 1e-6
+#: Weight of level 1's pull ``‖q̇ − q̇_prev‖²`` (see :func:`build_hqp_level1`).
+_HQP_LEVEL1_PULL = 1e-2
 #: Norm below which a level-3 row (m/rad or 1) is read as zero.
 _ZERO_ROW = 1e-10
 #: Margin the QP laws' velocity damper keeps outside d_s, m (see :func:`damper_params_of`).
@@ -288,7 +298,7 @@ def build_hqp_level1(pieces: TickPieces) -> qpsolvers.Problem:
     ProxQP needed tens of milliseconds on some ticks.
     """
     n = pieces.n
-    eps = 1e-2
+    eps = _HQP_LEVEL1_PULL
     H = np.eye(n) * (2.0 * eps)
     c = -2.0 * eps * pieces.dq_prev
     return _assemble(pieces, H, c, 2.0, 1.0, SLACK_MAX_M_S)
@@ -485,13 +495,268 @@ def build_hqp_level3(
     return qpsolvers.Problem(H * scale, c * scale, G, h)
 
 
+class QpWorkspace:
+    """The compiled hot path of the QP laws: buffers allocated once per robot and row cap.
+
+    One tick: :meth:`prepare` fills the objective pieces, the damper rows and the joint
+    bounds from the state (:mod:`controller.laws.qp_kernels`, :mod:`tasks.kernels`; the same
+    values as :func:`build_pieces`), then :meth:`assemble_qp` / :meth:`assemble_level1` /
+    :meth:`assemble_level2` / :meth:`level3` write each QP in DAQP's layout, which
+    :meth:`solve_daqp` hands to ``daqp.solve`` as it is, or :meth:`problem` wraps (views, no
+    copy) in a :class:`qpsolvers.Problem` for the other backends.
+
+    Attributes (after :meth:`prepare`): ``Ht, ct`` tracking (n, n), (n,); ``Hr, cr``
+    regularisers + posture; ``A_eq, b_eq`` the lock (3, n), (3,), ``n_eq`` 3 in Reduced mode
+    else 0; ``G, h`` damper rows (R, n), (R,) padded; ``p`` real rows; ``lower, upper`` (n,)
+    bounds; ``r_eff`` (K, M) influence radii or None; ``rep`` the closest repulsion or None.
+    """
+
+    def __init__(self, robot: RobotModel, params: ControlParams, damper: DamperParams) -> None:
+        n = robot.nq
+        rows = int(damper.max_rows)
+        self.n, self.rows = n, rows
+        self.params = params
+        self.damper_params = damper
+        w = params.qp
+        prm = np.zeros(qp_kernels.N_PRM)
+        values = {
+            "k_e": params.k_e, "k_o": params.k_o, "w_pos": w.position, "w_ori": w.orientation,
+            "damping": w.damping, "smooth_w": math.sqrt(w.smoothness),
+            "epsilon": params.dls.epsilon, "lambda_max": params.dls.lambda_max,
+            "k_p": params.k_p, "posture_w": math.sqrt(w.posture),
+        }  # fmt: skip
+        for name, value in values.items():
+            prm[qp_kernels.PRM[name]] = float(value)
+        self._prm = prm
+        self._reduced_at = qp_kernels.PRM["reduced"]
+        self.Ht, self.ct = np.zeros((n, n)), np.zeros(n)
+        self.Hr, self.cr = np.zeros((n, n)), np.zeros(n)
+        self.A_eq, self.b_eq = np.zeros((3, n)), np.zeros(3)
+        self.n_eq = 0
+        self.G, self.h = np.zeros((rows, n)), np.ones(rows)
+        self.p = 0
+        self._flat = np.zeros(rows, dtype=np.int64)
+        self._kk = np.zeros(rows, dtype=np.int64)
+        self._jj = np.zeros(rows, dtype=np.int64)
+        self._d_rows, self._r_rows, self._t_rows = np.zeros(rows), np.zeros(rows), np.zeros(rows)
+        self.lower, self.upper = np.zeros(n), np.zeros(n)
+        self.r_eff: np.ndarray | None = None
+        self.rep = None
+        # level 1 (and qp) over [q̇; s]: n+1 simple bounds, R damper rows, 3 equalities
+        self.H, self.f = np.zeros((n + 1, n + 1)), np.zeros(n + 1)
+        self.C = np.zeros((rows + 3, n + 1))
+        self.bupper, self.blower = np.zeros(n + 1 + rows + 3), np.zeros(n + 1 + rows + 3)
+        self.sense = np.zeros(n + 1 + rows + 3, dtype=np.intc)
+        self._H1 = np.eye(n) * (2.0 * _HQP_LEVEL1_PULL)
+        self._c1 = np.zeros(n)
+        self._zero_H, self._zero_c = np.zeros((n, n)), np.zeros(n)
+        # level 2 over q̇
+        self.H2, self.f2 = np.zeros((n, n)), np.zeros(n)
+        self.C2 = np.zeros((rows + 3, n))
+        self.bupper2, self.blower2 = np.zeros(n + rows + 3), np.zeros(n + rows + 3)
+        self.sense2 = np.zeros(n + rows + 3, dtype=np.intc)
+        self.N0, self.N = np.zeros((n, n)), np.zeros((n, n))
+        # level 3 over z (r ≤ n): rows [G_d N; N; −N]
+        m3 = rows + 2 * n
+        self.H3, self.f3 = np.zeros((n, n)), np.zeros(n)
+        self.G3, self.h3 = np.zeros((m3, n)), np.zeros(m3)
+        self._blower3 = np.full(m3, -qp_kernels._INF)
+        self._sense3 = np.zeros(m3, dtype=np.intc)
+        self._kn = qp_kernels.kernels()
+        self._tk = task_kernels()
+
+    def prepare(self, state: TickState, limits: JointLimits, *, null_repulsion: bool) -> None:
+        """Every piece of the tick into the buffers (see :func:`build_pieces`)."""
+        robot = state.robot
+        params = self.params
+        w = params.qp
+        reduced = state.mode == "reduced"
+        self._prm[self._reduced_at] = 1.0 if reduced else 0.0
+        ref = state.reference
+        q_post = robot.q_home_rad if state.q_posture is None else state.q_posture
+        J = robot.tool_jacobian()
+        self.J = J
+        ok = self._kn.objective(
+            J, robot.T_world_tool(), ref.p_m, ref.R, ref.v_m_s, ref.w_rad_s,
+            state.q, q_post, state.dq_prev, self._prm,
+            self.Ht, self.ct, self.Hr, self.cr, self.A_eq, self.b_eq,
+        )  # fmt: skip
+        self.finite = bool(ok)
+        self.n_eq = 3 if reduced else 0
+        self.rep = None
+        self.r_eff = None
+        distances, obstacles = state.distances, state.obstacles
+        if distances is not None and len(obstacles) > 0:
+            self.r_eff = r_eff = influence_radius(distances, obstacles, params.repulsion)
+            self._damper(state, r_eff)
+            want_null = null_repulsion and w.null_repulsion > 0.0
+            if w.repulsion > 0.0 or want_null:
+                self.rep = closest_repulsion(
+                    distances, obstacles, robot.region_point_jacobian, params.repulsion,
+                    r_eff_m=r_eff,
+                )  # fmt: skip
+                if self.rep is not None and w.repulsion > 0.0:
+                    rep_obj = self.rep.objective(float(np.sqrt(w.repulsion)))
+                    self.Ht += rep_obj.H
+                    self.ct += rep_obj.c
+        else:
+            self.p = 0
+            self.G[:] = 0.0
+            self.h[:] = 1.0
+        limits.velocity_bounds_into(state.q, state.dq_prev, self.lower, self.upper)
+
+    def _damper(self, state: TickState, r_eff: np.ndarray) -> None:
+        """:func:`tasks.velocity_damper.velocity_damper`'s padded rows into G, h."""
+        distances = state.distances
+        dp = self.damper_params
+        kk, jj, t_rows = self._kk, self._jj, self._t_rows
+        p = self._tk.damper_select(
+            distances.dist_m, distances.t, r_eff, 0.0, True, self.rows,
+            self._flat, kk, jj, self._d_rows, self._r_rows, t_rows,
+        )  # fmt: skip
+        self.p = p
+        if p:
+            kk_p, jj_p = kk[:p], jj[:p]
+            jac = state.robot.region_point_jacobians(kk_p, t_rows[:p])
+            normal = distances.pair_normals(kk_p, jj_p)
+            self._tk.damper_rows(
+                jac, normal, self._d_rows[:p], self._r_rows[:p], jj_p,
+                state.obstacles.velocity_m_s, float(dp.xi_m_s), float(dp.d_target_m),
+                self.G, self.h,
+            )  # fmt: skip
+        else:
+            self.G[:] = 0.0
+            self.h[:] = 1.0
+
+    def _check(self, code: int, solver: str) -> None:
+        if code == 0 and self.finite:
+            return
+        status = SolveStatus.PRIMAL_INFEASIBLE if code == 2 else SolveStatus.NON_FINITE_INPUT
+        raise SolverError(solver, status, self.problem(1), "non-finite or crossed data")
+
+    def assemble_qp(self, solver: str) -> None:
+        """:func:`build_qp` into H, f, C, bupper, blower, sense."""
+        w = self.params.qp.slack
+        code = self._kn.assemble(
+            self.Ht, self.ct, self.Hr, self.cr, self.G, self.h, self.lower, self.upper,
+            self.A_eq, self.b_eq, self.n_eq, 2 * w, w, SLACK_MAX_M_S,
+            self.H, self.f, self.C, self.bupper, self.blower, self.sense,
+        )  # fmt: skip
+        self._check(code, solver)
+
+    def assemble_level1(self, solver: str, dq_prev: np.ndarray) -> None:
+        """:func:`build_hqp_level1` into the same buffers."""
+        np.multiply(dq_prev, -2.0 * _HQP_LEVEL1_PULL, out=self._c1)
+        code = self._kn.assemble(
+            self._H1, self._c1, self._zero_H, self._zero_c, self.G, self.h, self.lower,
+            self.upper, self.A_eq, self.b_eq, self.n_eq, 2.0, 1.0, SLACK_MAX_M_S,
+            self.H, self.f, self.C, self.bupper, self.blower, self.sense,
+        )  # fmt: skip
+        self._check(code, solver)
+
+    def null_basis(self) -> int:
+        """:func:`hqp_null_basis` of ``[J_track; A_eq]`` (the tool Jacobian, rows in the same
+        order in both modes) into N0[:, :r]; returns r."""
+        return int(self._kn.hqp_null(self.J, self.N0))
+
+    def assemble_level2(self, solver: str, r: int, shift: float, dq_prev: np.ndarray) -> None:
+        """:func:`build_hqp_level2` (damper rows ``≤ h + shift``) into H2, f2, C2, ..."""
+        code = self._kn.assemble_level2(
+            self.Ht, self.ct, self.N0, r, self.params.qp.damping, HQP_LEVEL2_PULL, dq_prev,
+            self.G, self.h, shift, self.lower, self.upper, self.A_eq, self.b_eq, self.n_eq,
+            self.H2, self.f2, self.C2, self.bupper2, self.blower2, self.sense2,
+        )  # fmt: skip
+        self._check(code, solver)
+
+    def level3(self, r0: int, shift: float, dq_task: np.ndarray) -> tuple[int, int]:
+        """:func:`hqp_level3_basis` and :func:`build_hqp_level3` into N, H3, f3, G3, h3;
+        returns (r, m): the basis' columns (0: skip the level) and the rows."""
+        H_obj, c_obj = self.Hr, self.cr
+        rep = self.rep
+        if rep is not None and rep.activation > 0.0 and self.params.qp.null_repulsion > 0.0:
+            null_obj = rep.objective(float(np.sqrt(self.params.qp.null_repulsion)))
+            H_obj = H_obj + null_obj.H
+            c_obj = c_obj + null_obj.c
+        r = self._kn.level3(
+            self.G, self.h, shift, dq_task, self.N0, r0, self.lower, self.upper, H_obj, c_obj,
+            _ZERO_ROW, HQP_PIN_TOL, self.N, self.H3, self.f3, self.G3, self.h3,
+        )  # fmt: skip
+        return int(r), self.rows + 2 * self.n
+
+    def problem(self, level: int, r: int = 0) -> qpsolvers.Problem:
+        """The buffers of ``level`` (1: qp / level 1, 2, 3) as a :class:`qpsolvers.Problem`
+        (views into the buffers, valid until the next assembly)."""
+        n, rows, e = self.n, self.rows, self.n_eq
+        if level == 1:
+            ms = n + 1
+            A = self.C[rows : rows + e] if e else None
+            b = self.bupper[ms + rows : ms + rows + e] if e else None
+            return qpsolvers.Problem(
+                self.H, self.f, self.C[:rows], self.bupper[ms : ms + rows], A, b,
+                self.blower[:ms], self.bupper[:ms],
+            )  # fmt: skip
+        if level == 2:
+            A = self.C2[rows : rows + e] if e else None
+            b = self.bupper2[n + rows : n + rows + e] if e else None
+            return qpsolvers.Problem(
+                self.H2, self.f2, self.C2[:rows], self.bupper2[n : n + rows], A, b,
+                self.blower2[:n], self.bupper2[:n],
+            )  # fmt: skip
+        m = rows + 2 * n
+        return qpsolvers.Problem(
+            np.ascontiguousarray(self.H3[:r, :r]), self.f3[:r].copy(),
+            np.ascontiguousarray(self.G3[:m, :r]), self.h3[:m],
+        )  # fmt: skip
+
+    def solve_daqp(self, level: int, settings: dict[str, Any], r: int = 0) -> np.ndarray:
+        """``daqp.solve`` on the buffers of ``level``; returns x.
+
+        Raises:
+            SolverError: DAQP did not return EXIT_OPTIMAL with a finite x.
+        """
+        n, rows, e = self.n, self.rows, self.n_eq
+        if level == 1:
+            m = n + 1 + rows + e
+            args = (self.H, self.f, self.C[: rows + e], self.bupper[:m], self.blower[:m],
+                    self.sense[:m])  # fmt: skip
+        elif level == 2:
+            m = n + rows + e
+            args = (self.H2, self.f2, self.C2[: rows + e], self.bupper2[:m], self.blower2[:m],
+                    self.sense2[:m])  # fmt: skip
+        else:
+            m = rows + 2 * n
+            self._sense3[:] = 0
+            args = (
+                np.ascontiguousarray(self.H3[:r, :r]), self.f3[:r].copy(),
+                np.ascontiguousarray(self.G3[:m, :r]), self.h3, self._blower3, self._sense3,
+            )  # fmt: skip
+        x, _, exitflag, _ = daqp.solve(*args, **settings)
+        if exitflag != 1:
+            status, detail = exit_status(int(exitflag))
+            raise SolverError(DAQPSolver.name, status, self.problem(level, r), detail)
+        if not math.isfinite(x.sum()):
+            raise SolverError(
+                DAQPSolver.name, SolveStatus.NON_FINITE_RESULT, self.problem(level, r),
+                "solver reported success",
+            )  # fmt: skip
+        return x
+
+
 class _QpLawBase(Law):
     #: Build the null-space repulsion task (hqp's last level uses it).
     _null_repulsion = False
 
     def __init__(
-        self, robot: RobotModel, params: ControlParams, *, solver: str | None = None
+        self,
+        robot: RobotModel,
+        params: ControlParams,
+        *,
+        solver: str | None = None,
+        compiled: bool = True,
     ) -> None:
+        """Args: robot, params, solver (None: the default backend); ``compiled=False`` runs
+        the numpy build steps (:func:`build_pieces`, ...) and the solver wrapper on every
+        tick instead of the compiled path (:class:`QpWorkspace`): the reference."""
         super().__init__(robot, params)
         self._solver_name = solver or DEFAULT_SOLVER
         self._limits: JointLimits | None = None
@@ -500,6 +765,10 @@ class _QpLawBase(Law):
         self._posture_weight = float(np.sqrt(params.qp.posture))
         # Fail early on an unknown name, listing the installed solvers.
         self._solvers: list[QPSolver] = [make_solver(self._solver_name)]
+        self._ws = QpWorkspace(robot, params, self._damper_params) if compiled else None
+        # DAQP is called directly on the buffers (no wrapper, no per-tick validation).
+        self._direct = compiled and self._solver_name == DAQPSolver.name
+        self._daqp_settings = self._solvers[0].settings if self._direct else {}
 
     @property
     def solver_name(self) -> str | None:
@@ -551,6 +820,8 @@ class QpLaw(_QpLawBase):
     name = "qp"
 
     def compute(self, state: TickState) -> LawOutput:
+        if self._ws is not None:
+            return self._compute_compiled(state)
         pieces = self.pieces(state)
         problem = build_qp(pieces, self.params)
         try:
@@ -563,6 +834,28 @@ class QpLaw(_QpLawBase):
             slack=float(max(sol.x[n], 0.0)),
             solve_time_s=sol.solve_time_s,
             info={"active_damper_rows": pieces.damper.n_active},
+        )
+
+    def _compute_compiled(self, state: TickState) -> LawOutput:
+        ws = self._ws
+        ws.prepare(state, self.limits(state.dt_s), null_repulsion=False)
+        start = time.perf_counter()
+        try:
+            ws.assemble_qp(self._solver_name)
+            if self._direct:
+                x = ws.solve_daqp(1, self._daqp_settings)
+                solve_time = time.perf_counter() - start
+            else:
+                sol = self._solver(0).solve(ws.problem(1))
+                x, solve_time = sol.x, sol.solve_time_s
+        except SolverError as exc:
+            return self._failed(exc, time.perf_counter() - start)
+        n = ws.n
+        return LawOutput(
+            x[:n].copy(),
+            slack=float(max(x[n], 0.0)),
+            solve_time_s=solve_time,
+            info={"active_damper_rows": ws.p},
         )
 
 
@@ -584,6 +877,8 @@ class HqpLaw(_QpLawBase):
     _null_repulsion = True
 
     def compute(self, state: TickState) -> LawOutput:
+        if self._ws is not None:
+            return self._compute_compiled(state)
         pieces = self.pieces(state)
         n = pieces.n
         slack = 0.0
@@ -609,4 +904,46 @@ class HqpLaw(_QpLawBase):
             slack=slack,
             solve_time_s=sum(times),
             info={"active_damper_rows": pieces.damper.n_active, "level_times_s": tuple(times)},
+        )
+
+    def _solve_level(self, level: int, r: int = 0) -> tuple[np.ndarray, float]:
+        """Solve the workspace's level ``level`` (1, 2, 3): (x, solve time in s)."""
+        ws = self._ws
+        start = time.perf_counter()
+        if self._direct:
+            x = ws.solve_daqp(level, self._daqp_settings, r)
+            return x, time.perf_counter() - start
+        sol = self._solver(level - 1).solve(ws.problem(level, r))
+        return sol.x, sol.solve_time_s
+
+    def _compute_compiled(self, state: TickState) -> LawOutput:
+        ws = self._ws
+        ws.prepare(state, self.limits(state.dt_s), null_repulsion=True)
+        n = ws.n
+        name = self._solver_name
+        slack = 0.0
+        times = [0.0, 0.0, 0.0]
+        start = time.perf_counter()
+        try:
+            if ws.p > 0:
+                ws.assemble_level1(name, state.dq_prev)
+                x1, times[0] = self._solve_level(1)
+                slack = float(max(x1[n], 0.0))
+            tol = hqp_slack_tolerance(slack, self._damper_params)
+            r0 = ws.null_basis()
+            ws.assemble_level2(name, r0, slack + tol, state.dq_prev)
+            x2, times[1] = self._solve_level(2)
+            dq = np.array(x2[:n], dtype=np.float64)
+            if r0 > 0:
+                r, _ = ws.level3(r0, slack + tol, dq)
+                if r > 0:
+                    z, times[2] = self._solve_level(3, r)
+                    dq = dq + ws.N[:, :r] @ z
+        except SolverError as exc:
+            return self._failed(exc, time.perf_counter() - start)
+        return LawOutput(
+            dq,
+            slack=slack,
+            solve_time_s=sum(times),
+            info={"active_damper_rows": ws.p, "level_times_s": tuple(times)},
         )

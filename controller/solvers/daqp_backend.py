@@ -62,10 +62,16 @@ def _writable(a: np.ndarray) -> np.ndarray:
     return a if a.flags.writeable else a.copy()
 
 
-def _exit_result(exitflag: int, iterations: int | None, warm: bool) -> BackendResult:
+def exit_status(exitflag: int) -> tuple[SolveStatus, str]:
+    """The normalised status of a DAQP exit flag (1 = solved) and a detail naming the flag."""
     status = _DAQP_STATUS.get(exitflag, SolveStatus.FAILED)
     name = _DAQP_EXIT_NAMES.get(exitflag, "unknown")
-    return BackendResult(None, status, iterations, warm, f"DAQP exit flag {exitflag} ({name})")
+    return status, f"DAQP exit flag {exitflag} ({name})"
+
+
+def _exit_result(exitflag: int, iterations: int | None, warm: bool) -> BackendResult:
+    status, detail = exit_status(exitflag)
+    return BackendResult(None, status, iterations, warm, detail)
 
 
 class DAQPSolver(QPSolver):
