@@ -542,6 +542,10 @@ class QpWorkspace:
         self.lower, self.upper = np.zeros(n), np.zeros(n)
         self.r_eff: np.ndarray | None = None
         self.rep = None
+        self.rep_speed = 0.0
+        self._k1, self._j1 = np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.int64)
+        self._null_weight = math.sqrt(params.qp.null_repulsion)
+        self._H_obj, self._c_obj = np.zeros((n, n)), np.zeros(n)
         # level 1 (and qp) over [q̇; s]: n+1 simple bounds, R damper rows, 3 equalities
         self.H, self.f = np.zeros((n + 1, n + 1)), np.zeros(n + 1)
         self.C = np.zeros((rows + 3, n + 1))
@@ -562,6 +566,19 @@ class QpWorkspace:
         self.G3, self.h3 = np.zeros((m3, n)), np.zeros(m3)
         self._blower3 = np.full(m3, -qp_kernels._INF)
         self._sense3 = np.zeros(m3, dtype=np.intc)
+        # daqp.solve's arguments for levels 1 and 2, per equality count (views, made once)
+        self._daqp_args: tuple[dict[int, tuple], dict[int, tuple]] = ({}, {})
+        for e in (0, 3):
+            m = n + 1 + rows + e
+            self._daqp_args[0][e] = (
+                self.H, self.f, self.C[: rows + e], self.bupper[:m], self.blower[:m],
+                self.sense[:m],
+            )  # fmt: skip
+            m = n + rows + e
+            self._daqp_args[1][e] = (
+                self.H2, self.f2, self.C2[: rows + e], self.bupper2[:m], self.blower2[:m],
+                self.sense2[:m],
+            )  # fmt: skip
         self._kn = qp_kernels.kernels()
         self._tk = task_kernels()
 
@@ -584,18 +601,20 @@ class QpWorkspace:
         self.finite = bool(ok)
         self.n_eq = 3 if reduced else 0
         self.rep = None
+        self.rep_speed = 0.0
         self.r_eff = None
         distances, obstacles = state.distances, state.obstacles
         if distances is not None and len(obstacles) > 0:
             self.r_eff = r_eff = influence_radius(distances, obstacles, params.repulsion)
             self._damper(state, r_eff)
-            want_null = null_repulsion and w.null_repulsion > 0.0
-            if w.repulsion > 0.0 or want_null:
+            if null_repulsion and w.null_repulsion > 0.0:
+                self._null_repulsion(state, r_eff)
+            if w.repulsion > 0.0:
                 self.rep = closest_repulsion(
                     distances, obstacles, robot.region_point_jacobian, params.repulsion,
                     r_eff_m=r_eff,
                 )  # fmt: skip
-                if self.rep is not None and w.repulsion > 0.0:
+                if self.rep is not None:
                     rep_obj = self.rep.objective(float(np.sqrt(w.repulsion)))
                     self.Ht += rep_obj.H
                     self.ct += rep_obj.c
@@ -604,6 +623,30 @@ class QpWorkspace:
             self.G[:] = 0.0
             self.h[:] = 1.0
         limits.velocity_bounds_into(state.q, state.dq_prev, self.lower, self.upper)
+
+    def _null_repulsion(self, state: TickState, r_eff: np.ndarray) -> None:
+        """hqp's null-space repulsion: :func:`tasks.repulsion.closest_repulsion`'s pair,
+        activation and Jacobian; sets ``rep_speed`` = a_v v_rep (0: no term)."""
+        distances = state.distances
+        dist = distances.dist_m
+        rp = self.params.repulsion
+        if dist.size == 0:
+            return
+        k_min, j_min = distances.closest()
+        if dist[k_min, j_min] >= rp.r_max_m:
+            return
+        best, s_best = self._tk.pick(dist, r_eff, float(rp.d_crit_m))
+        if s_best >= 1.0:
+            return
+        a_v = 1.0 if s_best <= 0.0 else 0.5 * (1.0 + math.cos(math.pi * s_best))
+        if not a_v > 0.0:
+            return
+        k, j = divmod(int(best), dist.shape[1])
+        t = float(distances.t[k, j])
+        self._k1[0], self._j1[0] = k, j
+        self.rep_normal = distances.pair_normals(self._k1, self._j1)[0]
+        self.rep_jacobian = state.robot.region_point_jacobian(k, t)
+        self.rep_speed = a_v * rp.v_rep_m_s
 
     def _damper(self, state: TickState, r_eff: np.ndarray) -> None:
         """:func:`tasks.velocity_damper.velocity_damper`'s padded rows into G, h."""
@@ -672,11 +715,12 @@ class QpWorkspace:
         """:func:`hqp_level3_basis` and :func:`build_hqp_level3` into N, H3, f3, G3, h3;
         returns (r, m): the basis' columns (0: skip the level) and the rows."""
         H_obj, c_obj = self.Hr, self.cr
-        rep = self.rep
-        if rep is not None and rep.activation > 0.0 and self.params.qp.null_repulsion > 0.0:
-            null_obj = rep.objective(float(np.sqrt(self.params.qp.null_repulsion)))
-            H_obj = H_obj + null_obj.H
-            c_obj = c_obj + null_obj.c
+        if self.rep_speed > 0.0:
+            self._kn.add_repulsion(
+                self.Hr, self.cr, self.rep_jacobian, self.rep_normal, self.rep_speed,
+                self._null_weight, self._H_obj, self._c_obj,
+            )  # fmt: skip
+            H_obj, c_obj = self._H_obj, self._c_obj
         r = self._kn.level3(
             self.G, self.h, shift, dq_task, self.N0, r0, self.lower, self.upper, H_obj, c_obj,
             _ZERO_ROW, HQP_PIN_TOL, self.N, self.H3, self.f3, self.G3, self.h3,
@@ -714,21 +758,13 @@ class QpWorkspace:
         Raises:
             SolverError: DAQP did not return EXIT_OPTIMAL with a finite x.
         """
-        n, rows, e = self.n, self.rows, self.n_eq
-        if level == 1:
-            m = n + 1 + rows + e
-            args = (self.H, self.f, self.C[: rows + e], self.bupper[:m], self.blower[:m],
-                    self.sense[:m])  # fmt: skip
-        elif level == 2:
-            m = n + rows + e
-            args = (self.H2, self.f2, self.C2[: rows + e], self.bupper2[:m], self.blower2[:m],
-                    self.sense2[:m])  # fmt: skip
+        if level < 3:
+            args = self._daqp_args[level - 1][self.n_eq]
         else:
-            m = rows + 2 * n
             self._sense3[:] = 0
             args = (
                 np.ascontiguousarray(self.H3[:r, :r]), self.f3[:r].copy(),
-                np.ascontiguousarray(self.G3[:m, :r]), self.h3, self._blower3, self._sense3,
+                np.ascontiguousarray(self.G3[:, :r]), self.h3, self._blower3, self._sense3,
             )  # fmt: skip
         x, _, exitflag, _ = daqp.solve(*args, **settings)
         if exitflag != 1:

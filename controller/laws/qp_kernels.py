@@ -12,7 +12,9 @@ those of the numpy path (1e-9, closed loop).
   ``log3``, written out), the orientation lock in Reduced mode, the DLS-like task damping
   (σ_min of ``J Jᵀ``), the regularisers and the null-space posture;
 - :func:`_assemble`: the QP over ``[q̇; s]`` (``build_qp``, ``build_hqp_level1``);
-- :func:`_hqp_null`: the orthonormal basis of ``null(J_stack)`` (``hqp_null_basis``);
+- :func:`_hqp_null`: an orthonormal basis of ``null(J_stack)`` (``hqp_null_basis``, by a
+  pivoted QR instead of an SVD);
+- :func:`_add_repulsion`: hqp's null-space repulsion term (``Repulsion.objective``);
 - :func:`_assemble_level2`, :func:`_level3`: hqp's levels 2 and 3.
 
 The damper rows and the joint bounds reuse :mod:`tasks.kernels` (``damper_select``,
@@ -22,7 +24,7 @@ numba is imported, and the kernels compiled (or loaded from numba's on-disk cach
 explicit signatures (inputs any layout and read-only, outputs any layout), on the first call
 of :func:`kernels`, which ``robots.kernels.warmup_all`` runs when a robot model is built: no
 compilation inside a timed tick. Small products are plain loops (no BLAS inside numba); the
-SVDs of hqp's null space use LAPACK through numba.
+SVD of level 3's pinned rows (two or more redundant directions only) uses LAPACK through numba.
 """
 
 from __future__ import annotations
@@ -401,24 +403,78 @@ def _assemble(Ha, ca, Hb, cb, G_d, h_d, lower, upper, A_eq, b_eq, n_eq, ws, wl, 
 def _hqp_null(M, N):
     """Orthonormal basis of ``null(M)`` for M (m, n) into N[:, :r]; returns r.
 
-    ``qp.hqp_null_basis``: SVD with numpy's rank tolerance ``max(m, n) eps σ_max``.
+    ``qp.hqp_null_basis`` takes it from an SVD; here from a Householder QR of Mᵀ with column
+    pivoting (``Mᵀ P = Q R``: null(M) = range(Mᵀ)^⊥ = span Q[:, rank:]), in loops, a tenth of
+    LAPACK's SVD at this size. The rank counts the |R_kk| above numpy's tolerance
+    ``max(m, n) eps`` times |R_00| (the largest column norm of Mᵀ, within √m of σ_max).
+    The basis spans the same space as the SVD's (its columns may differ by a rotation).
     """
     m = M.shape[0]
     n = M.shape[1]
-    A = np.empty((m, n))
+    W = np.empty((n, m))  # Mᵀ
     for i in range(m):
         for c in range(n):
-            A[i, c] = M[i, c]
-    _, sigma, Vt = np.linalg.svd(A, full_matrices=True)
-    tol = max(m, n) * _EPS * (sigma[0] if sigma.shape[0] else 0.0)
+            W[c, i] = M[i, c]
+    steps = min(n, m)
+    V = np.zeros((n, steps))  # Householder vectors (unit), column k acting on rows k..
+    used = 0
+    r00 = 0.0
     rank = 0
-    for k in range(sigma.shape[0]):
-        if sigma[k] > tol:
-            rank += 1
+    tol = 0.0
+    for k in range(steps):
+        best = -1.0
+        jbest = k
+        for j in range(k, m):
+            sq = 0.0
+            for i in range(k, n):
+                sq += W[i, j] * W[i, j]
+            if sq > best:
+                best = sq
+                jbest = j
+        if jbest != k:
+            for i in range(n):
+                tmp = W[i, k]
+                W[i, k] = W[i, jbest]
+                W[i, jbest] = tmp
+        norm = math.sqrt(best)
+        if k == 0:
+            r00 = norm
+            tol = max(m, n) * _EPS * r00
+        if not norm > tol:
+            break
+        rank += 1
+        alpha = -norm if W[k, k] >= 0.0 else norm
+        vsq = 0.0
+        for i in range(k, n):
+            v = W[i, k] - alpha if i == k else W[i, k]
+            V[i, k] = v
+            vsq += v * v
+        vn = math.sqrt(vsq)
+        if not vn > 0.0:
+            continue
+        for i in range(k, n):
+            V[i, k] /= vn
+        used = k + 1
+        for j in range(k, m):
+            d = 0.0
+            for i in range(k, n):
+                d += V[i, k] * W[i, j]
+            for i in range(k, n):
+                W[i, j] -= 2.0 * d * V[i, k]
     r = n - rank
-    for i in range(n):
-        for k in range(r):
-            N[i, k] = Vt[rank + k, i]
+    x = np.empty(n)
+    for col in range(r):
+        for i in range(n):
+            x[i] = 0.0
+        x[rank + col] = 1.0
+        for k in range(used - 1, -1, -1):  # Q e = H_0 H_1 ... H_{used-1} e
+            d = 0.0
+            for i in range(k, n):
+                d += V[i, k] * x[i]
+            for i in range(k, n):
+                x[i] -= 2.0 * d * V[i, k]
+        for i in range(n):
+            N[i, col] = x[i]
     return r
 
 
@@ -575,6 +631,8 @@ def _level3(G_d, h_d, shift, dq_task, N0, r0, lower, upper, Hr, cr, zero_row, pi
                     for k in range(r0):
                         P[c, k] = U[a, k]
                     c += 1
+            if r0 == 1:  # unit normals: the one direction is pinned
+                return 0
             _, sigma, Vt = np.linalg.svd(P, full_matrices=True)
             rank = 0
             for k in range(sigma.shape[0]):
@@ -624,6 +682,21 @@ def _level3(G_d, h_d, shift, dq_task, N0, r0, lower, upper, Hr, cr, zero_row, pi
     return r
 
 
+def _add_repulsion(Hr, cr, J0p, normal, speed, weight, H, c):
+    """H = Hr + 2 AᵀA, c = cr − 2 Aᵀb with ``A = w J0p`` (3, n), ``b = w speed n̂``: the
+    objective of ``tasks.repulsion.Repulsion`` (velocity ``speed n̂``) added to Hr, cr."""
+    n = Hr.shape[0]
+    b0 = normal[0] * speed * weight
+    b1 = normal[1] * speed * weight
+    b2 = normal[2] * speed * weight
+    for i in range(n):
+        a0, a1, a2 = J0p[0, i] * weight, J0p[1, i] * weight, J0p[2, i] * weight
+        c[i] = cr[i] + -2.0 * (a0 * b0 + a1 * b1 + a2 * b2)
+        for j in range(n):
+            v = a0 * (J0p[0, j] * weight) + a1 * (J0p[1, j] * weight) + a2 * (J0p[2, j] * weight)
+            H[i, j] = Hr[i, j] + 2.0 * v
+
+
 # --------------------------------------------------------------------------- compilation
 
 _HELPERS = ("_log3", "_rot_error", "_cholesky", "_jacobi_min_eig", "_task_damping_sq",
@@ -652,6 +725,7 @@ def _signatures(numba):
             f64, f64, f64, rw(2), rw(1), rw(2), rw(1), rw(1), sense,
         ),
         "hqp_null": i64(ro(2), rw(2)),
+        "add_repulsion": t.none(ro(2), ro(1), ro(2), ro(1), f64, f64, rw(2), rw(1)),
         "assemble_level2": i64(
             ro(2), ro(1), ro(2), i64, f64, f64, ro(1), ro(2), ro(1), f64, ro(1), ro(1),
             ro(2), ro(1), i64, rw(2), rw(1), rw(2), rw(1), rw(1), sense,
