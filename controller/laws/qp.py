@@ -62,6 +62,8 @@ HQP_PIN_TOL = 1e-6
 _HQP_LEVEL1_PULL = 1e-2
 #: Norm below which a level-3 row (m/rad or 1) is read as zero.
 _ZERO_ROW = 1e-10
+#: Backends fed from the compiled path (:class:`QpWorkspace`); the others from the numpy build.
+_COMPILED_BACKENDS = frozenset({"daqp", "proxqp"})
 #: Margin the QP laws' velocity damper keeps outside d_s, m (see :func:`damper_params_of`).
 QP_DAMPER_MARGIN_M = 1e-3
 
@@ -801,6 +803,11 @@ class _QpLawBase(Law):
         self._posture_weight = float(np.sqrt(params.qp.posture))
         # Fail early on an unknown name, listing the installed solvers.
         self._solvers: list[QPSolver] = [make_solver(self._solver_name)]
+        # OSQP keeps the numpy build: its ADMM answer on this problem family is up to ~5e-3
+        # rad/s off the optimum on some ticks (polishing fails; measured on the contract
+        # suite's loop, with either build), so which ticks are off depends on the last digits
+        # of the data; the numpy build keeps its trajectory exactly as it was.
+        compiled = compiled and self._solver_name in _COMPILED_BACKENDS
         self._ws = QpWorkspace(robot, params, self._damper_params) if compiled else None
         # DAQP is called directly on the buffers (no wrapper, no per-tick validation).
         self._direct = compiled and self._solver_name == DAQPSolver.name
