@@ -531,9 +531,17 @@ class QpWorkspace:
             prm[qp_kernels.PRM[name]] = float(value)
         self._prm = prm
         self._reduced_at = qp_kernels.PRM["reduced"]
-        self.Ht, self.ct = np.zeros((n, n)), np.zeros(n)
-        self.Hr, self.cr = np.zeros((n, n)), np.zeros(n)
-        self.A_eq, self.b_eq = np.zeros((3, n)), np.zeros(3)
+        # The objective's buffers, and level 1's (qp's) over [q̇; s], are views into one pack
+        # each (qp_kernels._unpack_obj / _unpack_qp), so that one kernel call fills them all.
+        nn = n * n
+        self._obj = np.zeros(2 * nn + 5 * n + 3)
+        o = np.cumsum([0, nn, n, nn, n, 3 * n, 3])
+        self.Ht = self._obj[o[0] : o[1]].reshape(n, n)
+        self.ct = self._obj[o[1] : o[2]]
+        self.Hr = self._obj[o[2] : o[3]].reshape(n, n)
+        self.cr = self._obj[o[3] : o[4]]
+        self.A_eq = self._obj[o[4] : o[5]].reshape(3, n)
+        self.b_eq = self._obj[o[5] : o[6]]
         self.n_eq = 0
         self.G, self.h = np.zeros((rows, n)), np.ones(rows)
         self.p = 0
@@ -541,6 +549,7 @@ class QpWorkspace:
         self._kk = np.zeros(rows, dtype=np.int64)
         self._jj = np.zeros(rows, dtype=np.int64)
         self._d_rows, self._r_rows, self._t_rows = np.zeros(rows), np.zeros(rows), np.zeros(rows)
+        self._normals = np.zeros((rows, 3))
         self.lower, self.upper = np.zeros(n), np.zeros(n)
         self.r_eff: np.ndarray | None = None
         self.rep = None
@@ -549,9 +558,14 @@ class QpWorkspace:
         self._null_weight = math.sqrt(params.qp.null_repulsion)
         self._H_obj, self._c_obj = np.zeros((n, n)), np.zeros(n)
         # level 1 (and qp) over [q̇; s]: n+1 simple bounds, R damper rows, 3 equalities
-        self.H, self.f = np.zeros((n + 1, n + 1)), np.zeros(n + 1)
-        self.C = np.zeros((rows + 3, n + 1))
-        self.bupper, self.blower = np.zeros(n + 1 + rows + 3), np.zeros(n + 1 + rows + 3)
+        v, c, m = n + 1, rows + 3, n + 1 + rows + 3
+        self._qpb = np.zeros(v * v + v + c * v + 2 * m)
+        o = np.cumsum([0, v * v, v, c * v, m, m])
+        self.H = self._qpb[o[0] : o[1]].reshape(v, v)
+        self.f = self._qpb[o[1] : o[2]]
+        self.C = self._qpb[o[2] : o[3]].reshape(c, v)
+        self.bupper = self._qpb[o[3] : o[4]]
+        self.blower = self._qpb[o[4] : o[5]]
         self.sense = np.zeros(n + 1 + rows + 3, dtype=np.intc)
         self._H1 = np.eye(n) * (2.0 * _HQP_LEVEL1_PULL)
         self._c1 = np.zeros(n)
@@ -584,8 +598,19 @@ class QpWorkspace:
         self._kn = qp_kernels.kernels()
         self._tk = task_kernels()
 
-    def prepare(self, state: TickState, limits: JointLimits, *, null_repulsion: bool) -> None:
-        """Every piece of the tick into the buffers (see :func:`build_pieces`)."""
+    def prepare(
+        self,
+        state: TickState,
+        limits: JointLimits,
+        *,
+        null_repulsion: bool,
+        fused_qp: str = "",
+    ) -> None:
+        """Every piece of the tick into the buffers (see :func:`build_pieces`).
+
+        With ``fused_qp`` (the solver's name) the qp law's QP is assembled in the same kernel
+        call (as :meth:`assemble_qp`, raising its SolverError).
+        """
         robot = state.robot
         params = self.params
         w = params.qp
@@ -595,13 +620,46 @@ class QpWorkspace:
         q_post = robot.q_home_rad if state.q_posture is None else state.q_posture
         J = robot.tool_jacobian()
         self.J = J
+        self.n_eq = 3 if reduced else 0
+        self.finite = True
+        if fused_qp:
+            # the bounds and damper rows first: the qp law's one kernel call assembles them
+            limits.velocity_bounds_into(state.q, state.dq_prev, self.lower, self.upper)
+            self._constraints(state, null_repulsion=False)
+            sw = params.qp.slack
+            code = self._kn.objective_qp(
+                J, robot.T_world_tool(), ref.p_m, ref.R, ref.v_m_s, ref.w_rad_s,
+                state.q, q_post, state.dq_prev, self._prm, self.G, self.h, self.lower,
+                self.upper, self._obj, self._qpb, self.sense, self.n_eq, 2 * sw, sw,
+                SLACK_MAX_M_S,
+            )  # fmt: skip
+            if w.repulsion > 0.0 and self.rep is not None:  # H_track changes: assemble again
+                self._add_soft_repulsion()
+                self.assemble_qp(fused_qp)
+                return
+            self._check(int(code), fused_qp)
+            return
         ok = self._kn.objective(
             J, robot.T_world_tool(), ref.p_m, ref.R, ref.v_m_s, ref.w_rad_s,
             state.q, q_post, state.dq_prev, self._prm,
             self.Ht, self.ct, self.Hr, self.cr, self.A_eq, self.b_eq,
         )  # fmt: skip
         self.finite = bool(ok)
-        self.n_eq = 3 if reduced else 0
+        self._constraints(state, null_repulsion=null_repulsion)
+        if w.repulsion > 0.0 and self.rep is not None:
+            self._add_soft_repulsion()
+        limits.velocity_bounds_into(state.q, state.dq_prev, self.lower, self.upper)
+
+    def _add_soft_repulsion(self) -> None:
+        rep_obj = self.rep.objective(float(np.sqrt(self.params.qp.repulsion)))
+        self.Ht += rep_obj.H
+        self.ct += rep_obj.c
+
+    def _constraints(self, state: TickState, *, null_repulsion: bool) -> None:
+        """Damper rows, influence radii and the repulsion pair of the tick."""
+        params = self.params
+        w = params.qp
+        robot = state.robot
         self.rep = None
         self.rep_speed = 0.0
         self.r_eff = None
@@ -616,15 +674,10 @@ class QpWorkspace:
                     distances, obstacles, robot.region_point_jacobian, params.repulsion,
                     r_eff_m=r_eff,
                 )  # fmt: skip
-                if self.rep is not None:
-                    rep_obj = self.rep.objective(float(np.sqrt(w.repulsion)))
-                    self.Ht += rep_obj.H
-                    self.ct += rep_obj.c
         else:
             self.p = 0
             self.G[:] = 0.0
             self.h[:] = 1.0
-        limits.velocity_bounds_into(state.q, state.dq_prev, self.lower, self.upper)
 
     def _null_repulsion(self, state: TickState, r_eff: np.ndarray) -> None:
         """hqp's null-space repulsion: :func:`tasks.repulsion.closest_repulsion`'s pair,
@@ -663,7 +716,11 @@ class QpWorkspace:
         if p:
             kk_p, jj_p = kk[:p], jj[:p]
             jac = state.robot.region_point_jacobians(kk_p, t_rows[:p])
-            normal = distances.pair_normals(kk_p, jj_p)
+            if distances.has_stored_normals():  # gathered into the buffer (as pair_normals)
+                normal = self._normals[:p]
+                self._tk.gather3(distances._normals3(), kk_p, jj_p, normal)
+            else:
+                normal = distances.pair_normals(kk_p, jj_p)
             self._tk.damper_rows(
                 jac, normal, self._d_rows[:p], self._r_rows[:p], jj_p,
                 state.obstacles.velocity_m_s, float(dp.xi_m_s), float(dp.d_target_m),
@@ -881,10 +938,12 @@ class QpLaw(_QpLawBase):
 
     def _compute_compiled(self, state: TickState) -> LawOutput:
         ws = self._ws
-        ws.prepare(state, self.limits(state.dt_s), null_repulsion=False)
         start = time.perf_counter()
         try:
-            ws.assemble_qp(self._solver_name)
+            ws.prepare(
+                state, self.limits(state.dt_s), null_repulsion=False, fused_qp=self._solver_name
+            )
+            start = time.perf_counter()
             if self._direct:
                 x = ws.solve_daqp(1, self._daqp_settings)
                 solve_time = time.perf_counter() - start

@@ -697,10 +697,67 @@ def _add_repulsion(Hr, cr, J0p, normal, speed, weight, H, c):
             H[i, j] = Hr[i, j] + 2.0 * v
 
 
+def _unpack_obj(obj, n):
+    """Views of the objective pack: Ht (n, n), ct, Hr (n, n), cr, A_eq (3, n), b_eq (3,)."""
+    nn = n * n
+    o = 0
+    Ht = obj[o : o + nn].reshape((n, n))
+    o += nn
+    ct = obj[o : o + n]
+    o += n
+    Hr = obj[o : o + nn].reshape((n, n))
+    o += nn
+    cr = obj[o : o + n]
+    o += n
+    A_eq = obj[o : o + 3 * n].reshape((3, n))
+    o += 3 * n
+    b_eq = obj[o : o + 3]
+    return Ht, ct, Hr, cr, A_eq, b_eq
+
+
+def _unpack_qp(qpb, n, rows):
+    """Views of a DAQP pack over ``n`` variables: H (n, n), f, C (rows, n), bupper, blower
+    (n + rows)."""
+    o = 0
+    H = qpb[o : o + n * n].reshape((n, n))
+    o += n * n
+    f = qpb[o : o + n]
+    o += n
+    C = qpb[o : o + rows * n].reshape((rows, n))
+    o += rows * n
+    bupper = qpb[o : o + n + rows]
+    o += n + rows
+    blower = qpb[o : o + n + rows]
+    return H, f, C, bupper, blower
+
+
+# Compiled as helpers by kernels() (an exported kernel, closed to compilation, is not called
+# from another kernel).
+_objective_h = _objective
+_assemble_h = _assemble
+
+
+def _objective_qp(J, T, p_d, R_d, v_d, w_d, q, q_post, dq_prev, prm, G_d, h_d, lower, upper,
+                  obj, qpb, sense, n_eq, ws, wl, s_max):  # fmt: skip
+    """:func:`_objective` then :func:`_assemble` (the qp law's QP) in one call, on the packs
+    ``obj`` (:func:`_unpack_obj`) and ``qpb`` (:func:`_unpack_qp` with n+1 variables and
+    R + 3 rows). Returns as :func:`_assemble`, 1 also when the objective is not finite."""
+    n = J.shape[1]
+    Ht, ct, Hr, cr, A_eq, b_eq = _unpack_obj(obj, n)
+    ok = _objective_h(J, T, p_d, R_d, v_d, w_d, q, q_post, dq_prev, prm, Ht, ct, Hr, cr,
+                      A_eq, b_eq)  # fmt: skip
+    H, f, C, bupper, blower = _unpack_qp(qpb, n + 1, G_d.shape[0] + 3)
+    code = _assemble_h(Ht, ct, Hr, cr, G_d, h_d, lower, upper, A_eq, b_eq, n_eq, ws, wl, s_max,
+                       H, f, C, bupper, blower, sense)  # fmt: skip
+    return code if ok else 1
+
+
 # --------------------------------------------------------------------------- compilation
 
 _HELPERS = ("_log3", "_rot_error", "_cholesky", "_jacobi_min_eig", "_task_damping_sq",
-            "_level3_rows")  # fmt: skip
+            "_level3_rows", "_unpack_obj", "_unpack_qp")  # fmt: skip
+#: Kernels also called from other kernels, compiled as helpers too under ``<name>_h``.
+_SHARED = ("_objective", "_assemble")
 _compiled: SimpleNamespace | None = None
 
 
@@ -723,6 +780,11 @@ def _signatures(numba):
         "assemble": i64(
             ro(2), ro(1), ro(2), ro(1), ro(2), ro(1), ro(1), ro(1), ro(2), ro(1), i64,
             f64, f64, f64, rw(2), rw(1), rw(2), rw(1), rw(1), sense,
+        ),
+        "objective_qp": i64(
+            ro(2), ro(2), ro(1), ro(2), ro(1), ro(1), ro(1), ro(1), ro(1), ro(1),
+            ro(2), ro(1), ro(1), ro(1), t.Array(f64, 1, "C"), t.Array(f64, 1, "C"), sense,
+            i64, f64, f64, f64,
         ),
         "hqp_null": i64(ro(2), rw(2)),
         "add_repulsion": t.none(ro(2), ro(1), ro(2), ro(1), f64, f64, rw(2), rw(1)),
@@ -752,6 +814,8 @@ def kernels() -> SimpleNamespace:
         options = {"cache": True, "nogil": True, "error_model": "numpy"}
         for name in _HELPERS:
             space[name] = numba.njit(**options)(space[name])
+        for name in _SHARED:
+            space[name + "_h"] = numba.njit(**options)(space[name])
         compiled = {}
         for name, sig in _signatures(numba).items():
             fn = numba.njit(sig, **options)(space["_" + name])
