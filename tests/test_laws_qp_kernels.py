@@ -344,3 +344,63 @@ def test_other_backends_get_the_same_problem_through_the_wrapper(robot_factory):
         _compare_problems(ws.problem(1), build_qp(pieces, params))
         ref = QpLaw(robot, params, solver=solver, compiled=False).compute(state)
         np.testing.assert_allclose(out.dq, ref.dq, rtol=0, atol=1e-6)
+
+
+@pytest.mark.parametrize("pin", [False, True])
+def test_level3_with_two_redundant_directions_and_a_pinned_joint(robot_factory, pin):
+    """Level 3 on a two-dimensional null space (tracked rows cut to 5), with one joint's box
+    closed at level 2's answer (``pin``): the pinned direction is removed (LAPACK's SVD of the
+    pinned normals), as in ``hqp_level3_basis``; same basis span, same level-3 motion."""
+    import dataclasses
+
+    import daqp
+    import qpsolvers
+
+    from controller.laws.qp import (
+        _ZERO_ROW,
+        HQP_PIN_TOL,
+        build_hqp_level3,
+        hqp_level3_basis,
+    )
+
+    robot = robot_factory("iiwa14", None)
+    params = ControlParams()
+    law = HqpLaw(robot, params)
+    rng = np.random.default_rng(21)
+    state = _state(robot, rng, obstacles=_near_tool_obstacles(robot, rng, 3))
+    pieces, ws = _compare_pieces(law, state)
+    pieces = dataclasses.replace(pieces, J_track=pieces.J_track[:5])
+    x1 = qpsolvers.solve_problem(build_hqp_level1(pieces), solver="daqp").x
+    slack = max(float(x1[robot.nq]), 0.0)
+    tol = hqp_slack_tolerance(slack, law._damper_params)
+    dq = qpsolvers.solve_problem(
+        build_hqp_level2(pieces, params, slack, tol), solver="daqp"
+    ).x.copy()
+    lower, upper = pieces.lower.copy(), pieces.upper.copy()
+    if pin:
+        lower[2] = upper[2] = dq[2]
+    pieces = dataclasses.replace(pieces, lower=lower, upper=upper)
+    basis = hqp_level3_basis(pieces, slack, dq, tol)
+    kn = qp_kernels.kernels()
+    n = robot.nq
+    N0 = np.zeros((n, n))
+    r0 = kn.hqp_null(np.ascontiguousarray(pieces.J_track), N0)
+    assert r0 == 2
+    H_obj, c_obj = pieces.H_reg, pieces.c_reg
+    if pieces.H_rep is not None:
+        H_obj, c_obj = H_obj + pieces.H_rep, c_obj + pieces.c_rep
+    m = ws.rows + 2 * n
+    N, Hf, f, Gf, h = np.zeros((n, n)), np.zeros(n * n), np.zeros(n), np.zeros(m * n), np.zeros(m)
+    r = kn.level3(
+        ws.G, ws.h, slack + tol, dq, N0, r0, lower, upper, H_obj, c_obj, _ZERO_ROW, HQP_PIN_TOL,
+        N, Hf, f, Gf, h,
+    )  # fmt: skip
+    assert r == basis.shape[1] == (1 if pin else 2)
+    Nr = N[:, :r]
+    np.testing.assert_allclose(Nr @ Nr.T, basis @ basis.T, rtol=0, atol=1e-10)
+    ref = build_hqp_level3(pieces, slack, dq, basis, tol)
+    z_ref = qpsolvers.solve_problem(ref, solver="daqp").x
+    H, G = Hf[: r * r].reshape(r, r), Gf[: m * r].reshape(m, r)
+    z, _, exitflag, _ = daqp.solve(H, f[:r].copy(), G, h, np.full(m, -1e30), np.zeros(m, np.intc))
+    assert exitflag == 1
+    np.testing.assert_allclose(Nr @ z, basis @ z_ref, rtol=0, atol=1e-9)

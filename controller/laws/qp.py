@@ -555,6 +555,7 @@ class QpWorkspace:
         self.rep = None
         self.rep_speed = 0.0
         self._k1, self._j1 = np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.int64)
+        self._n1 = np.zeros((1, 3))
         self._null_weight = math.sqrt(params.qp.null_repulsion)
         self._H_obj, self._c_obj = np.zeros((n, n)), np.zeros(n)
         # level 1 (and qp) over [q̇; s]: n+1 simple bounds, R damper rows, 3 equalities
@@ -578,8 +579,8 @@ class QpWorkspace:
         self.N0, self.N = np.zeros((n, n)), np.zeros((n, n))
         # level 3 over z (r ≤ n): rows [G_d N; N; −N]
         m3 = rows + 2 * n
-        self.H3, self.f3 = np.zeros((n, n)), np.zeros(n)
-        self.G3, self.h3 = np.zeros((m3, n)), np.zeros(m3)
+        self._H3f, self.f3 = np.zeros(n * n), np.zeros(n)
+        self._G3f, self.h3 = np.zeros(m3 * n), np.zeros(m3)
         self._blower3 = np.full(m3, -qp_kernels._INF)
         self._sense3 = np.zeros(m3, dtype=np.intc)
         # daqp.solve's arguments for levels 1 and 2, per equality count (views, made once)
@@ -699,7 +700,11 @@ class QpWorkspace:
         k, j = divmod(int(best), dist.shape[1])
         t = float(distances.t[k, j])
         self._k1[0], self._j1[0] = k, j
-        self.rep_normal = distances.pair_normals(self._k1, self._j1)[0]
+        if distances.has_stored_normals():
+            self._tk.gather3(distances._normals3(), self._k1, self._j1, self._n1)
+            self.rep_normal = self._n1[0]
+        else:
+            self.rep_normal = distances.pair_normals(self._k1, self._j1)[0]
         self.rep_jacobian = state.robot.region_point_jacobian(k, t)
         self.rep_speed = a_v * rp.v_rep_m_s
 
@@ -771,7 +776,8 @@ class QpWorkspace:
         self._check(code, solver)
 
     def level3(self, r0: int, shift: float, dq_task: np.ndarray) -> tuple[int, int]:
-        """:func:`hqp_level3_basis` and :func:`build_hqp_level3` into N, H3, f3, G3, h3;
+        """:func:`hqp_level3_basis` and :func:`build_hqp_level3` into N, f3, h3 and the packed
+        H3, G3;
         returns (r, m): the basis' columns (0: skip the level) and the rows."""
         H_obj, c_obj = self.Hr, self.cr
         if self.rep_speed > 0.0:
@@ -782,7 +788,7 @@ class QpWorkspace:
             H_obj, c_obj = self._H_obj, self._c_obj
         r = self._kn.level3(
             self.G, self.h, shift, dq_task, self.N0, r0, self.lower, self.upper, H_obj, c_obj,
-            _ZERO_ROW, HQP_PIN_TOL, self.N, self.H3, self.f3, self.G3, self.h3,
+            _ZERO_ROW, HQP_PIN_TOL, self.N, self._H3f, self.f3, self._G3f, self.h3,
         )  # fmt: skip
         return int(r), self.rows + 2 * self.n
 
@@ -807,8 +813,8 @@ class QpWorkspace:
             )  # fmt: skip
         m = rows + 2 * n
         return qpsolvers.Problem(
-            np.ascontiguousarray(self.H3[:r, :r]), self.f3[:r].copy(),
-            np.ascontiguousarray(self.G3[:m, :r]), self.h3[:m],
+            self._H3f[: r * r].reshape(r, r), self.f3[:r], self._G3f[: m * r].reshape(m, r),
+            self.h3[:m],
         )  # fmt: skip
 
     def solve_daqp(self, level: int, settings: dict[str, Any], r: int = 0) -> np.ndarray:
@@ -822,8 +828,9 @@ class QpWorkspace:
         else:
             self._sense3[:] = 0
             args = (
-                np.ascontiguousarray(self.H3[:r, :r]), self.f3[:r].copy(),
-                np.ascontiguousarray(self.G3[:, :r]), self.h3, self._blower3, self._sense3,
+                self._H3f[: r * r].reshape(r, r), self.f3[:r],
+                self._G3f[: self.h3.shape[0] * r].reshape(-1, r), self.h3, self._blower3,
+                self._sense3,
             )  # fmt: skip
         x, _, exitflag, _ = daqp.solve(*args, **settings)
         if exitflag != 1:

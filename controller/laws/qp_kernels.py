@@ -573,18 +573,21 @@ def _level3_rows(G_d, h_d, shift, dq_task, N, r, lower, upper, zero_row, G, h):
 
 
 def _level3(G_d, h_d, shift, dq_task, N0, r0, lower, upper, Hr, cr, zero_row, pin_tol,
-            N, H, f, G, h):  # fmt: skip
+            N, H_flat, f, G_flat, h):  # fmt: skip
     """hqp level 3 (``hqp_level3_basis`` + ``build_hqp_level3``) into buffers.
 
     N0[:, :r0]: the null basis (r0 ≥ 1). Writes the reduced basis N[:, :r] (the pinned
     directions removed), H (r, r) and f (r,) scaled to a unit largest diagonal, and the rows
-    G[:m, :r], h[:m]. Hr, cr: the level's objective (regularisers, + repulsion for hqp).
+    G (m, r), h[:m]; H and G C-contiguous at the start of the flat H_flat (≥ n²) and G_flat
+    (≥ m n). Hr, cr: the level's objective (regularisers, + repulsion for hqp).
 
     Returns:
         r (0: nothing left to do; then H, f, G, h are not written).
     """
     n = N0.shape[0]
-    m = _level3_rows(G_d, h_d, shift, dq_task, N0, r0, lower, upper, zero_row, G, h)
+    m = G_d.shape[0] + 2 * n
+    G = G_flat[: m * r0].reshape((m, r0))
+    _level3_rows(G_d, h_d, shift, dq_task, N0, r0, lower, upper, zero_row, G, h)
     # tight rows with opposite unit normals pin their shared direction
     tight = np.zeros(m, dtype=np.bool_)
     norms = np.empty(m)
@@ -647,7 +650,9 @@ def _level3(G_d, h_d, shift, dq_task, N0, r0, lower, upper, Hr, cr, zero_row, pi
                     N[i, k] = s
             if r == 0:
                 return 0
-            m = _level3_rows(G_d, h_d, shift, dq_task, N, r, lower, upper, zero_row, G, h)
+            G = G_flat[: m * r].reshape((m, r))
+            _level3_rows(G_d, h_d, shift, dq_task, N, r, lower, upper, zero_row, G, h)
+    H = H_flat[: r * r].reshape((r, r))
     # H = Nᵀ Hr N, f = Nᵀ (Hr q̇_task + cr), scaled to a unit largest diagonal
     HN = np.empty((n, r))
     for i in range(n):
@@ -794,7 +799,7 @@ def _signatures(numba):
         ),
         "level3": i64(
             ro(2), ro(1), f64, ro(1), ro(2), i64, ro(1), ro(1), ro(2), ro(1), f64, f64,
-            rw(2), rw(2), rw(1), rw(2), rw(1),
+            rw(2), t.Array(f64, 1, "C"), rw(1), t.Array(f64, 1, "C"), rw(1),
         ),
     }  # fmt: skip
 
