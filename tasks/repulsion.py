@@ -44,6 +44,7 @@ __all__ = [
     "activation",
     "approach_speed",
     "closest_repulsion",
+    "dense_fields",
     "influence_radius",
 ]
 
@@ -125,6 +126,18 @@ def influence_radius(
             out,
         )
     return out
+
+
+def dense_fields(distances: RegionDistances) -> tuple[np.ndarray, np.ndarray] | None:
+    """The stored (3, K, M) normals and closest points of every pair, component-major, or
+    None when they are not both stored (a point cloud, or distances built from (K, M, 3)
+    arrays). For compiled consumers (``controller.laws.dls_kernels``); treat as read-only.
+    """
+    n3 = distances._n3
+    p3 = distances._p3
+    if n3 is None or p3 is None:
+        return None
+    return n3, p3
 
 
 def _speed_to_radius(speed: np.ndarray, params: RepulsionParams) -> np.ndarray:

@@ -3,17 +3,27 @@
 from __future__ import annotations
 
 import numpy as np
+import pinocchio as pin
 import pytest
 
+from controller.laws.base import TickState
 from controller.laws.dls import (
+    DlsLaw,
     additive_law,
     damped_inverse,
     reduced_law,
     task_priority_law,
     variable_damping,
 )
+from controller.laws.dls_kernels import kernels
+from controller.params import ControlParams
+from tasks.geometry import region_distances
+from tasks.obstacles import ObstacleSet
+from tasks.reference_sample import ReferenceSample
 
 EPS, LAM = 0.04, 0.04
+TOL = 1e-12
+ROBOTS = ("ur5", "iiwa14")
 
 
 def _random_jacobian(rng: np.random.Generator, m: int, n: int, sigmas: np.ndarray) -> np.ndarray:
@@ -97,3 +107,129 @@ def test_task_priority_keeps_the_primary_task_and_uses_the_null_space() -> None:
     np.testing.assert_allclose(dq, expected, atol=1e-7)
     # The secondary motion lives in the null space of the primary task.
     np.testing.assert_allclose(J @ (dq - Jp @ x_c), 0.0, atol=1e-9)
+
+
+# ----------------------------------------------------- the compiled law against its reference path
+
+
+def _random_q(robot, rng):
+    lo, hi = robot.q_min_rad, robot.q_max_rad
+    return rng.uniform(np.maximum(lo, -3.0), np.minimum(hi, 3.0))
+
+
+def _random_state(robot, rng, mode, obstacles_kind):
+    q = _random_q(robot, rng)
+    robot.update(q)
+    T = robot.T_world_tool()
+    ref = ReferenceSample(
+        T[:3, 3] + rng.normal(0, 0.05, 3),
+        pin.exp3(rng.normal(0, 0.5, 3)) @ T[:3, :3],
+        rng.normal(0, 0.1, 3),
+        rng.normal(0, 0.1, 3),
+    )
+    obstacles, d = ObstacleSet.empty(), None
+    if obstacles_kind != "none":
+        a, b = robot.region_segments()
+        m = 3000 if obstacles_kind == "cloud" else int(rng.integers(1, 5))
+        centres = a[rng.integers(len(a), size=m)] + rng.normal(0, 0.12, (m, 3))
+        radius = 0.0 if obstacles_kind == "cloud" else 0.05
+        obstacles = ObstacleSet.from_points(
+            centres, velocity_m_s=rng.normal(0, 0.5, (m, 3)), radius_m=radius
+        )
+        d = region_distances(a, b, robot.region_radius_m, obstacles)
+    return TickState(0.0, 0.002, q, np.zeros(robot.nq), robot, ref, obstacles, d, mode)
+
+
+@pytest.mark.parametrize("robot_name", ROBOTS)
+@pytest.mark.parametrize("mode", ["full", "reduced"])
+def test_law_with_kernels_equals_the_reference_path(robot_factory, robot_name, mode) -> None:
+    robot = robot_factory(robot_name, None)
+    rng = np.random.default_rng(9)
+    law = DlsLaw(robot, ControlParams())
+    repelled = 0
+    for kind in ("none", "dense", "dense", "cloud"):
+        for _ in range(40 if kind != "cloud" else 5):
+            state = _random_state(robot, rng, mode, kind)
+            got, want = law.compute(state), law.compute_reference(state)
+            scale = 1.0 + float(np.abs(want.dq).max())
+            np.testing.assert_allclose(got.dq, want.dq, rtol=0, atol=TOL * scale)
+            assert got.info.keys() == want.info.keys()
+            for key, value in want.info.items():
+                assert type(got.info[key]) is type(value), key
+                assert got.info[key] == pytest.approx(value, abs=TOL), key
+            repelled += "activation" in want.info
+    assert repelled > 30
+
+
+def test_law_near_singular_configurations_equals_the_reference(robot_factory) -> None:
+    """Stretched arm (the tool Jacobian loses rank) with an obstacle at the elbow."""
+    for name in ROBOTS:
+        robot = robot_factory(name, None)
+        law = DlsLaw(robot, ControlParams())
+        damped = 0
+        for q_scale in (0.0, 1e-6, 1e-3, 0.05):
+            q = np.clip(np.zeros(robot.nq) + q_scale, robot.q_min_rad, robot.q_max_rad)
+            robot.update(q)
+            T = robot.T_world_tool()
+            ref = ReferenceSample(T[:3, 3] + 0.01, T[:3, :3], np.full(3, 0.1), np.zeros(3))
+            a, b = robot.region_segments()
+            k = len(a) // 2
+            obstacles = ObstacleSet.from_points(a[k] + [0.1, 0.0, 0.0], velocity_m_s=[-0.3, 0, 0])
+            d = region_distances(a, b, robot.region_radius_m, obstacles)
+            for mode in ("full", "reduced"):
+                state = TickState(0.0, 0.002, q, np.zeros(robot.nq), robot, ref, obstacles, d, mode)
+                got, want = law.compute(state), law.compute_reference(state)
+                scale = 1.0 + float(np.abs(want.dq).max())
+                np.testing.assert_allclose(got.dq, want.dq, rtol=0, atol=TOL * scale)
+                assert got.info["lambda_sq"] == pytest.approx(want.info["lambda_sq"], abs=TOL)
+                damped += want.info["lambda_sq"] > 0.0
+        assert damped > 0  # the damping was exercised
+
+
+@pytest.mark.parametrize("robot_name", ROBOTS)
+def test_the_law_never_compiles_inside_a_tick(robot_factory, robot_name) -> None:
+    robot = robot_factory(robot_name, None)
+    kn = kernels()
+    before = {name: len(getattr(kn, name).signatures) for name in vars(kn)}
+    law = DlsLaw(robot, ControlParams())
+    rng = np.random.default_rng(11)
+    for kind in ("none", "dense", "cloud"):
+        for mode in ("full", "reduced"):
+            law.compute(_random_state(robot, rng, mode, kind))
+    after = {name: len(getattr(kn, name).signatures) for name in vars(kn)}
+    assert after == before
+
+
+@pytest.mark.parametrize("name", ["paper-test4", "paper-test2"])  # iiwa Full, UR5 Reduced
+def test_closed_loop_paper_run_equals_the_reference_path(monkeypatch, name) -> None:
+    from controller.sim.run import run_scenario
+    from controller.sim.scenario import load_scenario
+
+    scenario = load_scenario(name)
+    kernel_compute = DlsLaw.compute
+    per_tick: list[float] = []
+    repelled = 0
+
+    def both(self, state):
+        nonlocal repelled
+        got = kernel_compute(self, state)
+        want = self.compute_reference(state)
+        per_tick.append(float(np.abs(got.dq - want.dq).max()))
+        assert got.info == pytest.approx(want.info, abs=1e-12)
+        repelled += "activation" in want.info
+        return got
+
+    monkeypatch.setattr(DlsLaw, "compute", both)
+    fast = run_scenario(scenario)
+    monkeypatch.setattr(DlsLaw, "compute", DlsLaw.compute_reference)
+    slow = run_scenario(scenario)
+    assert repelled > 100  # the repulsion acted on many ticks
+    # along the kernel run, tick by tick, and the two closed loops against each other
+    assert max(per_tick) <= 1e-12
+    np.testing.assert_allclose(fast.dq_rad_s, slow.dq_rad_s, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(fast.min_dist_m, slow.min_dist_m, rtol=0, atol=1e-9)
+    assert fast.events.counts == slow.events.counts
+    spans = [
+        [(e["kind"], e["t_start_s"], e["ticks"]) for e in r.events.spans] for r in (fast, slow)
+    ]
+    assert spans[0] == spans[1]

@@ -9,16 +9,25 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import eigenpy
 import numpy as np
 
 from controller.laws.base import Law, LawOutput, TickState
+from controller.laws.dls_kernels import OBSTACLES_DENSE, OBSTACLES_GIVEN, OBSTACLES_NONE, DlsBuffers
+from controller.laws.dls_kernels import kernels as dls_kernels
 from robots.errors import InputError
 from tasks.ee_tracking import ee_tracking
-from tasks.repulsion import closest_repulsion
+from tasks.repulsion import closest_repulsion, dense_fields
+
+if TYPE_CHECKING:
+    from controller.params import ControlParams
+    from robots import RobotModel
 
 _EIGENVALUES_ONLY = eigenpy.DecompositionOptions.EigenvaluesOnly
+_VEC3 = (3,)
+_MAT33 = (3, 3)
 
 
 @dataclass(frozen=True)
@@ -117,11 +126,92 @@ class DlsLaw(Law):
 
     Full mode uses eq. 21 on a non-redundant arm and eq. 19 (task priority) on a
     redundant one; Reduced mode uses eqs. 22–23 on both.
+
+    On an arm of 6 or more joints the whole law runs in one compiled kernel
+    (``controller.laws.dls_kernels.dls_command``) on buffers allocated here once;
+    :meth:`compute_reference` is the numpy/Eigen implementation the tests hold it to, and
+    the path taken for anything the kernel does not cover (fewer than 6 joints, a state of
+    another robot, a reference that is not float64 arrays of the right shapes).
+
+    Args:
+        robot: The kinematic model the law reads each tick.
+        params: Gains and thresholds.
+        use_kernels: False = always :meth:`compute_reference`.
     """
 
     name = "dls"
 
+    def __init__(self, robot: RobotModel, params: ControlParams, use_kernels: bool = True) -> None:
+        super().__init__(robot, params)
+        self._buffers: DlsBuffers | None = None
+        self._gains_for: ControlParams | None = None
+        self._command = None
+        if use_kernels and robot.nq >= 6:
+            self._buffers = DlsBuffers(robot)
+            self._command = dls_kernels().dls_command
+
     def compute(self, state: TickState) -> LawOutput:
+        buf = self._buffers
+        p = self.params
+        if buf is None or state.robot is not self.robot:
+            return self.compute_reference(state)
+        if p is not self._gains_for:
+            if not p.k_e >= 0.0:
+                return self.compute_reference(state)  # raises, naming k_e
+            buf.set_gains(p.k_e, p.dls, p.repulsion)
+            self._gains_for = p
+        ref = state.reference
+        p_d, R_d, v_d, w_d = ref.p_m, ref.R, ref.v_m_s, ref.w_rad_s
+        if p_d.shape != _VEC3 or v_d.shape != _VEC3 or w_d.shape != _VEC3 or R_d.shape != _MAT33:
+            return self.compute_reference(state)
+        distances = state.distances
+        obstacles = state.obstacles
+        rep = None
+        dist, n3, p3, vel = buf.no_dist, buf.no_field, buf.no_field, buf.no_vel
+        mode = OBSTACLES_NONE
+        if distances is not None and len(obstacles) > 0:
+            fields = dense_fields(distances)
+            vel = obstacles.velocity_m_s
+            dist = distances.dist_m
+            if fields is not None and vel.shape[0] == dist.shape[1]:
+                n3, p3 = fields
+                mode = OBSTACLES_DENSE
+            else:  # a point cloud: the numpy pick, the rest compiled
+                rep = closest_repulsion(
+                    distances, obstacles, self.robot.region_point_jacobian, p.repulsion
+                )
+                dist, vel = buf.no_dist, buf.no_vel
+                if rep is not None and rep.activation > 0.0:
+                    buf.j0p[...] = rep.jacobian
+                    buf.x0[...] = rep.velocity_m_s
+                    mode = OBSTACLES_GIVEN
+        dq = np.empty(buf.n)
+        info_out = buf.info
+        try:
+            active = self._command(
+                buf.Jw, buf.p_tool, buf.R_tool, p_d, R_d, v_d, w_d, dist, n3, p3, vel,
+                buf.gains, buf.support, mode, state.mode == "reduced", buf.ws, buf.small,
+                dq, info_out,
+            )  # fmt: skip
+        except TypeError:  # numba found no compiled signature: not float64 arrays
+            return self.compute_reference(state)
+        if not active:
+            return LawOutput(dq, info={"lambda_sq": float(info_out[0])})
+        if rep is not None:
+            region, activation, dist_m = rep.region, rep.activation, rep.dist_m
+        else:
+            region, activation = int(info_out[1]), float(info_out[3])
+            dist_m = float(info_out[4])
+        info = {
+            "lambda_sq": float(info_out[0]),
+            "closest_region": region,
+            "activation": activation,
+            "dist_m": dist_m,
+        }
+        return LawOutput(dq, info=info)
+
+    def compute_reference(self, state: TickState) -> LawOutput:
+        """The law with numpy and Eigen (the kernel's reference; same output)."""
         robot, p = state.robot, self.params
         J = robot.tool_jacobian()
         ee = ee_tracking(J, robot.T_world_tool(), state.reference, p.k_e)

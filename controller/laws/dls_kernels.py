@@ -1,0 +1,726 @@
+"""Compiled kernels of the DLS law's tick (numba; docs/architecture.md §5, the paper's
+eqs. 19, 21, 22–23).
+
+One call of :func:`kernels` ``.dls_command`` does the whole law on a 6 ≤ n joint arm: the tool
+Jacobian from pinocchio's ``data.J``, the tool pose error (``log3``, as pinocchio computes it),
+the most activated (region, obstacle) pair (speed-grown influence radius, C¹ activation) and
+its control point's Jacobian, the damped least-squares inverses with variable damping (the
+smallest singular value from a cyclic Jacobi eigen-solver of the small ``JJᵀ``, the inverse
+from a Cholesky solve of ``JJᵀ + λ²I``) and the command of Full mode (eq. 21, or eq. 19 with
+the null-space projection on a redundant arm) or Reduced mode (eqs. 22–23). The numpy/Eigen
+functions of ``controller.laws.dls``, ``tasks.ee_tracking`` and ``tasks.repulsion`` are the
+references the tests hold these kernels to.
+
+As in ``tasks.kernels``: numba is imported, and the kernels compiled (or loaded from numba's
+on-disk cache), on the first :func:`kernels` call, never at import; :func:`warmup` is
+registered with ``robots.kernels.register_warmup`` so that building a ``RobotModel`` compiles
+them, and no compilation happens inside a timed tick. Small products are plain loops (no BLAS
+inside the kernels); every buffer is allocated once per robot (:class:`DlsBuffers`).
+
+Conventions: float64 arrays, C-contiguous unless said otherwise (``data.J`` and a pinocchio
+rotation are Fortran-ordered views, also compiled for); outputs are written into arrays the
+caller allocated.
+"""
+
+from __future__ import annotations
+
+import math
+from types import SimpleNamespace
+
+import numpy as np
+
+from robots.kernels import register_warmup
+
+__all__ = [
+    "GAINS",
+    "J0P_OFFSET",
+    "MAX_ROWS",
+    "OBSTACLES_DENSE",
+    "OBSTACLES_GIVEN",
+    "OBSTACLES_NONE",
+    "DlsBuffers",
+    "kernels",
+    "warmup",
+    "workspace_size",
+]
+
+#: Order of the gains in the ``gains`` array of :func:`_dls_command`.
+GAINS = ("k_e", "epsilon", "lambda_max", "r0_m", "t_react_s", "r_max_m", "d_crit_m", "v_rep_m_s")
+#: Most rows of a damped inverse (the 6-row tool task).
+MAX_ROWS = 6
+#: ``obstacle_mode`` of :func:`_dls_command`: no obstacle / pick the pair from the dense
+#: distance fields / the control point's Jacobian and velocity are given in the workspace.
+OBSTACLES_NONE = 0
+OBSTACLES_DENSE = 1
+OBSTACLES_GIVEN = 2
+
+_EPS = float(np.finfo(np.float64).eps)
+# pinocchio's TaylorSeriesExpansion<double>::precision<2>() (its log3's branch threshold)
+_LOG3_PREC = math.pow(_EPS, 1.0 / 3.0)
+# Jacobi stops when the off-diagonal squared sum is below this times ||A||_F^2
+_JACOBI_TOL = 1e-34
+_JACOBI_SWEEPS = 40
+
+
+# --------------------------------------------------------------------------- tool task
+
+
+def _tool_jacobian(Jw, p, support, out):
+    """(6, n) tool Jacobian, world axes at the tool point ``p`` (3,), rows [linear; angular].
+
+    Column c is ``support[c] [v_c + w_c x p; w_c]`` with ``[v_c; w_c]`` column c of
+    ``data.J`` (``Jw``, (6, n)): pinocchio's LOCAL_WORLD_ALIGNED frame Jacobian.
+    """
+    px, py, pz = p[0], p[1], p[2]
+    for c in range(Jw.shape[1]):
+        s = support[c]
+        wx, wy, wz = Jw[3, c], Jw[4, c], Jw[5, c]
+        out[0, c] = (Jw[0, c] + (wy * pz - wz * py)) * s
+        out[1, c] = (Jw[1, c] + (wz * px - wx * pz)) * s
+        out[2, c] = (Jw[2, c] + (wx * py - wy * px)) * s
+        out[3, c] = wx * s
+        out[4, c] = wy * s
+        out[5, c] = wz * s
+
+
+def _point_jacobian(Jw, p, support, out):
+    """(3, n) linear Jacobian of a point ``p`` (3,) carried by the link ``support`` (n,)."""
+    px, py, pz = p[0], p[1], p[2]
+    for c in range(Jw.shape[1]):
+        s = support[c]
+        wx, wy, wz = Jw[3, c], Jw[4, c], Jw[5, c]
+        out[0, c] = (Jw[0, c] + (wy * pz - wz * py)) * s
+        out[1, c] = (Jw[1, c] + (wz * px - wx * pz)) * s
+        out[2, c] = (Jw[2, c] + (wx * py - wy * px)) * s
+
+
+def _theta_axis(i0, val, R):
+    """pinocchio's ``internal::compute_theta_axis<i0>``: (angle, axis) near θ = π."""
+    i1 = (i0 + 1) % 3
+    i2 = (i0 + 2) % 3
+    sign = 1.0 if R[i2, i1] >= R[i1, i2] else -1.0
+    s = math.sqrt(val + _EPS + _EPS * _EPS) * sign
+    a0 = s / 2.0
+    inv = 1.0 / (2.0 * s)
+    a1 = inv * (R[i1, i0] + R[i0, i1])
+    a2 = inv * (R[i2, i0] + R[i0, i2])
+    w = inv * (R[i2, i1] - R[i1, i2])
+    norm = math.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
+    angle = 2.0 * math.atan2(norm, w)
+    # axis components in the order (i0, i1, i2)
+    return angle, a0 / norm, a1 / norm, a2 / norm
+
+
+def _log3(M, R, out):
+    """``out`` (3,) = pinocchio's ``log3(M)`` for a (3, 3) rotation ``M``; ``R`` (3, 3) scratch.
+
+    The same branches and formulas as pinocchio's ``log3_impl`` (renormalised matrix, acos
+    or its expansions near 0 and π, the axis-from-diagonal branch at θ ≈ π).
+    """
+    # renormalize_rotation_matrix: columns 0, 1 normalised, 2 = 0 x 1, 0 = 1 x 2
+    n0 = math.sqrt(M[0, 0] * M[0, 0] + M[1, 0] * M[1, 0] + M[2, 0] * M[2, 0])
+    n1 = math.sqrt(M[0, 1] * M[0, 1] + M[1, 1] * M[1, 1] + M[2, 1] * M[2, 1])
+    for i in range(3):
+        R[i, 0] = M[i, 0] / n0
+        R[i, 1] = M[i, 1] / n1
+    R[0, 2] = R[1, 0] * R[2, 1] - R[2, 0] * R[1, 1]
+    R[1, 2] = R[2, 0] * R[0, 1] - R[0, 0] * R[2, 1]
+    R[2, 2] = R[0, 0] * R[1, 1] - R[1, 0] * R[0, 1]
+    R[0, 0] = R[1, 1] * R[2, 2] - R[2, 1] * R[1, 2]
+    R[1, 0] = R[2, 1] * R[0, 2] - R[0, 1] * R[2, 2]
+    R[2, 0] = R[0, 1] * R[1, 2] - R[1, 1] * R[0, 2]
+    tr = R[0, 0] + R[1, 1] + R[2, 2]
+    cos_value = (tr - 1.0) / 2.0
+    prec = _LOG3_PREC
+    if cos_value >= -1.0 + prec:
+        acos_expansion = math.sqrt(2.0 * (1.0 - cos_value) + _EPS * _EPS)
+        if tr <= 3.0 - prec:
+            theta = math.acos(cos_value) if tr >= -1.0 + prec else math.pi - acos_expansion
+        else:
+            theta = acos_expansion
+        u0 = 0.5 * (R[2, 1] - R[1, 2])
+        u1 = 0.5 * (R[0, 2] - R[2, 0])
+        u2 = 0.5 * (R[1, 0] - R[0, 1])
+        if theta >= prec:
+            t = theta / math.sin(theta)
+        else:
+            sq = u0 * u0 + u1 * u1 + u2 * u2
+            t = 1.0 + sq / 6.0 + sq * sq * 3.0 / 40.0
+        out[0] = t * u0
+        out[1] = t * u1
+        out[2] = t * u2
+        return
+    v0 = 2.0 * R[0, 0] - tr + 1.0
+    v1 = 2.0 * R[1, 1] - tr + 1.0
+    v2 = 2.0 * R[2, 2] - tr + 1.0
+    if v0 >= v1:
+        i0, val = (0, v0) if v0 >= v2 else (2, v2)
+    else:
+        i0, val = (1, v1) if v1 >= v2 else (2, v2)
+    angle, b0, b1, b2 = _theta_axis(i0, val, R)
+    out[i0] = angle * b0
+    out[(i0 + 1) % 3] = angle * b1
+    out[(i0 + 2) % 3] = angle * b2
+
+
+def _pose_error(p, R, p_d, R_d, scratch, out):
+    """``out`` (6,) = ``[p_d − p; log3(R_d Rᵀ)]`` (tasks.ee_tracking.pose_error).
+
+    scratch: (2, 3, 3).
+    """
+    M = scratch[0]
+    for i in range(3):
+        out[i] = p_d[i] - p[i]
+        for j in range(3):
+            M[i, j] = R_d[i, 0] * R[j, 0] + R_d[i, 1] * R[j, 1] + R_d[i, 2] * R[j, 2]
+    _log3(M, scratch[1], out[3:])
+
+
+# --------------------------------------------------------------------------- DLS inverse
+
+
+def _gram(J, A):
+    """``A = J Jᵀ`` (m, m) of a (m, n) ``J``."""
+    m = J.shape[0]
+    n = J.shape[1]
+    for i in range(m):
+        for j in range(i + 1):
+            s = 0.0
+            for c in range(n):
+                s += J[i, c] * J[j, c]
+            A[i, j] = s
+            A[j, i] = s
+
+
+def _min_eigenvalue(A, W):
+    """Smallest eigenvalue of the symmetric (m, m) ``A`` (cyclic Jacobi; ``W`` (m, m) scratch).
+
+    Rotations as Golub & Van Loan's symmetric Schur decomposition; an off-diagonal entry
+    negligible beside both its diagonal entries is zeroed; stops when the off-diagonal mass
+    is below ``1e-34 ||A||_F²`` (eigenvalues then within ~1e-17 ||A|| of converged).
+    """
+    m = A.shape[0]
+    fro = 0.0
+    for i in range(m):
+        for j in range(m):
+            W[i, j] = A[i, j]
+            fro += A[i, j] * A[i, j]
+    for sweep in range(_JACOBI_SWEEPS):
+        off = 0.0
+        for i in range(m):
+            for j in range(i):
+                off += W[i, j] * W[i, j]
+        if off <= _JACOBI_TOL * fro:
+            break
+        for p in range(m - 1):
+            for q in range(p + 1, m):
+                apq = W[p, q]
+                if apq == 0.0:
+                    continue
+                app = W[p, p]
+                aqq = W[q, q]
+                g = 100.0 * abs(apq)
+                if sweep > 3 and abs(app) + g == abs(app) and abs(aqq) + g == abs(aqq):
+                    W[p, q] = 0.0
+                    W[q, p] = 0.0
+                    continue
+                theta = (aqq - app) / (2.0 * apq)
+                if abs(theta) > 1e150:
+                    t = 0.5 / theta
+                else:
+                    t = 1.0 / (abs(theta) + math.sqrt(theta * theta + 1.0))
+                    if theta < 0.0:
+                        t = -t
+                c = 1.0 / math.sqrt(t * t + 1.0)
+                s = t * c
+                W[p, p] = app - t * apq
+                W[q, q] = aqq + t * apq
+                W[p, q] = 0.0
+                W[q, p] = 0.0
+                for r in range(m):
+                    if r != p and r != q:
+                        wrp = W[r, p]
+                        wrq = W[r, q]
+                        W[r, p] = c * wrp - s * wrq
+                        W[p, r] = W[r, p]
+                        W[r, q] = s * wrp + c * wrq
+                        W[q, r] = W[r, q]
+    lowest = W[0, 0]
+    for i in range(1, m):
+        lowest = min(lowest, W[i, i])
+    return lowest
+
+
+def _variable_damping(sigma_min, epsilon, lambda_max):
+    """λ² of controller.laws.dls.variable_damping."""
+    if sigma_min >= epsilon:
+        return 0.0
+    ratio = sigma_min / epsilon
+    return (1.0 - ratio * ratio) * lambda_max * lambda_max
+
+
+def _cholesky(A, shift, L):
+    """Lower Cholesky factor ``L`` of ``A − shift I`` (m, m); False (L partly NaN) when that
+    matrix is not positive definite (a pivot <= 0)."""
+    m = A.shape[0]
+    ok = True
+    for j in range(m):
+        s = A[j, j] - shift
+        for k in range(j):
+            s -= L[j, k] * L[j, k]
+        if not s > 0.0:
+            ok = False
+        d = math.sqrt(s) if s > 0.0 else math.nan
+        L[j, j] = d
+        for i in range(j + 1, m):
+            s = A[i, j]
+            for k in range(j):
+                s -= L[i, k] * L[j, k]
+            L[i, j] = s / d
+        for i in range(j):
+            L[i, j] = 0.0
+    return ok
+
+
+def _cholesky_solve(L, b, x):
+    """``x`` (m,) = ``(L Lᵀ)⁻¹ b`` (b may alias x)."""
+    m = L.shape[0]
+    for i in range(m):
+        s = b[i]
+        for k in range(i):
+            s -= L[i, k] * x[k]
+        x[i] = s / L[i, i]
+    for i in range(m - 1, -1, -1):
+        s = x[i]
+        for k in range(i + 1, m):
+            s -= L[k, i] * x[k]
+        x[i] = s / L[i, i]
+
+
+def _damped_inverse(J, epsilon, lambda_max, A, W, x, out, need_sigma):
+    """``out`` (n, m) = ``Jᵀ(JJᵀ + λ²I)⁻¹`` of a (m, n) J, m ≤ n; returns (λ², σ_min).
+
+    controller.laws.dls.damped_inverse: σ_min from the smallest eigenvalue of ``JJᵀ``,
+    λ² from the variable damping, the inverse by a Cholesky solve. Unless ``need_sigma``,
+    a Cholesky factorisation of ``JJᵀ − ε²I`` first: when it succeeds σ_min > ε, so λ² = 0
+    and the eigen-solver is skipped (σ_min is then returned as NaN). A, W: (m, m) scratch
+    (A holds the factor after the call); x: (>= m,) scratch.
+    """
+    m = J.shape[0]
+    n = J.shape[1]
+    _gram(J, A)
+    if not need_sigma and _cholesky(A, epsilon * epsilon, W):
+        lambda_sq = 0.0
+        sigma_min = math.nan
+    else:
+        lowest = _min_eigenvalue(A, W)
+        sigma_min = math.sqrt(lowest) if lowest > 0.0 else 0.0
+        lambda_sq = _variable_damping(sigma_min, epsilon, lambda_max)
+    _cholesky(A, -lambda_sq, W)
+    for i in range(m):
+        for j in range(m):
+            A[i, j] = W[i, j]
+    for c in range(n):
+        for i in range(m):
+            x[i] = J[i, c]
+        _cholesky_solve(A, x, x)
+        for i in range(m):
+            out[c, i] = x[i]
+    return lambda_sq, sigma_min
+
+
+def _matvec(A, x, out):
+    """``out = A x`` for a (r, c) A."""
+    for i in range(A.shape[0]):
+        s = 0.0
+        for j in range(A.shape[1]):
+            s += A[i, j] * x[j]
+        out[i] = s
+
+
+# --------------------------------------------------------------------------- repulsion
+
+
+def _repulsion_pick(dist, n3, vel, r0, t_react, r_max, d_crit):
+    """The most activated pair (tasks.repulsion.closest_repulsion's rule) on dense fields.
+
+    r_eff as ``tasks.kernels._radius_dense``, the pick as ``tasks.kernels._pick``.
+    dist: (K, M); n3: (3, K, M) normals; vel: (M, 3).
+
+    Returns:
+        (flat index, s, r_eff of the pair); ``s = inf`` when no pair is active.
+    """
+    m_count = dist.shape[1]
+    best = 0
+    s_best = np.inf
+    r_best = r0
+    best_d = np.inf
+    best_d_at = 0
+    for k in range(dist.shape[0]):
+        for j in range(m_count):
+            d = dist[k, j]
+            if d < best_d:
+                best_d = d
+                best_d_at = k * m_count + j
+            v = n3[0, k, j] * vel[j, 0] + n3[1, k, j] * vel[j, 1] + n3[2, k, j] * vel[j, 2]
+            r = min(max(v, 0.0) * t_react + r0, r_max)
+            if d < r:
+                s = (d - d_crit) / (r - d_crit)
+                if s < s_best:
+                    s_best = s
+                    best = k * m_count + j
+                    r_best = r
+    if s_best <= 0.0 and best_d_at != best:
+        best = best_d_at
+        k = best // m_count
+        j = best % m_count
+        v = n3[0, k, j] * vel[j, 0] + n3[1, k, j] * vel[j, 1] + n3[2, k, j] * vel[j, 2]
+        r_best = min(max(v, 0.0) * t_react + r0, r_max)
+    return best, s_best, r_best
+
+
+def _activation(s):
+    """C¹ activation of ``s = (d − d_crit)/(r_eff − d_crit) < 1``: 1 at s ≤ 0, raised cosine."""
+    return 1.0 if s <= 0.0 else 0.5 * (1.0 + math.cos(math.pi * s))
+
+
+# --------------------------------------------------------------------------- the law
+
+
+def workspace_size(n: int) -> int:
+    """Length of the float64 workspace of :func:`_dls_command` for an n-joint arm: J, J*,
+    J_0p, N*, J_0p N*, (J_0p N*)*, J_R, J_R*, J* x_c (J_0p at offset :data:`J0P_OFFSET` n)."""
+    return 40 * n + n * n
+
+
+#: The control point's Jacobian J_0p (3, n) starts at ``J0P_OFFSET * n`` in the workspace.
+J0P_OFFSET = 12
+
+
+def _dls_command(
+    Jw, p_tool, R_tool, p_d, R_d, v_d, w_d, dist, n3, p3, vel, gains, support,
+    obstacle_mode, reduced, ws, small, dq, info,
+):  # fmt: skip
+    """The DLS law's command of one tick (controller.laws.dls.DlsLaw.compute), n ≥ 6.
+
+    Args:
+        Jw: (6, n) ``data.J``. p_tool: (3,), R_tool: (3, 3) tool pose, world.
+        p_d, R_d, v_d, w_d: the reference sample ((3,), (3, 3), (3,), (3,)).
+        dist: (K, M) distances; n3, p3: (3, K, M) normals and closest points; vel: (M, 3).
+        gains: (8,) in the order of :data:`GAINS`.
+        support: (K + 1, n): row 0 the tool's joints, row 1 + k region k's (1 = moves it).
+        obstacle_mode: :data:`OBSTACLES_NONE`, :data:`OBSTACLES_DENSE`, or
+            :data:`OBSTACLES_GIVEN` (``ws``'s J_0p block and ``small[7, 0, :3]`` hold the
+            control point's Jacobian and repulsive velocity).
+        reduced: Reduced mode (eqs. 22–23), else Full (eq. 21; eq. 19 when n > 6).
+        ws: workspace, :func:`workspace_size` (n) floats; small: (8, 6, 6) scratch.
+        dq: (n,) out, rad/s.
+        info: (5,) out: λ² of the tool inverse, region, obstacle, activation, distance (m).
+
+    Returns:
+        1 when a control point repels (info[1:] set), else 0 (``dq = J* x_c``).
+    """
+    k_e, epsilon, lambda_max = gains[0], gains[1], gains[2]
+    n = Jw.shape[1]
+    o = 0
+    J = ws[o : o + 6 * n].reshape((6, n))
+    o += 6 * n
+    J_star = ws[o : o + 6 * n].reshape((n, 6))
+    o += 6 * n
+    J0p = ws[o : o + 3 * n].reshape((3, n))
+    o += 3 * n
+    N = ws[o : o + n * n].reshape((n, n))
+    o += n * n
+    JN = ws[o : o + 3 * n].reshape((3, n))
+    o += 3 * n
+    JN_star = ws[o : o + 3 * n].reshape((n, 3))
+    o += 3 * n
+    JR = ws[o : o + 6 * n].reshape((6, n))
+    o += 6 * n
+    JR_star = ws[o : o + 6 * n].reshape((n, 6))
+    o += 6 * n
+    dq_task = ws[o : o + n]
+    o += n
+    A = small[0]
+    W = small[1]
+    err = small[2, 0]
+    x_c = small[2, 1]
+    x_0 = small[3, 0]
+    resid = small[3, 1]
+    # tool task: J, e, x_c = [v_d; w_d] + k_e e (tasks.ee_tracking)
+    _tool_jacobian(Jw, p_tool, support[0], J)
+    _pose_error(p_tool, R_tool, p_d, R_d, small[4:6, :3, :3], err)
+    for i in range(6):
+        x_c[i] = err[i] * k_e
+    for i in range(3):
+        x_c[i] += v_d[i]
+        x_c[3 + i] += w_d[i]
+    lambda_sq, _ = _damped_inverse(J, epsilon, lambda_max, A, W, small[2, 2], J_star, False)
+    info[0] = lambda_sq
+    _matvec(J_star, x_c, dq_task)
+    for i in range(n):
+        dq[i] = dq_task[i]
+    if obstacle_mode == OBSTACLES_NONE:
+        return 0
+    if obstacle_mode == OBSTACLES_DENSE:
+        m_count = dist.shape[1]
+        if dist.shape[0] * m_count == 0:
+            return 0
+        best, s, _ = _repulsion_pick(dist, n3, vel, gains[3], gains[4], gains[5], gains[6])
+        if s >= 1.0:
+            return 0
+        a_v = _activation(s)
+        if a_v <= 0.0:
+            return 0
+        k = best // m_count
+        j = best % m_count
+        gain = a_v * gains[7]
+        p = small[6, 0, :3]
+        for i in range(3):
+            x_0[i] = n3[i, k, j] * gain
+            p[i] = p3[i, k, j]
+        _point_jacobian(Jw, p, support[1 + k], J0p)
+        info[1] = k
+        info[2] = j
+        info[3] = a_v
+        info[4] = dist[k, j]
+    else:
+        for i in range(3):
+            x_0[i] = small[7, 0, i]
+    if reduced:
+        # eqs. 22–23: J_R = [J_0p; J_o], q̇ = J* x_c + J_R* [ẋ_0; 0]
+        for c in range(n):
+            for i in range(3):
+                JR[i, c] = J0p[i, c]
+                JR[3 + i, c] = J[3 + i, c]
+        _damped_inverse(JR, epsilon, lambda_max, A, W, small[2, 2], JR_star, False)
+        for i in range(n):
+            s = 0.0
+            for r in range(3):
+                s += JR_star[i, r] * x_0[r]
+            dq[i] = dq_task[i] + s
+    elif n > 6:
+        # eq. 19: q̇ = J* x_c + (J_0p N*)* (ẋ_0 − J_0p J* x_c), N* = I − J* J
+        for i in range(n):
+            for c in range(n):
+                s = 0.0
+                for r in range(6):
+                    s += J_star[i, r] * J[r, c]
+                N[i, c] = (1.0 if i == c else 0.0) - s
+        for r in range(3):
+            for c in range(n):
+                s = 0.0
+                for i in range(n):
+                    s += J0p[r, i] * N[i, c]
+                JN[r, c] = s
+        A3 = small[0, :3, :3]
+        W3 = small[1, :3, :3]
+        _damped_inverse(JN, epsilon, lambda_max, A3, W3, small[2, 2], JN_star, False)
+        for r in range(3):
+            s = 0.0
+            for c in range(n):
+                s += J0p[r, c] * dq_task[c]
+            resid[r] = x_0[r] - s
+        for i in range(n):
+            s = 0.0
+            for r in range(3):
+                s += JN_star[i, r] * resid[r]
+            dq[i] = dq_task[i] + s
+    else:
+        # eq. 21: q̇ = J* x_c + J_0p* ẋ_0
+        A3 = small[0, :3, :3]
+        W3 = small[1, :3, :3]
+        _damped_inverse(J0p, epsilon, lambda_max, A3, W3, small[2, 2], JN_star, False)
+        for i in range(n):
+            s = 0.0
+            for r in range(3):
+                s += JN_star[i, r] * x_0[r]
+            dq[i] = dq_task[i] + s
+    return 1
+
+
+# --------------------------------------------------------------------------- buffers
+
+
+def _support_rows(model, frame_ids) -> np.ndarray:
+    """(len(frame_ids), nv): 1 where joint column c moves the frame (its joint's supports)."""
+    out = np.zeros((len(frame_ids), model.nv))
+    for row, fid in enumerate(frame_ids):
+        for joint in model.supports[model.frames[fid].parentJoint]:
+            if joint > 0:
+                out[row, model.idx_vs[joint]] = 1.0
+    return out
+
+
+class DlsBuffers:
+    """Every array :func:`_dls_command` works in, allocated once per robot.
+
+    Attributes:
+        n: Joints.
+        Jw: (6, n) the live ``data.J`` view (world joint axes, refreshed by each update).
+        p_tool, R_tool: (3,), (3, 3) live views of the tool placement.
+        support: (K + 1, n) joint support of the tool (row 0) and of each region's link.
+        gains: (8,) in the order of :data:`GAINS` (:meth:`set_gains`).
+        ws: workspace; j0p: (3, n) view of its J_0p block; small: (8, 6, 6) scratch;
+            x0: (3,) view of ``small[7, 0, :3]``; info: (5,) diagnostics out.
+        no_dist, no_field, no_vel: empty (0, 0), (3, 0, 0), (0, 3) stand-ins when there is
+            no obstacle.
+    """
+
+    def __init__(self, robot) -> None:
+        """Buffers for ``robot`` (a ``robots.RobotModel``; read through its public API)."""
+        model, data = robot.model, robot.data
+        n = robot.nq
+        self.n = n
+        self.Jw = data.J
+        tool = data.oMf[model.getFrameId(robot.tool_frame)]
+        self.p_tool = tool.translation
+        self.R_tool = tool.rotation
+        frames = [model.getFrameId(robot.tool_frame)]
+        frames += [model.getFrameId(name) for name in robot.region_frames]
+        self.support = _support_rows(model, frames)
+        self.gains = np.zeros(len(GAINS))
+        self.ws = np.zeros(workspace_size(n))
+        self.j0p = self.ws[J0P_OFFSET * n : (J0P_OFFSET + 3) * n].reshape(3, n)
+        self.small = np.zeros((8, MAX_ROWS, MAX_ROWS))
+        self.x0 = self.small[7, 0, :3]
+        self.info = np.zeros(5)
+        self.no_dist = np.zeros((0, 0))
+        self.no_field = np.zeros((3, 0, 0))
+        self.no_vel = np.zeros((0, 3))
+
+    def set_gains(self, k_e: float, dls, repulsion) -> None:
+        """Fill :attr:`gains` from ``k_e`` (1/s), DlsParams and RepulsionParams."""
+        self.gains[:] = (
+            k_e,
+            dls.epsilon,
+            dls.lambda_max,
+            repulsion.r0_m,
+            repulsion.t_react_s,
+            repulsion.r_max_m,
+            repulsion.d_crit_m,
+            repulsion.v_rep_m_s,
+        )
+
+
+# --------------------------------------------------------------------------- compilation
+
+_FUNCTIONS = (
+    "_tool_jacobian",
+    "_point_jacobian",
+    "_theta_axis",
+    "_log3",
+    "_pose_error",
+    "_gram",
+    "_min_eigenvalue",
+    "_variable_damping",
+    "_cholesky",
+    "_cholesky_solve",
+    "_damped_inverse",
+    "_matvec",
+    "_repulsion_pick",
+    "_activation",
+    "_dls_command",
+)
+#: The kernels :func:`kernels` exposes (the rest are helpers of these).
+_KERNELS = (
+    "tool_jacobian",
+    "point_jacobian",
+    "pose_error",
+    "log3",
+    "min_eigenvalue",
+    "damped_inverse",
+    "repulsion_pick",
+    "dls_command",
+)
+_compiled: SimpleNamespace | None = None
+
+
+def _general(x: np.ndarray, writable: bool) -> np.ndarray:
+    """A strided (numba layout 'A') copy of ``x``, read-only unless ``writable``: compiled
+    for it, a kernel accepts any float64 array of that rank without compiling again."""
+    big = np.zeros(tuple(2 * n for n in x.shape), dtype=x.dtype)
+    view = big[(slice(None, None, 2),) * x.ndim]
+    view[...] = x
+    view.setflags(write=writable)
+    return view
+
+
+def _warm_calls() -> list[tuple[str, tuple]]:
+    """Calls of every kernel on tiny inputs: general layouts (read-only inputs), then the
+    tick's exact types (``data.J`` and the tool rotation Fortran-ordered, the rest C)."""
+    n = 7
+    rng = np.random.default_rng(0)
+    Jw = rng.standard_normal((6, n))
+    eye = np.eye(3)
+    p3, v3 = np.zeros(3), np.zeros(3)
+    dist = np.full((2, 1), 0.05)
+    n3 = np.zeros((3, 2, 1))
+    n3[2] = 1.0
+    vel = np.zeros((1, 3))
+    gains = np.array([1.0, 0.04, 0.04, 0.15, 0.3, 0.3, 0.06, 0.6])
+    support = np.ones((3, n))
+    A, W = np.zeros((6, 6)), np.zeros((6, 6))
+    calls: list[tuple[str, tuple]] = []
+    for general in (True, False):
+        ro = (lambda x: _general(x, False)) if general else np.array
+        rw = (lambda x: _general(x, True)) if general else np.array
+        fortran = ro if general else np.asfortranarray
+        calls += [
+            ("tool_jacobian", (fortran(Jw), ro(p3), ro(support[0]), rw(np.zeros((6, n))))),
+            ("point_jacobian", (fortran(Jw), ro(p3), ro(support[0]), rw(np.zeros((3, n))))),
+            ("pose_error", (ro(p3), fortran(eye), ro(p3), ro(eye), rw(np.zeros((2, 3, 3))),
+                            rw(np.zeros(6)))),
+            ("log3", (ro(eye), rw(np.zeros((3, 3))), rw(np.zeros(3)))),
+            ("min_eigenvalue", (ro(A + np.eye(6)), rw(W))),
+            ("damped_inverse", (ro(Jw), 0.04, 0.04, rw(A), rw(W), rw(np.zeros(6)),
+                                rw(np.zeros((n, 6))), True)),
+            ("damped_inverse", (ro(Jw), 0.04, 0.04, rw(A), rw(W), rw(np.zeros(6)),
+                                rw(np.zeros((n, 6))), False)),
+            ("repulsion_pick", (ro(dist), ro(n3), ro(vel), 0.15, 0.3, 0.3, 0.06)),
+        ]  # fmt: skip
+        for mode in (OBSTACLES_NONE, OBSTACLES_DENSE, OBSTACLES_GIVEN):
+            for reduced in (False, True):
+                args = (
+                    fortran(Jw), ro(p3), fortran(eye), ro(p3), ro(eye), ro(v3), ro(v3),
+                    ro(dist), ro(n3), ro(n3), ro(vel), ro(gains), ro(support), mode, reduced,
+                    # the buffers are always the law's own C arrays
+                    np.zeros(workspace_size(n)), np.zeros((8, 6, 6)), np.zeros(n), np.zeros(5),
+                )  # fmt: skip
+                calls.append(("dls_command", args))
+    return calls
+
+
+def kernels() -> SimpleNamespace:
+    """The compiled kernels, by name without the leading underscore (:data:`_KERNELS`).
+
+    The first call imports numba, compiles every kernel (or loads it from numba's cache)
+    for general array types and for the tick's exact types, runs each once and closes it
+    to further compilation, so that a later call never compiles.
+    """
+    global _compiled
+    if _compiled is None:
+        import numba  # deferred: importing the law must not import numba
+
+        space = globals()
+        options = {"cache": True, "nogil": True, "error_model": "numpy"}
+        # Every function compiled first: the kernels call each other through the globals.
+        jitted = {}
+        for name in _FUNCTIONS:
+            jitted[name] = space[name] = numba.njit(**options)(space[name])
+        for name, args in _warm_calls():
+            jitted["_" + name](*args)
+        for fn in jitted.values():
+            # a helper loaded only inside its cached callers has no signature of its own
+            if fn.signatures:
+                fn.disable_compile()
+        _compiled = SimpleNamespace(**{name: jitted["_" + name] for name in _KERNELS})
+    return _compiled
+
+
+def warmup() -> None:
+    """Compile (or load from numba's cache) every kernel; idempotent, call it off the tick."""
+    kernels()
+
+
+register_warmup(warmup)
