@@ -169,11 +169,11 @@ def test_smallest_eigenvalue_equals_eigen(kn) -> None:
 @pytest.mark.parametrize("need_sigma", [True, False])
 def test_damped_inverse_equals_the_eigen_reference(kn, need_sigma) -> None:
     rng = np.random.default_rng(7)
-    A, W, x = np.empty((6, 6)), np.empty((6, 6)), np.empty(6)
+    A, W = np.empty((6, 6)), np.empty((6, 6))
     for name, J in _jacobians(rng):
         m, n = J.shape
         out = np.empty((n, m))
-        lam_sq, sigma = kn.damped_inverse(J, EPS, LAM, A[:m, :m], W[:m, :m], x, out, need_sigma)
+        lam_sq, sigma = kn.damped_inverse(J, EPS, LAM, A[:m, :m], W[:m, :m], out, need_sigma)
         ref = damped_inverse(J, EPS, LAM)
         # relative to the inverse's size (a random normal J can have entries of J* ~ 10)
         scale = max(1.0, float(np.abs(ref.matrix).max()))

@@ -15,7 +15,13 @@ import eigenpy
 import numpy as np
 
 from controller.laws.base import Law, LawOutput, TickState
-from controller.laws.dls_kernels import OBSTACLES_DENSE, OBSTACLES_GIVEN, OBSTACLES_NONE, DlsBuffers
+from controller.laws.dls_kernels import (
+    OBSTACLES_DENSE,
+    OBSTACLES_GIVEN,
+    OBSTACLES_NONE,
+    REDUCED,
+    DlsBuffers,
+)
 from controller.laws.dls_kernels import kernels as dls_kernels
 from robots.errors import InputError
 from tasks.ee_tracking import ee_tracking
@@ -26,8 +32,6 @@ if TYPE_CHECKING:
     from robots import RobotModel
 
 _EIGENVALUES_ONLY = eigenpy.DecompositionOptions.EigenvaluesOnly
-_VEC3 = (3,)
-_MAT33 = (3, 3)
 
 
 @dataclass(frozen=True)
@@ -160,51 +164,45 @@ class DlsLaw(Law):
                 return self.compute_reference(state)  # raises, naming k_e
             buf.set_gains(p.k_e, p.dls, p.repulsion)
             self._gains_for = p
-        ref = state.reference
-        p_d, R_d, v_d, w_d = ref.p_m, ref.R, ref.v_m_s, ref.w_rad_s
-        if p_d.shape != _VEC3 or v_d.shape != _VEC3 or w_d.shape != _VEC3 or R_d.shape != _MAT33:
-            return self.compute_reference(state)
         distances = state.distances
-        obstacles = state.obstacles
         rep = None
         dist, n3, p3, vel = buf.no_dist, buf.no_field, buf.no_field, buf.no_vel
-        mode = OBSTACLES_NONE
-        if distances is not None and len(obstacles) > 0:
+        flags = OBSTACLES_NONE
+        if distances is not None and len(state.obstacles) > 0:
             fields = dense_fields(distances)
-            vel = obstacles.velocity_m_s
-            dist = distances.dist_m
-            if fields is not None and vel.shape[0] == dist.shape[1]:
+            if fields is not None:
                 n3, p3 = fields
-                mode = OBSTACLES_DENSE
+                dist, vel = distances.dist_m, state.obstacles.velocity_m_s
+                flags = OBSTACLES_DENSE
             else:  # a point cloud: the numpy pick, the rest compiled
                 rep = closest_repulsion(
-                    distances, obstacles, self.robot.region_point_jacobian, p.repulsion
+                    distances, state.obstacles, self.robot.region_point_jacobian, p.repulsion
                 )
-                dist, vel = buf.no_dist, buf.no_vel
                 if rep is not None and rep.activation > 0.0:
                     buf.j0p[...] = rep.jacobian
                     buf.x0[...] = rep.velocity_m_s
-                    mode = OBSTACLES_GIVEN
+                    flags = OBSTACLES_GIVEN
+        if state.mode == "reduced":
+            flags += REDUCED
+        ref = state.reference
         dq = np.empty(buf.n)
-        info_out = buf.info
         try:
             active = self._command(
-                buf.Jw, buf.p_tool, buf.R_tool, p_d, R_d, v_d, w_d, dist, n3, p3, vel,
-                buf.gains, buf.support, mode, state.mode == "reduced", buf.ws, buf.small,
-                dq, info_out,
+                buf.Jw, buf.p_tool, buf.R_tool, ref.p_m, ref.R, ref.v_m_s, ref.w_rad_s,
+                dist, n3, p3, vel, flags, buf.ws, dq,
             )  # fmt: skip
-        except TypeError:  # numba found no compiled signature: not float64 arrays
+        except TypeError:  # no compiled signature for these inputs (not float64 arrays)
+            active = -1
+        if active == 0:
+            return LawOutput(dq, info={"lambda_sq": float(buf.info[0])})
+        if active < 0:  # a shape the kernel does not take: the reference says why
             return self.compute_reference(state)
-        if not active:
-            return LawOutput(dq, info={"lambda_sq": float(info_out[0])})
+        lambda_sq, region, _, activation, dist_m = buf.info.tolist()
         if rep is not None:
             region, activation, dist_m = rep.region, rep.activation, rep.dist_m
-        else:
-            region, activation = int(info_out[1]), float(info_out[3])
-            dist_m = float(info_out[4])
         info = {
-            "lambda_sq": float(info_out[0]),
-            "closest_region": region,
+            "lambda_sq": lambda_sq,
+            "closest_region": int(region),
             "activation": activation,
             "dist_m": dist_m,
         }

@@ -33,11 +33,11 @@ from robots.kernels import register_warmup
 
 __all__ = [
     "GAINS",
-    "J0P_OFFSET",
     "MAX_ROWS",
     "OBSTACLES_DENSE",
     "OBSTACLES_GIVEN",
     "OBSTACLES_NONE",
+    "REDUCED",
     "DlsBuffers",
     "kernels",
     "warmup",
@@ -53,6 +53,8 @@ MAX_ROWS = 6
 OBSTACLES_NONE = 0
 OBSTACLES_DENSE = 1
 OBSTACLES_GIVEN = 2
+#: Added to the obstacle mode in ``flags``: Reduced mode.
+REDUCED = 4
 
 _EPS = float(np.finfo(np.float64).eps)
 # pinocchio's TaylorSeriesExpansion<double>::precision<2>() (its log3's branch threshold)
@@ -282,32 +284,37 @@ def _cholesky(A, shift, L):
     return ok
 
 
-def _cholesky_solve(L, b, x):
-    """``x`` (m,) = ``(L Lᵀ)⁻¹ b`` (b may alias x)."""
-    m = L.shape[0]
+def _cholesky_solve_columns(L, B, out):
+    """``out`` (n, m) = ``((L Lᵀ)⁻¹ B)ᵀ`` for a (m, n) ``B``: forward then back substitution
+    on every column of B, the columns interleaved (their divisions pipeline)."""
+    m = B.shape[0]
+    n = B.shape[1]
     for i in range(m):
-        s = b[i]
-        for k in range(i):
-            s -= L[i, k] * x[k]
-        x[i] = s / L[i, i]
+        d = L[i, i]
+        for c in range(n):
+            s = B[i, c]
+            for k in range(i):
+                s -= L[i, k] * out[c, k]
+            out[c, i] = s / d
     for i in range(m - 1, -1, -1):
-        s = x[i]
-        for k in range(i + 1, m):
-            s -= L[k, i] * x[k]
-        x[i] = s / L[i, i]
+        d = L[i, i]
+        for c in range(n):
+            s = out[c, i]
+            for k in range(i + 1, m):
+                s -= L[k, i] * out[c, k]
+            out[c, i] = s / d
 
 
-def _damped_inverse(J, epsilon, lambda_max, A, W, x, out, need_sigma):
+def _damped_inverse(J, epsilon, lambda_max, A, W, out, need_sigma):
     """``out`` (n, m) = ``Jᵀ(JJᵀ + λ²I)⁻¹`` of a (m, n) J, m ≤ n; returns (λ², σ_min).
 
     controller.laws.dls.damped_inverse: σ_min from the smallest eigenvalue of ``JJᵀ``,
     λ² from the variable damping, the inverse by a Cholesky solve. Unless ``need_sigma``,
     a Cholesky factorisation of ``JJᵀ − ε²I`` first: when it succeeds σ_min > ε, so λ² = 0
     and the eigen-solver is skipped (σ_min is then returned as NaN). A, W: (m, m) scratch
-    (A holds the factor after the call); x: (>= m,) scratch.
+    (A holds the factor after the call).
     """
     m = J.shape[0]
-    n = J.shape[1]
     _gram(J, A)
     if not need_sigma and _cholesky(A, epsilon * epsilon, W):
         lambda_sq = 0.0
@@ -320,12 +327,7 @@ def _damped_inverse(J, epsilon, lambda_max, A, W, x, out, need_sigma):
     for i in range(m):
         for j in range(m):
             A[i, j] = W[i, j]
-    for c in range(n):
-        for i in range(m):
-            x[i] = J[i, c]
-        _cholesky_solve(A, x, x)
-        for i in range(m):
-            out[c, i] = x[i]
+    _cholesky_solve_columns(A, J, out)
     return lambda_sq, sigma_min
 
 
@@ -387,84 +389,105 @@ def _activation(s):
 # --------------------------------------------------------------------------- the law
 
 
-def workspace_size(n: int) -> int:
-    """Length of the float64 workspace of :func:`_dls_command` for an n-joint arm: J, J*,
-    J_0p, N*, J_0p N*, (J_0p N*)*, J_R, J_R*, J* x_c (J_0p at offset :data:`J0P_OFFSET` n)."""
-    return 40 * n + n * n
+# Layout of the law's one float64 workspace (see DlsBuffers): a header of gains, the region
+# count and the diagonostics, the (8, 6, 6) small scratch, the (K + 1, n) joint supports,
+# then the (·, n) blocks of _dls_command.
+_GAINS_AT = 0
+_K_AT = 8
+_INFO_AT = 16
+_SMALL_AT = 24
+_SMALL_SIZE = 8 * MAX_ROWS * MAX_ROWS
+_SUPPORT_AT = _SMALL_AT + _SMALL_SIZE
 
 
-#: The control point's Jacobian J_0p (3, n) starts at ``J0P_OFFSET * n`` in the workspace.
-J0P_OFFSET = 12
+def workspace_size(n: int, k: int) -> int:
+    """Length of the float64 workspace of :func:`_dls_command` for n joints and k regions:
+    header, small scratch, supports, and the blocks J, J*, J_0p, N*, J_0p N*, (J_0p N*)*,
+    J_R, J_R*, J* x_c."""
+    return _SUPPORT_AT + (k + 1) * n + 40 * n + n * n
 
 
-def _dls_command(
-    Jw, p_tool, R_tool, p_d, R_d, v_d, w_d, dist, n3, p3, vel, gains, support,
-    obstacle_mode, reduced, ws, small, dq, info,
-):  # fmt: skip
+def _j0p_at(n: int, k: int) -> int:
+    """Offset of the (3, n) J_0p block in the workspace."""
+    return _SUPPORT_AT + (k + 1) * n + 12 * n
+
+
+def _dls_command(Jw, p_tool, R_tool, p_d, R_d, v_d, w_d, dist, n3, p3, vel, flags, ws, dq):
     """The DLS law's command of one tick (controller.laws.dls.DlsLaw.compute), n ≥ 6.
 
     Args:
         Jw: (6, n) ``data.J``. p_tool: (3,), R_tool: (3, 3) tool pose, world.
         p_d, R_d, v_d, w_d: the reference sample ((3,), (3, 3), (3,), (3,)).
         dist: (K, M) distances; n3, p3: (3, K, M) normals and closest points; vel: (M, 3).
-        gains: (8,) in the order of :data:`GAINS`.
-        support: (K + 1, n): row 0 the tool's joints, row 1 + k region k's (1 = moves it).
-        obstacle_mode: :data:`OBSTACLES_NONE`, :data:`OBSTACLES_DENSE`, or
-            :data:`OBSTACLES_GIVEN` (``ws``'s J_0p block and ``small[7, 0, :3]`` hold the
-            control point's Jacobian and repulsive velocity).
-        reduced: Reduced mode (eqs. 22–23), else Full (eq. 21; eq. 19 when n > 6).
-        ws: workspace, :func:`workspace_size` (n) floats; small: (8, 6, 6) scratch.
+        flags: ``obstacle_mode + 4 reduced``: :data:`OBSTACLES_NONE`,
+            :data:`OBSTACLES_DENSE` or :data:`OBSTACLES_GIVEN` (the workspace's J_0p block
+            and x_0 hold the control point's Jacobian and repulsive velocity); reduced =
+            Reduced mode (eqs. 22–23), else Full (eq. 21; eq. 19 when n > 6).
+        ws: the workspace of a :class:`DlsBuffers` (gains and supports filled in; the
+            diagnostics written back: λ² of the tool inverse, region, obstacle,
+            activation, distance).
         dq: (n,) out, rad/s.
-        info: (5,) out: λ² of the tool inverse, region, obstacle, activation, distance (m).
 
     Returns:
-        1 when a control point repels (info[1:] set), else 0 (``dq = J* x_c``).
+        1 when a control point repels, 0 when not (``dq = J* x_c``), -1 when an input has
+        the wrong shape (nothing computed).
     """
-    k_e, epsilon, lambda_max = gains[0], gains[1], gains[2]
+    obstacle_mode = flags & 3
+    reduced = flags >= REDUCED
     n = Jw.shape[1]
-    o = 0
-    J = ws[o : o + 6 * n].reshape((6, n))
-    o += 6 * n
-    J_star = ws[o : o + 6 * n].reshape((n, 6))
-    o += 6 * n
-    J0p = ws[o : o + 3 * n].reshape((3, n))
-    o += 3 * n
-    N = ws[o : o + n * n].reshape((n, n))
-    o += n * n
-    JN = ws[o : o + 3 * n].reshape((3, n))
-    o += 3 * n
-    JN_star = ws[o : o + 3 * n].reshape((n, 3))
-    o += 3 * n
-    JR = ws[o : o + 6 * n].reshape((6, n))
-    o += 6 * n
-    JR_star = ws[o : o + 6 * n].reshape((n, 6))
-    o += 6 * n
-    dq_task = ws[o : o + n]
-    o += n
+    k_count = int(ws[_K_AT])
+    m_count = dist.shape[1]
+    if p_d.shape[0] != 3 or v_d.shape[0] != 3 or w_d.shape[0] != 3:
+        return -1
+    if R_d.shape[0] != 3 or R_d.shape[1] != 3 or dq.shape[0] != n:
+        return -1
+    if obstacle_mode == OBSTACLES_DENSE:
+        if dist.shape[0] != k_count or vel.shape[0] != m_count or vel.shape[1] != 3:
+            return -1
+        for field in (n3, p3):
+            if field.shape[0] != 3 or field.shape[1] != k_count or field.shape[2] != m_count:
+                return -1
+    gains = ws[_GAINS_AT : _GAINS_AT + 8]
+    info = ws[_INFO_AT : _INFO_AT + 5]
+    small = ws[_SMALL_AT : _SMALL_AT + _SMALL_SIZE].reshape((8, MAX_ROWS, MAX_ROWS))
+    o = _SUPPORT_AT
+    support = ws[o : o + (k_count + 1) * n].reshape((k_count + 1, n))
+    # the (·, n) blocks, in this order (views made only where they are used)
+    o_J = o + (k_count + 1) * n
+    o_J_star = o_J + 6 * n
+    o_J0p = o_J_star + 6 * n
+    o_N = o_J0p + 3 * n
+    o_JN = o_N + n * n
+    o_JN_star = o_JN + 3 * n
+    o_JR = o_JN_star + 3 * n
+    o_JR_star = o_JR + 6 * n
+    o_dq_task = o_JR_star + 6 * n
+    k_e, epsilon, lambda_max = gains[0], gains[1], gains[2]
+    J = ws[o_J : o_J + 6 * n].reshape((6, n))
+    J_star = ws[o_J_star : o_J_star + 6 * n].reshape((n, 6))
+    dq_task = ws[o_dq_task : o_dq_task + n]
     A = small[0]
     W = small[1]
-    err = small[2, 0]
-    x_c = small[2, 1]
-    x_0 = small[3, 0]
-    resid = small[3, 1]
+    vectors = small[2]  # rows: e, x_c, x_0, the point P_r, eq. 19's residual
     # tool task: J, e, x_c = [v_d; w_d] + k_e e (tasks.ee_tracking)
     _tool_jacobian(Jw, p_tool, support[0], J)
-    _pose_error(p_tool, R_tool, p_d, R_d, small[4:6, :3, :3], err)
+    _pose_error(p_tool, R_tool, p_d, R_d, small[4:6, :3, :3], vectors[0])
     for i in range(6):
-        x_c[i] = err[i] * k_e
+        vectors[1, i] = vectors[0, i] * k_e
     for i in range(3):
-        x_c[i] += v_d[i]
-        x_c[3 + i] += w_d[i]
-    lambda_sq, _ = _damped_inverse(J, epsilon, lambda_max, A, W, small[2, 2], J_star, False)
+        vectors[1, i] += v_d[i]
+        vectors[1, 3 + i] += w_d[i]
+    lambda_sq, _ = _damped_inverse(J, epsilon, lambda_max, A, W, J_star, False)
     info[0] = lambda_sq
-    _matvec(J_star, x_c, dq_task)
+    _matvec(J_star, vectors[1], dq_task)
     for i in range(n):
         dq[i] = dq_task[i]
     if obstacle_mode == OBSTACLES_NONE:
         return 0
+    J0p = ws[o_J0p : o_J0p + 3 * n].reshape((3, n))
+    x_0 = small[3, 0]  # DlsBuffers.x0
     if obstacle_mode == OBSTACLES_DENSE:
-        m_count = dist.shape[1]
-        if dist.shape[0] * m_count == 0:
+        if k_count * m_count == 0:
             return 0
         best, s, _ = _repulsion_pick(dist, n3, vel, gains[3], gains[4], gains[5], gains[6])
         if s >= 1.0:
@@ -475,32 +498,39 @@ def _dls_command(
         k = best // m_count
         j = best % m_count
         gain = a_v * gains[7]
-        p = small[6, 0, :3]
+        point = vectors[3]
         for i in range(3):
             x_0[i] = n3[i, k, j] * gain
-            p[i] = p3[i, k, j]
-        _point_jacobian(Jw, p, support[1 + k], J0p)
+            point[i] = p3[i, k, j]
+        _point_jacobian(Jw, point, support[1 + k], J0p)
         info[1] = k
         info[2] = j
         info[3] = a_v
         info[4] = dist[k, j]
-    else:
-        for i in range(3):
-            x_0[i] = small[7, 0, i]
+    # OBSTACLES_GIVEN: J_0p and x_0 were filled by the caller
     if reduced:
         # eqs. 22–23: J_R = [J_0p; J_o], q̇ = J* x_c + J_R* [ẋ_0; 0]
+        JR = ws[o_JR : o_JR + 6 * n].reshape((6, n))
+        JR_star = ws[o_JR_star : o_JR_star + 6 * n].reshape((n, 6))
         for c in range(n):
             for i in range(3):
                 JR[i, c] = J0p[i, c]
                 JR[3 + i, c] = J[3 + i, c]
-        _damped_inverse(JR, epsilon, lambda_max, A, W, small[2, 2], JR_star, False)
+        _damped_inverse(JR, epsilon, lambda_max, A, W, JR_star, False)
         for i in range(n):
             s = 0.0
             for r in range(3):
                 s += JR_star[i, r] * x_0[r]
             dq[i] = dq_task[i] + s
-    elif n > 6:
+        return 1
+    # 3 x 3 Gram matrix and scratch, contiguous
+    A3 = small[0].reshape(MAX_ROWS * MAX_ROWS)[:9].reshape((3, 3))
+    W3 = small[1].reshape(MAX_ROWS * MAX_ROWS)[:9].reshape((3, 3))
+    JN_star = ws[o_JN_star : o_JN_star + 3 * n].reshape((n, 3))
+    if n > 6:
         # eq. 19: q̇ = J* x_c + (J_0p N*)* (ẋ_0 − J_0p J* x_c), N* = I − J* J
+        N = ws[o_N : o_N + n * n].reshape((n, n))
+        JN = ws[o_JN : o_JN + 3 * n].reshape((3, n))
         for i in range(n):
             for c in range(n):
                 s = 0.0
@@ -513,9 +543,8 @@ def _dls_command(
                 for i in range(n):
                     s += J0p[r, i] * N[i, c]
                 JN[r, c] = s
-        A3 = small[0, :3, :3]
-        W3 = small[1, :3, :3]
-        _damped_inverse(JN, epsilon, lambda_max, A3, W3, small[2, 2], JN_star, False)
+        _damped_inverse(JN, epsilon, lambda_max, A3, W3, JN_star, False)
+        resid = vectors[4]
         for r in range(3):
             s = 0.0
             for c in range(n):
@@ -528,9 +557,7 @@ def _dls_command(
             dq[i] = dq_task[i] + s
     else:
         # eq. 21: q̇ = J* x_c + J_0p* ẋ_0
-        A3 = small[0, :3, :3]
-        W3 = small[1, :3, :3]
-        _damped_inverse(J0p, epsilon, lambda_max, A3, W3, small[2, 2], JN_star, False)
+        _damped_inverse(J0p, epsilon, lambda_max, A3, W3, JN_star, False)
         for i in range(n):
             s = 0.0
             for r in range(3):
@@ -553,16 +580,16 @@ def _support_rows(model, frame_ids) -> np.ndarray:
 
 
 class DlsBuffers:
-    """Every array :func:`_dls_command` works in, allocated once per robot.
+    """The arrays :func:`_dls_command` works in, allocated once per robot.
 
     Attributes:
-        n: Joints.
+        n, k: Joints and regions.
         Jw: (6, n) the live ``data.J`` view (world joint axes, refreshed by each update).
         p_tool, R_tool: (3,), (3, 3) live views of the tool placement.
-        support: (K + 1, n) joint support of the tool (row 0) and of each region's link.
-        gains: (8,) in the order of :data:`GAINS` (:meth:`set_gains`).
-        ws: workspace; j0p: (3, n) view of its J_0p block; small: (8, 6, 6) scratch;
-            x0: (3,) view of ``small[7, 0, :3]``; info: (5,) diagnostics out.
+        ws: the one workspace; views into it: gains (8,) in the order of :data:`GAINS`
+            (:meth:`set_gains`), info (5,) the diagnostics out, support (K + 1, n) the joint
+            support of the tool (row 0) and of each region's link, j0p (3, n) and x0 (3,)
+            the control point's Jacobian and repulsive velocity when they are given.
         no_dist, no_field, no_vel: empty (0, 0), (3, 0, 0), (0, 3) stand-ins when there is
             no obstacle.
     """
@@ -570,21 +597,24 @@ class DlsBuffers:
     def __init__(self, robot) -> None:
         """Buffers for ``robot`` (a ``robots.RobotModel``; read through its public API)."""
         model, data = robot.model, robot.data
-        n = robot.nq
-        self.n = n
+        n, k = robot.nq, len(robot.region_names)
+        self.n, self.k = n, k
         self.Jw = data.J
         tool = data.oMf[model.getFrameId(robot.tool_frame)]
         self.p_tool = tool.translation
         self.R_tool = tool.rotation
         frames = [model.getFrameId(robot.tool_frame)]
         frames += [model.getFrameId(name) for name in robot.region_frames]
-        self.support = _support_rows(model, frames)
-        self.gains = np.zeros(len(GAINS))
-        self.ws = np.zeros(workspace_size(n))
-        self.j0p = self.ws[J0P_OFFSET * n : (J0P_OFFSET + 3) * n].reshape(3, n)
-        self.small = np.zeros((8, MAX_ROWS, MAX_ROWS))
-        self.x0 = self.small[7, 0, :3]
-        self.info = np.zeros(5)
+        ws = self.ws = np.zeros(workspace_size(n, k))
+        ws[_K_AT] = k
+        self.gains = ws[_GAINS_AT : _GAINS_AT + len(GAINS)]
+        self.info = ws[_INFO_AT : _INFO_AT + 5]
+        small = ws[_SMALL_AT : _SMALL_AT + _SMALL_SIZE].reshape(8, MAX_ROWS, MAX_ROWS)
+        self.x0 = small[3, 0, :3]
+        self.support = ws[_SUPPORT_AT : _SUPPORT_AT + (k + 1) * n].reshape(k + 1, n)
+        self.support[...] = _support_rows(model, frames)
+        at = _j0p_at(n, k)
+        self.j0p = ws[at : at + 3 * n].reshape(3, n)
         self.no_dist = np.zeros((0, 0))
         self.no_field = np.zeros((3, 0, 0))
         self.no_vel = np.zeros((0, 3))
@@ -615,7 +645,7 @@ _FUNCTIONS = (
     "_min_eigenvalue",
     "_variable_damping",
     "_cholesky",
-    "_cholesky_solve",
+    "_cholesky_solve_columns",
     "_damped_inverse",
     "_matvec",
     "_repulsion_pick",
@@ -659,7 +689,7 @@ def _warm_calls() -> list[tuple[str, tuple]]:
     n3[2] = 1.0
     vel = np.zeros((1, 3))
     gains = np.array([1.0, 0.04, 0.04, 0.15, 0.3, 0.3, 0.06, 0.6])
-    support = np.ones((3, n))
+    support = np.ones(n)
     A, W = np.zeros((6, 6)), np.zeros((6, 6))
     calls: list[tuple[str, tuple]] = []
     for general in (True, False):
@@ -667,25 +697,26 @@ def _warm_calls() -> list[tuple[str, tuple]]:
         rw = (lambda x: _general(x, True)) if general else np.array
         fortran = ro if general else np.asfortranarray
         calls += [
-            ("tool_jacobian", (fortran(Jw), ro(p3), ro(support[0]), rw(np.zeros((6, n))))),
-            ("point_jacobian", (fortran(Jw), ro(p3), ro(support[0]), rw(np.zeros((3, n))))),
+            ("tool_jacobian", (fortran(Jw), ro(p3), ro(support), rw(np.zeros((6, n))))),
+            ("point_jacobian", (fortran(Jw), ro(p3), ro(support), rw(np.zeros((3, n))))),
             ("pose_error", (ro(p3), fortran(eye), ro(p3), ro(eye), rw(np.zeros((2, 3, 3))),
                             rw(np.zeros(6)))),
             ("log3", (ro(eye), rw(np.zeros((3, 3))), rw(np.zeros(3)))),
             ("min_eigenvalue", (ro(A + np.eye(6)), rw(W))),
-            ("damped_inverse", (ro(Jw), 0.04, 0.04, rw(A), rw(W), rw(np.zeros(6)),
-                                rw(np.zeros((n, 6))), True)),
-            ("damped_inverse", (ro(Jw), 0.04, 0.04, rw(A), rw(W), rw(np.zeros(6)),
-                                rw(np.zeros((n, 6))), False)),
+            ("damped_inverse", (ro(Jw), 0.04, 0.04, rw(A), rw(W), rw(np.zeros((n, 6))), True)),
+            ("damped_inverse", (ro(Jw), 0.04, 0.04, rw(A), rw(W), rw(np.zeros((n, 6))), False)),
             ("repulsion_pick", (ro(dist), ro(n3), ro(vel), 0.15, 0.3, 0.3, 0.06)),
         ]  # fmt: skip
         for mode in (OBSTACLES_NONE, OBSTACLES_DENSE, OBSTACLES_GIVEN):
             for reduced in (False, True):
+                # the workspace and dq are always the law's own C arrays
+                ws = np.zeros(workspace_size(n, 2))
+                ws[_K_AT] = 2
+                ws[_GAINS_AT : _GAINS_AT + 8] = gains
+                ws[_SUPPORT_AT : _SUPPORT_AT + 3 * n] = 1.0
                 args = (
                     fortran(Jw), ro(p3), fortran(eye), ro(p3), ro(eye), ro(v3), ro(v3),
-                    ro(dist), ro(n3), ro(n3), ro(vel), ro(gains), ro(support), mode, reduced,
-                    # the buffers are always the law's own C arrays
-                    np.zeros(workspace_size(n)), np.zeros((8, 6, 6)), np.zeros(n), np.zeros(5),
+                    ro(dist), ro(n3), ro(n3), ro(vel), mode + REDUCED * reduced, ws, np.zeros(n),
                 )  # fmt: skip
                 calls.append(("dls_command", args))
     return calls
