@@ -17,6 +17,7 @@ from controller.laws.dls import (
 )
 from controller.laws.dls_kernels import kernels
 from controller.params import ControlParams
+from robots.errors import InputError
 from tasks.geometry import region_distances
 from tasks.obstacles import ObstacleSet
 from tasks.reference_sample import ReferenceSample
@@ -233,3 +234,45 @@ def test_closed_loop_paper_run_equals_the_reference_path(monkeypatch, name) -> N
         [(e["kind"], e["t_start_s"], e["ticks"]) for e in r.events.spans] for r in (fast, slow)
     ]
     assert spans[0] == spans[1]
+
+
+def test_law_takes_any_reference_layout_and_refuses_what_the_reference_refuses(robot_factory):
+    robot = robot_factory("iiwa14", None)
+    law = DlsLaw(robot, ControlParams())
+    q = robot.q_home_rad + 0.3
+    robot.update(q)
+    T = robot.T_world_tool()
+    a, b = robot.region_segments()
+    obstacles = ObstacleSet.from_points(a[8] + [0.1, 0.0, 0.0], radius_m=0.05)
+    d = region_distances(a, b, robot.region_radius_m, obstacles)
+
+    def frozen(x):
+        x = np.array(x)
+        x.setflags(write=False)
+        return x
+
+    p, R, zero = T[:3, 3] + 0.01, T[:3, :3], np.zeros(3)
+    refs = (
+        ReferenceSample(p, np.asfortranarray(R), zero, zero),  # Fortran-ordered rotation
+        ReferenceSample(frozen(p), frozen(R), frozen(zero), frozen(zero)),  # read-only
+        ReferenceSample(np.repeat(p, 2)[::2], R, zero, zero),  # strided
+        ReferenceSample(p.astype(np.float32), R.astype(np.float32), zero, zero),  # float32
+    )
+    for ref in refs:
+        state = TickState(0.0, 0.002, q, np.zeros(robot.nq), robot, ref, obstacles, d, "full")
+        got, want = law.compute(state), law.compute_reference(state)
+        np.testing.assert_allclose(got.dq, want.dq, rtol=0, atol=1e-12)
+        assert got.info == pytest.approx(want.info, abs=1e-12)
+    ref = refs[0]
+    wrong = ObstacleSet.from_points(np.zeros((2, 3)))  # 2 obstacles, distances for 1
+    state = TickState(0.0, 0.002, q, np.zeros(robot.nq), robot, ref, wrong, d, "full")
+    with pytest.raises(InputError, match="2 obstacles"):
+        law.compute(state)
+    short = ReferenceSample(np.zeros(2), R, zero, zero)
+    state = TickState(0.0, 0.002, q, np.zeros(robot.nq), robot, short, obstacles, d, "full")
+    with pytest.raises(ValueError):
+        law.compute_reference(state)
+    with pytest.raises(ValueError):
+        law.compute(state)
+    with pytest.raises(InputError, match="k_e"):
+        DlsLaw(robot, ControlParams(k_e=-1.0)).compute(state)

@@ -154,30 +154,40 @@ class DlsLaw(Law):
             self._buffers = DlsBuffers(robot)
             self._command = dls_kernels().dls_command
 
+    def _kernel_ready(self, state: TickState) -> bool:
+        """True when :meth:`compute` may run the kernel on ``state`` (gains refreshed)."""
+        buf, p = self._buffers, self.params
+        if buf is None or state.robot is not self.robot or not p.k_e >= 0.0:
+            return False  # the reference path (which names a bad k_e)
+        buf.set_gains(p.k_e, p.dls, p.repulsion)
+        self._gains_for = p
+        return True
+
     def compute(self, state: TickState) -> LawOutput:
         buf = self._buffers
-        p = self.params
-        if buf is None or state.robot is not self.robot:
+        if (
+            buf is None or state.robot is not self.robot or self.params is not self._gains_for
+        ) and not self._kernel_ready(state):
             return self.compute_reference(state)
-        if p is not self._gains_for:
-            if not p.k_e >= 0.0:
-                return self.compute_reference(state)  # raises, naming k_e
-            buf.set_gains(p.k_e, p.dls, p.repulsion)
-            self._gains_for = p
         distances = state.distances
         rep = None
-        dist, n3, p3, vel = buf.no_dist, buf.no_field, buf.no_field, buf.no_vel
-        flags = OBSTACLES_NONE
-        if distances is not None and len(state.obstacles) > 0:
+        if distances is None:
+            dist, n3, p3, vel = buf.no_dist, buf.no_field, buf.no_field, buf.no_vel
+            flags = OBSTACLES_NONE
+        else:
             fields = dense_fields(distances)
             if fields is not None:
                 n3, p3 = fields
                 dist, vel = distances.dist_m, state.obstacles.velocity_m_s
                 flags = OBSTACLES_DENSE
             else:  # a point cloud: the numpy pick, the rest compiled
-                rep = closest_repulsion(
-                    distances, state.obstacles, self.robot.region_point_jacobian, p.repulsion
-                )
+                dist, n3, p3, vel = buf.no_dist, buf.no_field, buf.no_field, buf.no_vel
+                flags = OBSTACLES_NONE
+                if len(state.obstacles) > 0:
+                    rep = closest_repulsion(
+                        distances, state.obstacles, self.robot.region_point_jacobian,
+                        self.params.repulsion,
+                    )  # fmt: skip
                 if rep is not None and rep.activation > 0.0:
                     buf.j0p[...] = rep.jacobian
                     buf.x0[...] = rep.velocity_m_s
@@ -194,7 +204,7 @@ class DlsLaw(Law):
         except TypeError:  # no compiled signature for these inputs (not float64 arrays)
             active = -1
         if active == 0:
-            return LawOutput(dq, info={"lambda_sq": float(buf.info[0])})
+            return LawOutput(dq, info={"lambda_sq": buf.info[0].item()})
         if active < 0:  # a shape the kernel does not take: the reference says why
             return self.compute_reference(state)
         lambda_sq, region, _, activation, dist_m = buf.info.tolist()

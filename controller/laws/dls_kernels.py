@@ -286,23 +286,24 @@ def _cholesky(A, shift, L):
 
 def _cholesky_solve_columns(L, B, out):
     """``out`` (n, m) = ``((L Lᵀ)⁻¹ B)ᵀ`` for a (m, n) ``B``: forward then back substitution
-    on every column of B, the columns interleaved (their divisions pipeline)."""
+    on every column of B, the columns interleaved, each pivot's division done once as a
+    reciprocal (within an ulp of dividing)."""
     m = B.shape[0]
     n = B.shape[1]
     for i in range(m):
-        d = L[i, i]
+        inv = 1.0 / L[i, i]
         for c in range(n):
             s = B[i, c]
             for k in range(i):
                 s -= L[i, k] * out[c, k]
-            out[c, i] = s / d
+            out[c, i] = s * inv
     for i in range(m - 1, -1, -1):
-        d = L[i, i]
+        inv = 1.0 / L[i, i]
         for c in range(n):
             s = out[c, i]
             for k in range(i + 1, m):
                 s -= L[k, i] * out[c, k]
-            out[c, i] = s / d
+            out[c, i] = s * inv
 
 
 def _damped_inverse(J, epsilon, lambda_max, A, W, out, need_sigma):
