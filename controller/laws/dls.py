@@ -203,11 +203,11 @@ class DlsLaw(Law):
             )  # fmt: skip
         except TypeError:  # no compiled signature for these inputs (not float64 arrays)
             active = -1
-        if active == 0:
-            return LawOutput(dq, info={"lambda_sq": buf.info[0].item()})
         if active < 0:  # a shape the kernel does not take: the reference says why
             return self.compute_reference(state)
-        lambda_sq, region, _, activation, dist_m = buf.info.tolist()
+        lambda_sq, region, _, activation, dist_m = buf.info.tolist()  # Python floats
+        if active == 0:
+            return LawOutput(dq, info={"lambda_sq": lambda_sq})
         if rep is not None:
             region, activation, dist_m = rep.region, rep.activation, rep.dist_m
         info = {

@@ -735,18 +735,21 @@ def kernels() -> SimpleNamespace:
         import numba  # deferred: importing the law must not import numba
 
         space = globals()
-        options = {"cache": True, "nogil": True, "error_model": "numpy"}
+        # the GIL kept: releasing and taking it back costs more than these µs-long kernels
+        options = {"cache": True, "nogil": False, "error_model": "numpy"}
         # Every function compiled first: the kernels call each other through the globals.
-        jitted = {}
         for name in _FUNCTIONS:
-            jitted[name] = space[name] = numba.njit(**options)(space[name])
+            space[name] = numba.njit(**options)(space[name])
+        # The kernels called from Python are dispatchers of their own, holding only the
+        # signatures of the warm-up calls: the helpers' copies also gather the signatures
+        # their callers compile, which could make a later call's match ambiguous.
+        public = {name: numba.njit(**options)(space["_" + name].py_func) for name in _KERNELS}
+        public["dls_command"] = space["_dls_command"]  # only ever called from Python
         for name, args in _warm_calls():
-            jitted["_" + name](*args)
-        for fn in jitted.values():
-            # a helper loaded only inside its cached callers has no signature of its own
-            if fn.signatures:
-                fn.disable_compile()
-        _compiled = SimpleNamespace(**{name: jitted["_" + name] for name in _KERNELS})
+            public[name](*args)
+        for fn in public.values():
+            fn.disable_compile()
+        _compiled = SimpleNamespace(**public)
     return _compiled
 
 
