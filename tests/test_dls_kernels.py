@@ -172,8 +172,9 @@ def test_damped_inverse_equals_the_eigen_reference(kn, need_sigma) -> None:
     A, W = np.empty((6, 6)), np.empty((6, 6))
     for name, J in _jacobians(rng):
         m, n = J.shape
-        out = np.empty((n, m))
-        lam_sq, sigma = kn.damped_inverse(J, EPS, LAM, A[:m, :m], W[:m, :m], out, need_sigma)
+        out_t = np.empty((m, n))  # the kernel writes J*ᵀ
+        lam_sq, sigma = kn.damped_inverse(J, EPS, LAM, A[:m, :m], W[:m, :m], out_t, need_sigma)
+        out = out_t.T
         ref = damped_inverse(J, EPS, LAM)
         # relative to the inverse's size (a random normal J can have entries of J* ~ 10)
         scale = max(1.0, float(np.abs(ref.matrix).max()))

@@ -199,7 +199,7 @@ class DlsLaw(Law):
         try:
             active = self._command(
                 buf.Jw, buf.p_tool, buf.R_tool, ref.p_m, ref.R, ref.v_m_s, ref.w_rad_s,
-                dist, n3, p3, vel, flags, buf.ws, dq,
+                dist, n3, p3, vel, flags, buf.rows, buf.small, dq,
             )  # fmt: skip
         except TypeError:  # no compiled signature for these inputs (not float64 arrays)
             active = -1

@@ -41,10 +41,10 @@ __all__ = [
     "DlsBuffers",
     "kernels",
     "warmup",
-    "workspace_size",
+    "workspace_rows",
 ]
 
-#: Order of the gains in the ``gains`` array of :func:`_dls_command`.
+#: The gains, in the order DlsBuffers stores them (``small[6]``: row 0 then row 1).
 GAINS = ("k_e", "epsilon", "lambda_max", "r0_m", "t_react_s", "r_max_m", "d_crit_m", "v_rep_m_s")
 #: Most rows of a damped inverse (the 6-row tool task).
 MAX_ROWS = 6
@@ -285,7 +285,7 @@ def _cholesky(A, shift, L):
 
 
 def _cholesky_solve_columns(L, B, out):
-    """``out`` (n, m) = ``((L Lᵀ)⁻¹ B)ᵀ`` for a (m, n) ``B``: forward then back substitution
+    """``out`` (m, n) = ``(L Lᵀ)⁻¹ B`` for a (m, n) ``B``: forward then back substitution
     on every column of B, the columns interleaved, each pivot's division done once as a
     reciprocal (within an ulp of dividing)."""
     m = B.shape[0]
@@ -295,19 +295,20 @@ def _cholesky_solve_columns(L, B, out):
         for c in range(n):
             s = B[i, c]
             for k in range(i):
-                s -= L[i, k] * out[c, k]
-            out[c, i] = s * inv
+                s -= L[i, k] * out[k, c]
+            out[i, c] = s * inv
     for i in range(m - 1, -1, -1):
         inv = 1.0 / L[i, i]
         for c in range(n):
-            s = out[c, i]
+            s = out[i, c]
             for k in range(i + 1, m):
-                s -= L[k, i] * out[c, k]
-            out[c, i] = s * inv
+                s -= L[k, i] * out[k, c]
+            out[i, c] = s * inv
 
 
 def _damped_inverse(J, epsilon, lambda_max, A, W, out, need_sigma):
-    """``out`` (n, m) = ``Jᵀ(JJᵀ + λ²I)⁻¹`` of a (m, n) J, m ≤ n; returns (λ², σ_min).
+    """``out`` (m, n) = ``J*ᵀ``, ``J* = Jᵀ(JJᵀ + λ²I)⁻¹``, of a (m, n) J, m ≤ n (the inverse
+    transposed: rows of n, like J); returns (λ², σ_min).
 
     controller.laws.dls.damped_inverse: σ_min from the smallest eigenvalue of ``JJᵀ``,
     λ² from the variable damping, the inverse by a Cholesky solve. Unless ``need_sigma``,
@@ -330,15 +331,6 @@ def _damped_inverse(J, epsilon, lambda_max, A, W, out, need_sigma):
             A[i, j] = W[i, j]
     _cholesky_solve_columns(A, J, out)
     return lambda_sq, sigma_min
-
-
-def _matvec(A, x, out):
-    """``out = A x`` for a (r, c) A."""
-    for i in range(A.shape[0]):
-        s = 0.0
-        for j in range(A.shape[1]):
-            s += A[i, j] * x[j]
-        out[i] = s
 
 
 # --------------------------------------------------------------------------- repulsion
@@ -390,42 +382,36 @@ def _activation(s):
 # --------------------------------------------------------------------------- the law
 
 
-# Layout of the law's one float64 workspace (see DlsBuffers): a header of gains, the region
-# count and the diagonostics, the (8, 6, 6) small scratch, the (K + 1, n) joint supports,
-# then the (·, n) blocks of _dls_command.
-_GAINS_AT = 0
-_K_AT = 8
-_INFO_AT = 16
-_SMALL_AT = 24
-_SMALL_SIZE = 8 * MAX_ROWS * MAX_ROWS
-_SUPPORT_AT = _SMALL_AT + _SMALL_SIZE
+# The law's buffers (DlsBuffers): ``rows``, a (R, n) array of n-wide rows, holds the joint
+# supports (K + 1 rows) then the blocks of _dls_command; ``small`` (8, 6, 6) the 6-wide
+# scratch, its last two matrices the header: gains (row 0 and row 1) and diagnostics.
+_BLOCK_ROWS = 6 + 6 + 3 + 3 + 3 + 6 + 6 + 1  # J, J*ᵀ, J_0p, J_0p N*, (J_0p N*)*ᵀ, J_R, J_R*ᵀ, dq
 
 
-def workspace_size(n: int, k: int) -> int:
-    """Length of the float64 workspace of :func:`_dls_command` for n joints and k regions:
-    header, small scratch, supports, and the blocks J, J*, J_0p, N*, J_0p N*, (J_0p N*)*,
-    J_R, J_R*, J* x_c."""
-    return _SUPPORT_AT + (k + 1) * n + 40 * n + n * n
+def workspace_rows(n: int, k: int) -> int:
+    """Rows of the (R, n) workspace of :func:`_dls_command` for n joints and k regions:
+    the supports, the blocks and N* (n rows)."""
+    return k + 1 + _BLOCK_ROWS + n
 
 
-def _j0p_at(n: int, k: int) -> int:
-    """Offset of the (3, n) J_0p block in the workspace."""
-    return _SUPPORT_AT + (k + 1) * n + 12 * n
+def _j0p_row(k: int) -> int:
+    """First row of the (3, n) J_0p block."""
+    return k + 1 + 12
 
 
-def _dls_command(Jw, p_tool, R_tool, p_d, R_d, v_d, w_d, dist, n3, p3, vel, flags, ws, dq):
+def _dls_command(Jw, p_tool, R_tool, p_d, R_d, v_d, w_d, dist, n3, p3, vel, flags, rows, small, dq):
     """The DLS law's command of one tick (controller.laws.dls.DlsLaw.compute), n ≥ 6.
 
     Args:
         Jw: (6, n) ``data.J``. p_tool: (3,), R_tool: (3, 3) tool pose, world.
         p_d, R_d, v_d, w_d: the reference sample ((3,), (3, 3), (3,), (3,)).
         dist: (K, M) distances; n3, p3: (3, K, M) normals and closest points; vel: (M, 3).
-        flags: ``obstacle_mode + 4 reduced``: :data:`OBSTACLES_NONE`,
-            :data:`OBSTACLES_DENSE` or :data:`OBSTACLES_GIVEN` (the workspace's J_0p block
-            and x_0 hold the control point's Jacobian and repulsive velocity); reduced =
-            Reduced mode (eqs. 22–23), else Full (eq. 21; eq. 19 when n > 6).
-        ws: the workspace of a :class:`DlsBuffers` (gains and supports filled in; the
-            diagnostics written back: λ² of the tool inverse, region, obstacle,
+        flags: ``obstacle_mode + REDUCED * reduced``: :data:`OBSTACLES_NONE`,
+            :data:`OBSTACLES_DENSE` or :data:`OBSTACLES_GIVEN` (the J_0p rows and x_0
+            hold the control point's Jacobian and repulsive velocity); reduced = Reduced
+            mode (eqs. 22–23), else Full (eq. 21; eq. 19 when n > 6).
+        rows, small: the buffers of a :class:`DlsBuffers` (supports and gains filled in;
+            the diagnostics written back: λ² of the tool inverse, region, obstacle,
             activation, distance).
         dq: (n,) out, rad/s.
 
@@ -436,7 +422,8 @@ def _dls_command(Jw, p_tool, R_tool, p_d, R_d, v_d, w_d, dist, n3, p3, vel, flag
     obstacle_mode = flags & 3
     reduced = flags >= REDUCED
     n = Jw.shape[1]
-    k_count = int(ws[_K_AT])
+    header = small[6]
+    k_count = int(header[1, 2])
     m_count = dist.shape[1]
     if p_d.shape[0] != 3 or v_d.shape[0] != 3 or w_d.shape[0] != 3:
         return -1
@@ -448,49 +435,42 @@ def _dls_command(Jw, p_tool, R_tool, p_d, R_d, v_d, w_d, dist, n3, p3, vel, flag
         for field in (n3, p3):
             if field.shape[0] != 3 or field.shape[1] != k_count or field.shape[2] != m_count:
                 return -1
-    gains = ws[_GAINS_AT : _GAINS_AT + 8]
-    info = ws[_INFO_AT : _INFO_AT + 5]
-    small = ws[_SMALL_AT : _SMALL_AT + _SMALL_SIZE].reshape((8, MAX_ROWS, MAX_ROWS))
-    o = _SUPPORT_AT
-    support = ws[o : o + (k_count + 1) * n].reshape((k_count + 1, n))
-    # the (·, n) blocks, in this order (views made only where they are used)
-    o_J = o + (k_count + 1) * n
-    o_J_star = o_J + 6 * n
-    o_J0p = o_J_star + 6 * n
-    o_N = o_J0p + 3 * n
-    o_JN = o_N + n * n
-    o_JN_star = o_JN + 3 * n
-    o_JR = o_JN_star + 3 * n
-    o_JR_star = o_JR + 6 * n
-    o_dq_task = o_JR_star + 6 * n
-    k_e, epsilon, lambda_max = gains[0], gains[1], gains[2]
-    J = ws[o_J : o_J + 6 * n].reshape((6, n))
-    J_star = ws[o_J_star : o_J_star + 6 * n].reshape((n, 6))
-    dq_task = ws[o_dq_task : o_dq_task + n]
+    k_e, epsilon, lambda_max = header[0, 0], header[0, 1], header[0, 2]
+    info = small[7, 0]
+    o = k_count + 1  # rows[:o]: the supports
+    J = rows[o : o + 6]
+    J_star_t = rows[o + 6 : o + 12]
+    dq_task = rows[o + _BLOCK_ROWS - 1]
     A = small[0]
     W = small[1]
-    vectors = small[2]  # rows: e, x_c, x_0, the point P_r, eq. 19's residual
+    vectors = small[2]  # rows: e, x_c, x_0 (DlsBuffers.x0), the point P_r, eq. 19's residual
     # tool task: J, e, x_c = [v_d; w_d] + k_e e (tasks.ee_tracking)
-    _tool_jacobian(Jw, p_tool, support[0], J)
+    _tool_jacobian(Jw, p_tool, rows[0], J)
     _pose_error(p_tool, R_tool, p_d, R_d, small[4:6, :3, :3], vectors[0])
     for i in range(6):
         vectors[1, i] = vectors[0, i] * k_e
     for i in range(3):
         vectors[1, i] += v_d[i]
         vectors[1, 3 + i] += w_d[i]
-    lambda_sq, _ = _damped_inverse(J, epsilon, lambda_max, A, W, J_star, False)
+    lambda_sq, _ = _damped_inverse(J, epsilon, lambda_max, A, W, J_star_t, False)
     info[0] = lambda_sq
-    _matvec(J_star, vectors[1], dq_task)
-    for i in range(n):
-        dq[i] = dq_task[i]
+    x_c = vectors[1]
+    for c in range(n):
+        s = 0.0
+        for r in range(6):
+            s += J_star_t[r, c] * x_c[r]
+        dq_task[c] = s
+        dq[c] = s
     if obstacle_mode == OBSTACLES_NONE:
         return 0
-    J0p = ws[o_J0p : o_J0p + 3 * n].reshape((3, n))
-    x_0 = small[3, 0]  # DlsBuffers.x0
+    J0p = rows[o + 12 : o + 15]
+    x_0 = vectors[2]
     if obstacle_mode == OBSTACLES_DENSE:
         if k_count * m_count == 0:
             return 0
-        best, s, _ = _repulsion_pick(dist, n3, vel, gains[3], gains[4], gains[5], gains[6])
+        best, s, _ = _repulsion_pick(
+            dist, n3, vel, header[0, 3], header[0, 4], header[0, 5], header[1, 0]
+        )
         if s >= 1.0:
             return 0
         a_v = _activation(s)
@@ -498,12 +478,12 @@ def _dls_command(Jw, p_tool, R_tool, p_d, R_d, v_d, w_d, dist, n3, p3, vel, flag
             return 0
         k = best // m_count
         j = best % m_count
-        gain = a_v * gains[7]
+        gain = a_v * header[1, 1]
         point = vectors[3]
         for i in range(3):
             x_0[i] = n3[i, k, j] * gain
             point[i] = p3[i, k, j]
-        _point_jacobian(Jw, point, support[1 + k], J0p)
+        _point_jacobian(Jw, point, rows[1 + k], J0p)
         info[1] = k
         info[2] = j
         info[3] = a_v
@@ -511,32 +491,32 @@ def _dls_command(Jw, p_tool, R_tool, p_d, R_d, v_d, w_d, dist, n3, p3, vel, flag
     # OBSTACLES_GIVEN: J_0p and x_0 were filled by the caller
     if reduced:
         # eqs. 22–23: J_R = [J_0p; J_o], q̇ = J* x_c + J_R* [ẋ_0; 0]
-        JR = ws[o_JR : o_JR + 6 * n].reshape((6, n))
-        JR_star = ws[o_JR_star : o_JR_star + 6 * n].reshape((n, 6))
-        for c in range(n):
-            for i in range(3):
+        JR = rows[o + 21 : o + 27]
+        JR_star_t = rows[o + 27 : o + 33]
+        for i in range(3):
+            for c in range(n):
                 JR[i, c] = J0p[i, c]
                 JR[3 + i, c] = J[3 + i, c]
-        _damped_inverse(JR, epsilon, lambda_max, A, W, JR_star, False)
-        for i in range(n):
+        _damped_inverse(JR, epsilon, lambda_max, A, W, JR_star_t, False)
+        for c in range(n):
             s = 0.0
             for r in range(3):
-                s += JR_star[i, r] * x_0[r]
-            dq[i] = dq_task[i] + s
+                s += JR_star_t[r, c] * x_0[r]
+            dq[c] = dq_task[c] + s
         return 1
-    # 3 x 3 Gram matrix and scratch, contiguous
-    A3 = small[0].reshape(MAX_ROWS * MAX_ROWS)[:9].reshape((3, 3))
-    W3 = small[1].reshape(MAX_ROWS * MAX_ROWS)[:9].reshape((3, 3))
-    JN_star = ws[o_JN_star : o_JN_star + 3 * n].reshape((n, 3))
+    # 3 x 3 Gram matrix and scratch: the top-left corners of A and W
+    A3 = A[:3, :3]
+    W3 = W[:3, :3]
+    JN_star_t = rows[o + 18 : o + 21]
     if n > 6:
         # eq. 19: q̇ = J* x_c + (J_0p N*)* (ẋ_0 − J_0p J* x_c), N* = I − J* J
-        N = ws[o_N : o_N + n * n].reshape((n, n))
-        JN = ws[o_JN : o_JN + 3 * n].reshape((3, n))
+        N = rows[o + _BLOCK_ROWS : o + _BLOCK_ROWS + n]
+        JN = rows[o + 15 : o + 18]
         for i in range(n):
             for c in range(n):
                 s = 0.0
                 for r in range(6):
-                    s += J_star[i, r] * J[r, c]
+                    s += J_star_t[r, i] * J[r, c]
                 N[i, c] = (1.0 if i == c else 0.0) - s
         for r in range(3):
             for c in range(n):
@@ -544,26 +524,26 @@ def _dls_command(Jw, p_tool, R_tool, p_d, R_d, v_d, w_d, dist, n3, p3, vel, flag
                 for i in range(n):
                     s += J0p[r, i] * N[i, c]
                 JN[r, c] = s
-        _damped_inverse(JN, epsilon, lambda_max, A3, W3, JN_star, False)
+        _damped_inverse(JN, epsilon, lambda_max, A3, W3, JN_star_t, False)
         resid = vectors[4]
         for r in range(3):
             s = 0.0
             for c in range(n):
                 s += J0p[r, c] * dq_task[c]
             resid[r] = x_0[r] - s
-        for i in range(n):
+        for c in range(n):
             s = 0.0
             for r in range(3):
-                s += JN_star[i, r] * resid[r]
-            dq[i] = dq_task[i] + s
+                s += JN_star_t[r, c] * resid[r]
+            dq[c] = dq_task[c] + s
     else:
         # eq. 21: q̇ = J* x_c + J_0p* ẋ_0
-        _damped_inverse(J0p, epsilon, lambda_max, A3, W3, JN_star, False)
-        for i in range(n):
+        _damped_inverse(J0p, epsilon, lambda_max, A3, W3, JN_star_t, False)
+        for c in range(n):
             s = 0.0
             for r in range(3):
-                s += JN_star[i, r] * x_0[r]
-            dq[i] = dq_task[i] + s
+                s += JN_star_t[r, c] * x_0[r]
+            dq[c] = dq_task[c] + s
     return 1
 
 
@@ -587,10 +567,12 @@ class DlsBuffers:
         n, k: Joints and regions.
         Jw: (6, n) the live ``data.J`` view (world joint axes, refreshed by each update).
         p_tool, R_tool: (3,), (3, 3) live views of the tool placement.
-        ws: the one workspace; views into it: gains (8,) in the order of :data:`GAINS`
-            (:meth:`set_gains`), info (5,) the diagnostics out, support (K + 1, n) the joint
-            support of the tool (row 0) and of each region's link, j0p (3, n) and x0 (3,)
-            the control point's Jacobian and repulsive velocity when they are given.
+        rows: (R, n) workspace; its first K + 1 rows ``support``: the joint support of the
+            tool (row 0) and of each region's link (1 = the joint moves it); ``j0p`` (3, n)
+            the control point's Jacobian when it is given.
+        small: (8, 6, 6) scratch; ``x0`` (3,) the control point's repulsive velocity when
+            it is given; ``info`` (5,) the diagnostics out; the gains in ``small[6]``
+            (:meth:`set_gains`).
         no_dist, no_field, no_vel: empty (0, 0), (3, 0, 0), (0, 3) stand-ins when there is
             no obstacle.
     """
@@ -606,32 +588,30 @@ class DlsBuffers:
         self.R_tool = tool.rotation
         frames = [model.getFrameId(robot.tool_frame)]
         frames += [model.getFrameId(name) for name in robot.region_frames]
-        ws = self.ws = np.zeros(workspace_size(n, k))
-        ws[_K_AT] = k
-        self.gains = ws[_GAINS_AT : _GAINS_AT + len(GAINS)]
-        self.info = ws[_INFO_AT : _INFO_AT + 5]
-        small = ws[_SMALL_AT : _SMALL_AT + _SMALL_SIZE].reshape(8, MAX_ROWS, MAX_ROWS)
-        self.x0 = small[3, 0, :3]
-        self.support = ws[_SUPPORT_AT : _SUPPORT_AT + (k + 1) * n].reshape(k + 1, n)
+        self.rows = np.zeros((workspace_rows(n, k), n))
+        self.support = self.rows[: k + 1]
         self.support[...] = _support_rows(model, frames)
-        at = _j0p_at(n, k)
-        self.j0p = ws[at : at + 3 * n].reshape(3, n)
+        self.j0p = self.rows[_j0p_row(k) : _j0p_row(k) + 3]
+        self.small = np.zeros((8, MAX_ROWS, MAX_ROWS))
+        self.small[6, 1, 2] = k
+        self.x0 = self.small[2, 2, :3]
+        self.info = self.small[7, 0, :5]
         self.no_dist = np.zeros((0, 0))
         self.no_field = np.zeros((3, 0, 0))
         self.no_vel = np.zeros((0, 3))
 
     def set_gains(self, k_e: float, dls, repulsion) -> None:
-        """Fill :attr:`gains` from ``k_e`` (1/s), DlsParams and RepulsionParams."""
-        self.gains[:] = (
+        """Write the gains (:data:`GAINS`) from ``k_e`` (1/s), DlsParams, RepulsionParams."""
+        header = self.small[6]
+        header[0, :6] = (
             k_e,
             dls.epsilon,
             dls.lambda_max,
             repulsion.r0_m,
             repulsion.t_react_s,
             repulsion.r_max_m,
-            repulsion.d_crit_m,
-            repulsion.v_rep_m_s,
         )
+        header[1, :2] = (repulsion.d_crit_m, repulsion.v_rep_m_s)
 
 
 # --------------------------------------------------------------------------- compilation
@@ -648,7 +628,6 @@ _FUNCTIONS = (
     "_cholesky",
     "_cholesky_solve_columns",
     "_damped_inverse",
-    "_matvec",
     "_repulsion_pick",
     "_activation",
     "_dls_command",
@@ -704,20 +683,21 @@ def _warm_calls() -> list[tuple[str, tuple]]:
                             rw(np.zeros(6)))),
             ("log3", (ro(eye), rw(np.zeros((3, 3))), rw(np.zeros(3)))),
             ("min_eigenvalue", (ro(A + np.eye(6)), rw(W))),
-            ("damped_inverse", (ro(Jw), 0.04, 0.04, rw(A), rw(W), rw(np.zeros((n, 6))), True)),
-            ("damped_inverse", (ro(Jw), 0.04, 0.04, rw(A), rw(W), rw(np.zeros((n, 6))), False)),
+            ("damped_inverse", (ro(Jw), 0.04, 0.04, rw(A), rw(W), rw(np.zeros((6, n))), True)),
+            ("damped_inverse", (ro(Jw), 0.04, 0.04, rw(A), rw(W), rw(np.zeros((6, n))), False)),
             ("repulsion_pick", (ro(dist), ro(n3), ro(vel), 0.15, 0.3, 0.3, 0.06)),
         ]  # fmt: skip
         for mode in (OBSTACLES_NONE, OBSTACLES_DENSE, OBSTACLES_GIVEN):
             for reduced in (False, True):
-                # the workspace and dq are always the law's own C arrays
-                ws = np.zeros(workspace_size(n, 2))
-                ws[_K_AT] = 2
-                ws[_GAINS_AT : _GAINS_AT + 8] = gains
-                ws[_SUPPORT_AT : _SUPPORT_AT + 3 * n] = 1.0
+                # the buffers and dq are always the law's own C arrays
+                rows = np.ones((workspace_rows(n, 2), n))
+                small = np.zeros((8, MAX_ROWS, MAX_ROWS))
+                small[6, 0, :6] = gains[:6]
+                small[6, 1, :3] = (gains[6], gains[7], 2)
                 args = (
                     fortran(Jw), ro(p3), fortran(eye), ro(p3), ro(eye), ro(v3), ro(v3),
-                    ro(dist), ro(n3), ro(n3), ro(vel), mode + REDUCED * reduced, ws, np.zeros(n),
+                    ro(dist), ro(n3), ro(n3), ro(vel), mode + REDUCED * reduced, rows, small,
+                    np.zeros(n),
                 )  # fmt: skip
                 calls.append(("dls_command", args))
     return calls
