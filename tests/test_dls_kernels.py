@@ -161,9 +161,12 @@ def test_smallest_eigenvalue_equals_eigen(kn) -> None:
     for name, J in _jacobians(rng):
         A = J @ J.T
         m = A.shape[0]
-        got = kn.min_eigenvalue(A, W[:m, :m])
         scale = max(1.0, float(np.abs(A).max()))
-        assert abs(got - _eigen_min(A)) <= TOL * scale, name
+        want = _eigen_min(A)
+        # tridiagonal QL for the 6 x 6, Jacobi for the 3 x 3 and as the QL's fallback
+        got = kn.min_eigenvalue(A, W[:m, :m], np.empty(6), np.empty(6))
+        assert abs(got - want) <= TOL * scale, name
+        assert abs(kn.min_eigenvalue_jacobi(A, W[:m, :m]) - want) <= TOL * scale, name
 
 
 @pytest.mark.parametrize("need_sigma", [True, False])
@@ -173,7 +176,8 @@ def test_damped_inverse_equals_the_eigen_reference(kn, need_sigma) -> None:
     for name, J in _jacobians(rng):
         m, n = J.shape
         out_t = np.empty((m, n))  # the kernel writes J*ᵀ
-        lam_sq, sigma = kn.damped_inverse(J, EPS, LAM, A[:m, :m], W[:m, :m], out_t, need_sigma)
+        V = np.empty((2, 6))
+        lam_sq, sigma = kn.damped_inverse(J, EPS, LAM, A[:m, :m], W[:m, :m], V, out_t, need_sigma)
         out = out_t.T
         ref = damped_inverse(J, EPS, LAM)
         # relative to the inverse's size (a random normal J can have entries of J* ~ 10)

@@ -194,8 +194,8 @@ def _gram(J, A):
             A[j, i] = s
 
 
-def _min_eigenvalue(A, W):
-    """Smallest eigenvalue of the symmetric (m, m) ``A`` (cyclic Jacobi; ``W`` (m, m) scratch).
+def _min_eigenvalue_jacobi(A, W):
+    """Smallest eigenvalue of the symmetric (m, m) ``A`` by cyclic Jacobi (``W`` (m, m) scratch).
 
     Rotations as Golub & Van Loan's symmetric Schur decomposition; an off-diagonal entry
     negligible beside both its diagonal entries is zeroed; stops when the off-diagonal mass
@@ -253,6 +253,117 @@ def _min_eigenvalue(A, W):
     return lowest
 
 
+def _min_eigenvalue_tridiagonal(A, W, d, e):
+    """Smallest eigenvalue of the symmetric (m, m) ``A``: Householder reduction to
+    tridiagonal form, then implicit QL with Wilkinson shifts (Numerical Recipes' ``tred2``
+    and ``tqli`` without eigenvectors; Eigen's SelfAdjointEigenSolver takes the same two
+    steps). W: (m, m) scratch; d, e: (>= m,) scratch. NaN when QL does not converge.
+    """
+    m = A.shape[0]
+    for i in range(m):
+        for j in range(m):
+            W[i, j] = A[i, j]
+    for i in range(m - 1, 0, -1):
+        l = i - 1  # noqa: E741 - the reference's name
+        h = 0.0
+        scale = 0.0
+        if l > 0:
+            for k in range(l + 1):
+                scale += abs(W[i, k])
+            if scale == 0.0:
+                e[i] = W[i, l]
+            else:
+                for k in range(l + 1):
+                    W[i, k] /= scale
+                    h += W[i, k] * W[i, k]
+                f = W[i, l]
+                g = -math.sqrt(h) if f >= 0.0 else math.sqrt(h)
+                e[i] = scale * g
+                h -= f * g
+                W[i, l] = f - g
+                f = 0.0
+                for j in range(l + 1):
+                    g = 0.0
+                    for k in range(j + 1):
+                        g += W[j, k] * W[i, k]
+                    for k in range(j + 1, l + 1):
+                        g += W[k, j] * W[i, k]
+                    e[j] = g / h
+                    f += e[j] * W[i, j]
+                hh = f / (h + h)
+                for j in range(l + 1):
+                    f = W[i, j]
+                    g = e[j] - hh * f
+                    e[j] = g
+                    for k in range(j + 1):
+                        W[j, k] -= f * e[k] + g * W[i, k]
+        else:
+            e[i] = W[i, l]
+    for i in range(m):
+        d[i] = W[i, i]
+    # QL on the tridiagonal matrix: diagonal d, sub-diagonal e[1:]
+    for i in range(1, m):
+        e[i - 1] = e[i]
+    e[m - 1] = 0.0
+    for l in range(m):  # noqa: E741
+        for _ in range(60):
+            mm = l
+            while mm < m - 1:
+                dd = abs(d[mm]) + abs(d[mm + 1])
+                if abs(e[mm]) + dd == dd:
+                    break
+                mm += 1
+            if mm == l:
+                break
+            g = (d[l + 1] - d[l]) / (2.0 * e[l])
+            r = math.sqrt(g * g + 1.0) if abs(g) < 1e150 else abs(g)  # hypot(g, 1), cheaper
+            g = d[mm] - d[l] + e[l] / (g + (r if g >= 0.0 else -r))
+            s = 1.0
+            c = 1.0
+            p = 0.0
+            i = mm - 1
+            deflated = False
+            while i >= l:
+                f = s * e[i]
+                b = c * e[i]
+                r = math.sqrt(f * f + g * g)  # hypot: entries are far from overflow
+                e[i + 1] = r
+                if r == 0.0:
+                    d[i + 1] -= p
+                    e[mm] = 0.0
+                    deflated = True
+                    break
+                s = f / r
+                c = g / r
+                g = d[i + 1] - p
+                r = (d[i] - g) * s + 2.0 * c * b
+                p = s * r
+                d[i + 1] = g + p
+                g = c * r - b
+                i -= 1
+            if deflated:
+                continue
+            d[l] -= p
+            e[l] = g
+            e[mm] = 0.0
+        else:
+            return math.nan
+    lowest = d[0]
+    for i in range(1, m):
+        lowest = min(lowest, d[i])
+    return lowest
+
+
+def _min_eigenvalue(A, W, d, e):
+    """Smallest eigenvalue of the symmetric (m, m) ``A``: tridiagonal QL from 5 rows up
+    (Jacobi if it does not converge), cyclic Jacobi below. W: (m, m); d, e: (>= m,)."""
+    if A.shape[0] >= 5:
+        lowest = _min_eigenvalue_tridiagonal(A, W, d, e)
+        if lowest == lowest:
+            return lowest
+    return _min_eigenvalue_jacobi(A, W)
+
+
 def _variable_damping(sigma_min, epsilon, lambda_max):
     """λ² of controller.laws.dls.variable_damping."""
     if sigma_min >= epsilon:
@@ -306,7 +417,7 @@ def _cholesky_solve_columns(L, B, out):
             out[i, c] = s * inv
 
 
-def _damped_inverse(J, epsilon, lambda_max, A, W, out, need_sigma):
+def _damped_inverse(J, epsilon, lambda_max, A, W, V, out, need_sigma):
     """``out`` (m, n) = ``J*ᵀ``, ``J* = Jᵀ(JJᵀ + λ²I)⁻¹``, of a (m, n) J, m ≤ n (the inverse
     transposed: rows of n, like J); returns (λ², σ_min).
 
@@ -314,7 +425,7 @@ def _damped_inverse(J, epsilon, lambda_max, A, W, out, need_sigma):
     λ² from the variable damping, the inverse by a Cholesky solve. Unless ``need_sigma``,
     a Cholesky factorisation of ``JJᵀ − ε²I`` first: when it succeeds σ_min > ε, so λ² = 0
     and the eigen-solver is skipped (σ_min is then returned as NaN). A, W: (m, m) scratch
-    (A holds the factor after the call).
+    (A holds the factor after the call); V: (2, >= m) scratch.
     """
     m = J.shape[0]
     _gram(J, A)
@@ -322,7 +433,7 @@ def _damped_inverse(J, epsilon, lambda_max, A, W, out, need_sigma):
         lambda_sq = 0.0
         sigma_min = math.nan
     else:
-        lowest = _min_eigenvalue(A, W)
+        lowest = _min_eigenvalue(A, W, V[0], V[1])
         sigma_min = math.sqrt(lowest) if lowest > 0.0 else 0.0
         lambda_sq = _variable_damping(sigma_min, epsilon, lambda_max)
     _cholesky(A, -lambda_sq, W)
@@ -452,7 +563,7 @@ def _dls_command(Jw, p_tool, R_tool, p_d, R_d, v_d, w_d, dist, n3, p3, vel, flag
     for i in range(3):
         vectors[1, i] += v_d[i]
         vectors[1, 3 + i] += w_d[i]
-    lambda_sq, _ = _damped_inverse(J, epsilon, lambda_max, A, W, J_star_t, False)
+    lambda_sq, _ = _damped_inverse(J, epsilon, lambda_max, A, W, small[3], J_star_t, False)
     info[0] = lambda_sq
     x_c = vectors[1]
     for c in range(n):
@@ -497,7 +608,7 @@ def _dls_command(Jw, p_tool, R_tool, p_d, R_d, v_d, w_d, dist, n3, p3, vel, flag
             for c in range(n):
                 JR[i, c] = J0p[i, c]
                 JR[3 + i, c] = J[3 + i, c]
-        _damped_inverse(JR, epsilon, lambda_max, A, W, JR_star_t, False)
+        _damped_inverse(JR, epsilon, lambda_max, A, W, small[3], JR_star_t, False)
         for c in range(n):
             s = 0.0
             for r in range(3):
@@ -524,7 +635,7 @@ def _dls_command(Jw, p_tool, R_tool, p_d, R_d, v_d, w_d, dist, n3, p3, vel, flag
                 for i in range(n):
                     s += J0p[r, i] * N[i, c]
                 JN[r, c] = s
-        _damped_inverse(JN, epsilon, lambda_max, A3, W3, JN_star_t, False)
+        _damped_inverse(JN, epsilon, lambda_max, A3, W3, small[3], JN_star_t, False)
         resid = vectors[4]
         for r in range(3):
             s = 0.0
@@ -538,7 +649,7 @@ def _dls_command(Jw, p_tool, R_tool, p_d, R_d, v_d, w_d, dist, n3, p3, vel, flag
             dq[c] = dq_task[c] + s
     else:
         # eq. 21: q̇ = J* x_c + J_0p* ẋ_0
-        _damped_inverse(J0p, epsilon, lambda_max, A3, W3, JN_star_t, False)
+        _damped_inverse(J0p, epsilon, lambda_max, A3, W3, small[3], JN_star_t, False)
         for c in range(n):
             s = 0.0
             for r in range(3):
@@ -623,6 +734,8 @@ _FUNCTIONS = (
     "_log3",
     "_pose_error",
     "_gram",
+    "_min_eigenvalue_jacobi",
+    "_min_eigenvalue_tridiagonal",
     "_min_eigenvalue",
     "_variable_damping",
     "_cholesky",
@@ -639,6 +752,7 @@ _KERNELS = (
     "pose_error",
     "log3",
     "min_eigenvalue",
+    "min_eigenvalue_jacobi",
     "damped_inverse",
     "repulsion_pick",
     "dls_command",
@@ -682,9 +796,12 @@ def _warm_calls() -> list[tuple[str, tuple]]:
             ("pose_error", (ro(p3), fortran(eye), ro(p3), ro(eye), rw(np.zeros((2, 3, 3))),
                             rw(np.zeros(6)))),
             ("log3", (ro(eye), rw(np.zeros((3, 3))), rw(np.zeros(3)))),
-            ("min_eigenvalue", (ro(A + np.eye(6)), rw(W))),
-            ("damped_inverse", (ro(Jw), 0.04, 0.04, rw(A), rw(W), rw(np.zeros((6, n))), True)),
-            ("damped_inverse", (ro(Jw), 0.04, 0.04, rw(A), rw(W), rw(np.zeros((6, n))), False)),
+            ("min_eigenvalue", (ro(A + np.eye(6)), rw(W), rw(np.zeros(6)), rw(np.zeros(6)))),
+            ("min_eigenvalue_jacobi", (ro(A + np.eye(6)), rw(W))),
+            ("damped_inverse", (ro(Jw), 0.04, 0.04, rw(A), rw(W), rw(np.zeros((2, 6))),
+                                rw(np.zeros((6, n))), True)),
+            ("damped_inverse", (ro(Jw), 0.04, 0.04, rw(A), rw(W), rw(np.zeros((2, 6))),
+                                rw(np.zeros((6, n))), False)),
             ("repulsion_pick", (ro(dist), ro(n3), ro(vel), 0.15, 0.3, 0.3, 0.06)),
         ]  # fmt: skip
         for mode in (OBSTACLES_NONE, OBSTACLES_DENSE, OBSTACLES_GIVEN):
