@@ -4,10 +4,13 @@ eqs. 19, 21, 22–23).
 One call of :func:`kernels` ``.dls_command`` does the whole law on a 6 ≤ n joint arm: the tool
 Jacobian from pinocchio's ``data.J``, the tool pose error (``log3``, as pinocchio computes it),
 the most activated (region, obstacle) pair (speed-grown influence radius, C¹ activation) and
-its control point's Jacobian, the damped least-squares inverses with variable damping (the
-smallest singular value from a cyclic Jacobi eigen-solver of the small ``JJᵀ``, the inverse
-from a Cholesky solve of ``JJᵀ + λ²I``) and the command of Full mode (eq. 21, or eq. 19 with
-the null-space projection on a redundant arm) or Reduced mode (eqs. 22–23). The numpy/Eigen
+its control point's Jacobian, the damped least-squares inverses with variable damping and
+the command of Full mode (eq. 21, or eq. 19 with the null-space projection on a redundant
+arm) or Reduced mode (eqs. 22–23). Variable damping needs σ_min only below ε: a Cholesky
+factorisation of ``JJᵀ − ε²I`` that succeeds proves σ_min > ε (λ² = 0, the common case);
+otherwise σ_min² is the smallest eigenvalue of ``JJᵀ`` (Householder tridiagonalisation and
+implicit QL for 6 rows, cyclic Jacobi for 3), and the inverse a Cholesky solve of
+``JJᵀ + λ²I``. The numpy/Eigen
 functions of ``controller.laws.dls``, ``tasks.ee_tracking`` and ``tasks.repulsion`` are the
 references the tests hold these kernels to.
 
