@@ -9,14 +9,27 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import eigenpy
 import numpy as np
 
 from controller.laws.base import Law, LawOutput, TickState
+from controller.laws.dls_kernels import (
+    OBSTACLES_DENSE,
+    OBSTACLES_GIVEN,
+    OBSTACLES_NONE,
+    REDUCED,
+    DlsBuffers,
+)
+from controller.laws.dls_kernels import kernels as dls_kernels
 from robots.errors import InputError
 from tasks.ee_tracking import ee_tracking
-from tasks.repulsion import closest_repulsion
+from tasks.repulsion import closest_repulsion, dense_fields
+
+if TYPE_CHECKING:
+    from controller.params import ControlParams
+    from robots import RobotModel
 
 _EIGENVALUES_ONLY = eigenpy.DecompositionOptions.EigenvaluesOnly
 
@@ -117,11 +130,96 @@ class DlsLaw(Law):
 
     Full mode uses eq. 21 on a non-redundant arm and eq. 19 (task priority) on a
     redundant one; Reduced mode uses eqs. 22–23 on both.
+
+    On an arm of 6 or more joints the whole law runs in one compiled kernel
+    (``controller.laws.dls_kernels.dls_command``) on buffers allocated here once;
+    :meth:`compute_reference` is the numpy/Eigen implementation the tests hold it to, and
+    the path taken for anything the kernel does not cover (fewer than 6 joints, a state of
+    another robot, a reference that is not float64 arrays of the right shapes).
+
+    Args:
+        robot: The kinematic model the law reads each tick.
+        params: Gains and thresholds.
+        use_kernels: False = always :meth:`compute_reference`.
     """
 
     name = "dls"
 
+    def __init__(self, robot: RobotModel, params: ControlParams, use_kernels: bool = True) -> None:
+        super().__init__(robot, params)
+        self._buffers: DlsBuffers | None = None
+        self._gains_for: ControlParams | None = None
+        self._command = None
+        if use_kernels and robot.nq >= 6:
+            self._buffers = DlsBuffers(robot)
+            self._command = dls_kernels().dls_command
+
+    def _kernel_ready(self, state: TickState) -> bool:
+        """True when :meth:`compute` may run the kernel on ``state`` (gains refreshed)."""
+        buf, p = self._buffers, self.params
+        if buf is None or state.robot is not self.robot or not p.k_e >= 0.0:
+            return False  # the reference path (which names a bad k_e)
+        buf.set_gains(p.k_e, p.dls, p.repulsion)
+        self._gains_for = p
+        return True
+
     def compute(self, state: TickState) -> LawOutput:
+        buf = self._buffers
+        if (
+            buf is None or state.robot is not self.robot or self.params is not self._gains_for
+        ) and not self._kernel_ready(state):
+            return self.compute_reference(state)
+        distances = state.distances
+        rep = None
+        if distances is None:
+            dist, n3, p3, vel = buf.no_dist, buf.no_field, buf.no_field, buf.no_vel
+            flags = OBSTACLES_NONE
+        else:
+            fields = dense_fields(distances)
+            if fields is not None:
+                n3, p3 = fields
+                dist, vel = distances.dist_m, state.obstacles.velocity_m_s
+                flags = OBSTACLES_DENSE
+            else:  # a point cloud: the numpy pick, the rest compiled
+                dist, n3, p3, vel = buf.no_dist, buf.no_field, buf.no_field, buf.no_vel
+                flags = OBSTACLES_NONE
+                if len(state.obstacles) > 0:
+                    rep = closest_repulsion(
+                        distances, state.obstacles, self.robot.region_point_jacobian,
+                        self.params.repulsion,
+                    )  # fmt: skip
+                if rep is not None and rep.activation > 0.0:
+                    buf.j0p[...] = rep.jacobian
+                    buf.x0[...] = rep.velocity_m_s
+                    flags = OBSTACLES_GIVEN
+        if state.mode == "reduced":
+            flags += REDUCED
+        ref = state.reference
+        dq = np.empty(buf.n)
+        try:
+            active = self._command(
+                buf.Jw, buf.p_tool, buf.R_tool, ref.p_m, ref.R, ref.v_m_s, ref.w_rad_s,
+                dist, n3, p3, vel, flags, buf.rows, buf.small, dq,
+            )  # fmt: skip
+        except TypeError:  # no compiled signature for these inputs (not float64 arrays)
+            active = -1
+        if active < 0:  # a shape the kernel does not take: the reference says why
+            return self.compute_reference(state)
+        lambda_sq, region, _, activation, dist_m = buf.info.tolist()  # Python floats
+        if active == 0:
+            return LawOutput(dq, info={"lambda_sq": lambda_sq})
+        if rep is not None:
+            region, activation, dist_m = rep.region, rep.activation, rep.dist_m
+        info = {
+            "lambda_sq": lambda_sq,
+            "closest_region": int(region),
+            "activation": activation,
+            "dist_m": dist_m,
+        }
+        return LawOutput(dq, info=info)
+
+    def compute_reference(self, state: TickState) -> LawOutput:
+        """The law with numpy and Eigen (the kernel's reference; same output)."""
         robot, p = state.robot, self.params
         J = robot.tool_jacobian()
         ee = ee_tracking(J, robot.T_world_tool(), state.reference, p.k_e)
