@@ -291,14 +291,15 @@ class SafetyFilter:
         self._f[n] = params.slack_weight
         # One float64 workspace holds the kernel's fixed arrays (one argument instead of
         # seven: numba's call costs per argument); the attributes are views of it.
-        frame_ids = robot._kernel_frame_ids
+        jac_in = robot.point_jacobian_inputs()
+        frame_ids = jac_in.frame_ids
         e_count = frame_ids.shape[0]
         o_fp, o_sup, o_c, o_bu, o_bl, o_dt, size = fk._layout(n, e_count, rows)
         ws = self._ws = np.zeros(size)
         self._lim = ws[:o_fp].reshape(4, n)  # q_min, q_max, v_max, a_max
         self._fp = ws[o_fp:o_sup]
         self._support = ws[o_sup:o_c].reshape(e_count, n)
-        self._support[...] = robot._endpoint_support
+        self._support[...] = jac_in.support
         self._C = ws[o_c:o_bu].reshape(rows, n + 1)  # [damper rows; lock rows], slack column
         self._bupper = ws[o_bu : o_bu + m]
         self._blower = ws[o_bl : o_bl + m]
@@ -320,8 +321,9 @@ class SafetyFilter:
         self._repulsion: RepulsionParams | None = None  # whose gains are in fp
         self._set_limits(limits)
         # The robot's region point Jacobian data (robots.kernels._point_jacobians' inputs).
-        head = [robot._ia64.shape[0], e_count, rows]
-        self._ip = np.concatenate([head, frame_ids, robot._ia64, robot._ib64]).astype(np.int64)
+        head = [jac_in.ia.shape[0], e_count, rows]
+        self._ip = np.concatenate([head, frame_ids, jac_in.ia, jac_in.ib]).astype(np.int64)
+        self._J_world = jac_in.J_world
         # Kernel scratch, grown to the largest scene seen (K M candidate pairs at most).
         self._iwork = np.zeros(params.max_rows + 64, dtype=np.int64)
         self._fwork = np.zeros(1 + 64 * 3)
@@ -429,8 +431,8 @@ class SafetyFilter:
         robot = self.robot
         try:
             code = self._fill_kernel(
-                dq_law, q, dq_prev, dt_s, self._ws, self._ip, robot._J_world,
-                robot._kernel_positions(), dist, t, r_mat, flags, n3, seg_a, seg_ab, po, vel,
+                dq_law, q, dq_prev, dt_s, self._ws, self._ip, self._J_world,
+                robot.point_jacobian_positions(), dist, t, r_mat, flags, n3, seg_a, seg_ab, po, vel,
                 self._iwork, self._fwork,
             )  # fmt: skip
         except TypeError:  # no compiled signature: another dtype or rank
@@ -473,15 +475,15 @@ class SafetyFilter:
         robot = self.robot
         try:
             return self._fill_kernel(
-                dq_law, q, dq_prev, dt_s, self._ws, self._ip, robot._J_world,
-                robot._kernel_positions(), dist, t, r_mat, flags, n3, seg_a, seg_ab, po, vel,
+                dq_law, q, dq_prev, dt_s, self._ws, self._ip, self._J_world,
+                robot.point_jacobian_positions(), dist, t, r_mat, flags, n3, seg_a, seg_ab, po, vel,
                 self._iwork, self._fwork,
             )  # fmt: skip
         except TypeError:  # no compiled signature: another dtype or rank
             n = self.n
             return self._fill_kernel(
                 _vector("dq_law", dq_law, n), _vector("q", q, n), _vector("dq_prev", dq_prev, n),
-                float(dt_s), self._ws, self._ip, robot._J_world, robot._kernel_positions(),
+                float(dt_s), self._ws, self._ip, self._J_world, robot.point_jacobian_positions(),
                 np.asarray(dist, dtype=np.float64), np.asarray(t, dtype=np.float64), r_mat,
                 flags, n3, seg_a, seg_ab, po, np.asarray(vel, dtype=np.float64), self._iwork,
                 self._fwork,

@@ -16,6 +16,7 @@ import operator
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import pinocchio as pin
@@ -175,6 +176,24 @@ def _frame_translations_view(data: pin.Data, n_frames: int) -> np.ndarray | None
     return np.lib.stride_tricks.as_strided(
         first, shape=(n_frames, 3), strides=(stride, 8), writeable=False
     )
+
+
+class PointJacobianInputs(NamedTuple):
+    """What the region point-Jacobian kernel reads besides the positions (read-only).
+
+    Attributes:
+        J_world: (6, n) pinocchio's joint Jacobians ``data.J`` (world axes, [v; ω] columns),
+            a live view.
+        frame_ids: (E,) int64 row of each axis endpoint in the positions array.
+        support: (E, n) 1.0 where joint j moves endpoint e, else 0.0.
+        ia, ib: (K,) int64 endpoint index of each region's axis start and end.
+    """
+
+    J_world: np.ndarray
+    frame_ids: np.ndarray
+    support: np.ndarray
+    ia: np.ndarray
+    ib: np.ndarray
 
 
 class RobotModel:
@@ -658,6 +677,23 @@ class RobotModel:
         if self._all_translations is not None:
             return self._all_translations.take(self._endpoint_ids_arr, axis=0)
         return np.array(self._endpoint_translations).reshape(-1, 3)
+
+    def point_jacobian_inputs(self) -> PointJacobianInputs:
+        """The fixed arrays of the region point-Jacobian kernel (``robots.kernels``), for
+        compiled callers that fuse it into their own kernels (the safety filter).
+
+        ``J_world`` is a live view of pinocchio's joint Jacobians: valid after every
+        :meth:`update` without calling this again. The positions the frame ids index change
+        with every update: :meth:`point_jacobian_positions`.
+        """
+        return PointJacobianInputs(
+            self._J_world, self._kernel_frame_ids, self._endpoint_support, self._ia64, self._ib64
+        )
+
+    def point_jacobian_positions(self) -> np.ndarray:
+        """(F, 3) world positions, m, that :meth:`point_jacobian_inputs`' ``frame_ids`` index
+        (a live view, or a gathered copy when the robot has none), as of the last update."""
+        return self._kernel_positions()
 
     def _kernel_positions(self) -> np.ndarray:
         """Positions the Jacobian kernel indexes with ``_kernel_frame_ids``: (F, 3) or (E, 3)."""
