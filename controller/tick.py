@@ -34,7 +34,7 @@ from controller.params import ControlParams, Mode, check_mode
 from controller.safety_filter import FilterParams, SafetyFilter
 from controller.supervisor import FALLBACK, SupervisedCommand, Supervisor, World
 from robots import RobotModel
-from tasks.geometry import RegionDistances, region_distances
+from tasks.geometry import RegionDistances, frame_region_distances, region_distances
 from tasks.joint_limits import JointLimits
 from tasks.obstacles import ObstacleSet
 from tasks.reference_sample import ReferenceSample
@@ -265,6 +265,7 @@ class Controller:
         self._supervisor = prepared.supervisor
         self._fallback = prepared.fallback
         self._reference = reference
+        self._distance_inputs = robot.region_distance_inputs()
         self._dq_prev = np.zeros(robot.nq)
         self._lock = threading.Lock()
         self._pending_config: PreparedConfig | None = None
@@ -387,24 +388,33 @@ class Controller:
         min_dist = float("inf")
         closest = -1
         if len(obstacles):
-            a, b = robot.region_segments()
-            distances = region_distances(a, b, robot.region_radius_m, obstacles)
+            frames = self._distance_inputs
+            if frames is not None:
+                distances = frame_region_distances(*frames, obstacles)
+            else:
+                a, b = robot.region_segments()
+                distances = region_distances(a, b, robot.region_radius_m, obstacles)
             # One pass over (K, M): argmin finds a NaN first, as min() would return it.
             closest, j = distances.closest()
             min_dist = float(distances.dist_m[closest, j])
         t3 = time.perf_counter_ns()
         dq_prev = self._dq_prev
-        state = TickState(
-            inp.t_s,
-            self.dt_s,
-            inp.q,
-            dq_prev,
-            robot,
-            ref,
-            obstacles,
-            distances,
-            config.mode,
-            self.q_posture,
+        state = _new(TickState)
+        _set(
+            state,
+            "__dict__",
+            {
+                "t_s": inp.t_s,
+                "dt_s": self.dt_s,
+                "q": inp.q,
+                "dq_prev": dq_prev,
+                "robot": robot,
+                "reference": ref,
+                "obstacles": obstacles,
+                "distances": distances,
+                "mode": config.mode,
+                "q_posture": self.q_posture,
+            },
         )
         out = self._law.compute(state)
         t4 = time.perf_counter_ns()
@@ -425,25 +435,64 @@ class Controller:
             dt_s=self.dt_s,
             min_dist_m=min_dist,
             obstacle_age_s=inp.obstacle_age_s,
-            world=World(distances, obstacles, config.mode, ref),
+            world=_world(distances, obstacles, config.mode, ref),
             hold=inp.hold,
         )
         t5 = time.perf_counter_ns()
         self._dq_prev = cmd.dq
-        timings = TickTimings(
-            reference_us=(t1 - t0) * 1e-3,
-            kinematics_us=(t2 - t1) * 1e-3,
-            distances_us=(t3 - t2) * 1e-3,
-            law_us=(t4 - t3) * 1e-3,
-            solve_us=out.solve_time_s * 1e6,
-            supervisor_us=(t5 - t4) * 1e-3,
-            total_us=(t5 - t0) * 1e-3,
+        timings = _new(TickTimings)
+        _set(
+            timings,
+            "__dict__",
+            {
+                "reference_us": (t1 - t0) * 1e-3,
+                "kinematics_us": (t2 - t1) * 1e-3,
+                "distances_us": (t3 - t2) * 1e-3,
+                "law_us": (t4 - t3) * 1e-3,
+                "solve_us": out.solve_time_s * 1e6,
+                "supervisor_us": (t5 - t4) * 1e-3,
+                "total_us": (t5 - t0) * 1e-3,
+            },
         )
         if fallback:
             cmd.events[FALLBACK] = fallback
-        return TickOutput(
-            cmd, out, state, ref, distances, min_dist, closest, config, timings, fallback
+        result = _new(TickOutput)
+        _set(
+            result,
+            "__dict__",
+            {
+                "command": cmd,
+                "law_output": out,
+                "state": state,
+                "reference": ref,
+                "distances": distances,
+                "min_dist_m": min_dist,
+                "closest_region": closest,
+                "config": config,
+                "timings": timings,
+                "fallback": fallback,
+            },
         )
+        return result
+
+
+# The tick builds its frozen dataclasses (TickState, World, TickTimings, TickOutput) by
+# setting their __dict__ at once: the same objects as their __init__ makes, without one
+# object.__setattr__ per field (~2 µs a tick for the four; docs/architecture.md §2).
+_new = object.__new__
+_set = object.__setattr__
+
+
+def _world(
+    distances: RegionDistances | None, obstacles: ObstacleSet, mode: str, ref: ReferenceSample
+) -> World:
+    world = _new(World)
+    _set(
+        world,
+        "__dict__",
+        {"distances": distances, "obstacles": obstacles, "mode": mode, "reference": ref},
+    )
+    return world
 
 
 def config_summary(config: ControllerConfig) -> dict[str, Any]:

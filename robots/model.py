@@ -178,6 +178,23 @@ def _frame_translations_view(data: pin.Data, n_frames: int) -> np.ndarray | None
     )
 
 
+class RegionDistanceInputs(NamedTuple):
+    """What ``tasks.geometry.frame_region_distances`` reads of the robot.
+
+    Attributes:
+        frames_m: (F, 3) live view of every frame's world position, m.
+        ids_a, ids_b: (K,) int64 frame rows of each region's axis start and end.
+        region_radius_m: (K,) region radii, m (a writable copy).
+        spheres: Every region is a sphere.
+    """
+
+    frames_m: np.ndarray
+    ids_a: np.ndarray
+    ids_b: np.ndarray
+    region_radius_m: np.ndarray
+    spheres: bool
+
+
 class PointJacobianInputs(NamedTuple):
     """What the region point-Jacobian kernel reads besides the positions (read-only).
 
@@ -677,6 +694,20 @@ class RobotModel:
         if self._all_translations is not None:
             return self._all_translations.take(self._endpoint_ids_arr, axis=0)
         return np.array(self._endpoint_translations).reshape(-1, 3)
+
+    def region_distance_inputs(self) -> RegionDistanceInputs | None:
+        """The arguments of ``tasks.geometry.frame_region_distances`` besides the
+        obstacles, or None when the robot has no live view of its frame placements (then use
+        :meth:`region_segments`). The frames view is live: valid after every update."""
+        if self._all_translations is None:
+            return None
+        return RegionDistanceInputs(
+            self._kernel_all_translations,
+            np.ascontiguousarray(self._seg_ids_a, dtype=np.int64),
+            np.ascontiguousarray(self._seg_ids_b, dtype=np.int64),
+            np.array(self.region_radius_m),
+            bool(self._all_spheres),
+        )
 
     def point_jacobian_inputs(self) -> PointJacobianInputs:
         """The fixed arrays of the region point-Jacobian kernel (``robots.kernels``), for

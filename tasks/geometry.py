@@ -20,7 +20,12 @@ from robots.errors import InputError
 from tasks.kernels import kernels
 from tasks.obstacles import ObstacleSet
 
-__all__ = ["RegionDistances", "region_distances", "segment_point_closest"]
+__all__ = [
+    "RegionDistances",
+    "frame_region_distances",
+    "region_distances",
+    "segment_point_closest",
+]
 
 # Below these the segment is treated as a point and the pair as coincident (no division).
 _MIN_SEGMENT_SQ_M2 = 1e-20
@@ -302,3 +307,51 @@ def region_distances(
     n3 = np.empty((3, k_count, m_count))
     best = kn.dense_distances(a, b, radius, po, pr, spheres, ab, dist, t, p3, n3)
     return RegionDistances._from_kernel(dist, t, p3, n3, a, ab, po, best)
+
+
+def frame_region_distances(
+    frames_m: np.ndarray,
+    ids_a: np.ndarray,
+    ids_b: np.ndarray,
+    region_radius_m: np.ndarray,
+    spheres: bool,
+    obstacles: ObstacleSet,
+) -> RegionDistances:
+    """:func:`region_distances` with the axis endpoints read from frame positions.
+
+    The tick's path (``RobotModel.region_distance_inputs`` gives the arguments): the
+    endpoints are gathered inside the compiled kernel, so the segments are never built as
+    arrays of their own. Same results as ``region_distances(frames_m[ids_a],
+    frames_m[ids_b], region_radius_m, obstacles)``, bit for bit. Trusted inputs: no checks.
+
+    Args:
+        frames_m: (F, 3) frame positions, world, m (any strides).
+        ids_a, ids_b: (K,) int64 rows of each region's axis start and end.
+        region_radius_m: (K,) region radii, m, writable and C-contiguous.
+        spheres: Every region is a sphere (``ids_a == ids_b``).
+        obstacles: M sphere obstacles, world.
+    """
+    k_count = ids_a.shape[0]
+    po = obstacles.position_m
+    m_count = po.shape[0]
+    a = np.empty((k_count, 3))
+    ab = np.empty((k_count, 3))
+    dist = np.empty((k_count, m_count))
+    t = np.empty((k_count, m_count))
+    cloud = k_count * m_count > CLOUD_PAIRS
+    if cloud:
+        p3 = n3 = _NO_3KM
+    else:
+        p3 = np.empty((3, k_count, m_count))
+        n3 = np.empty((3, k_count, m_count))
+    best = kernels().frame_distances(
+        frames_m, ids_a, ids_b, region_radius_m, po, obstacles.radius_m, spheres, cloud,
+        a, ab, dist, t, p3, n3,
+    )  # fmt: skip
+    if cloud:
+        return RegionDistances._from_kernel(dist, t, None, None, a, ab, po, -1)
+    return RegionDistances._from_kernel(dist, t, p3, n3, a, ab, po, best)
+
+
+# Stand-in for the (3, K, M) outputs a cloud does not write.
+_NO_3KM = np.zeros((3, 1, 1))

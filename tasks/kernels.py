@@ -66,7 +66,7 @@ def _segment_terms(a, b, ab, ab_a, inv_ab_sq):
         inv_ab_sq[k] = 1.0 / max(x * x + y * y + z * z, MIN_SEGMENT_SQ_M2)
 
 
-def _dense_distances(a, b, radius, po, pr, spheres, ab, dist, t, p3, n3):
+def _dense_core(a, b, radius, po, pr, spheres, ab, dist, t, p3, n3):
     """Every (k, j): dist, t, closest point and normal; returns the flat argmin of dist.
 
     Args:
@@ -116,7 +116,7 @@ def _dense_distances(a, b, radius, po, pr, spheres, ab, dist, t, p3, n3):
     return best
 
 
-def _cloud_distances(a, b, radius, po, pr, spheres, ab, dist, t):
+def _cloud_core(a, b, radius, po, pr, spheres, ab, dist, t):
     """Every (k, j): dist and t only (a point cloud; branch-free inner loop, no argmin).
 
     The centre distance is taken from ``P_r - P_o`` itself, as in the dense case. The
@@ -158,6 +158,36 @@ def _cloud_distances(a, b, radius, po, pr, spheres, ab, dist, t):
                 dz = abz * tk + az - oz[j]
                 dist_k[j] = math.sqrt(dx * dx + dy * dy + dz * dz) - rk - pr[j]
                 t_k[j] = tk
+
+
+def _dense_distances(a, b, radius, po, pr, spheres, ab, dist, t, p3, n3):
+    """:func:`_dense_core` on given axis endpoints a, b (K, 3)."""
+    return _dense_core(a, b, radius, po, pr, spheres, ab, dist, t, p3, n3)
+
+
+def _cloud_distances(a, b, radius, po, pr, spheres, ab, dist, t):
+    """:func:`_cloud_core` on given axis endpoints a, b (K, 3)."""
+    _cloud_core(a, b, radius, po, pr, spheres, ab, dist, t)
+
+
+def _frame_distances(frames, ida, idb, radius, po, pr, spheres, cloud, a, ab, dist, t, p3, n3):
+    """The distances with the axis endpoints gathered from frame positions in the kernel.
+
+    ``a[k] = frames[ida[k]]`` and ``b[k] = frames[idb[k]]`` (frames (F, 3), any strides: the
+    robot's live view of its frame placements); ``a`` (K, 3) is written out. ``cloud``
+    selects :func:`_cloud_core` (p3, n3 unused) over :func:`_dense_core`; returns the flat
+    argmin of dist for the dense case, -1 for a cloud.
+    """
+    k_count = ida.shape[0]
+    b = np.empty((k_count, 3))
+    for k in range(k_count):
+        for c in range(3):
+            a[k, c] = frames[ida[k], c]
+            b[k, c] = frames[idb[k], c]
+    if cloud:
+        _cloud_core(a, b, radius, po, pr, spheres, ab, dist, t)
+        return -1
+    return _dense_core(a, b, radius, po, pr, spheres, ab, dist, t, p3, n3)
 
 
 def _pair_geometry(kk, jj, t, a, ab, po, points, normals):
@@ -398,7 +428,7 @@ def _joint_bounds(q, dq_prev, q_min, q_max, v_max, a_max, k, dt, braking, lower,
 
 # --------------------------------------------------------------------------- compilation
 
-_HELPERS = ("_perpendicular", "_segment_terms", "_reach", "_braking")
+_HELPERS = ("_perpendicular", "_segment_terms", "_dense_core", "_cloud_core", "_reach", "_braking")
 _compiled: SimpleNamespace | None = None
 
 
@@ -430,6 +460,12 @@ def _warm_calls() -> list[tuple[str, tuple]]:
         dense_out = (rw(np.zeros((3, 2, 1))), rw(np.zeros((3, 2, 1))))
         calls.append(("dense_distances", (a, b, radius, po, pr, spheres, *out, *dense_out)))
         calls.append(("cloud_distances", (a, b, radius, po, pr, spheres, *out)))
+        for cloud in (False, True):
+            ids = ro(np.array([0, 1], dtype=i64))
+            frame_out = (rw(np.zeros((2, 3))), *out, *dense_out)
+            calls.append(
+                ("frame_distances", (a, ids, ids, radius, po, pr, spheres, cloud, *frame_out))
+            )
     pair_out = (rw(np.zeros((2, 3))), rw(np.zeros((2, 3))))
     calls.append(("pair_geometry", (kk, jj, t_ro, a, ro(np.zeros((2, 3))), po, *pair_out)))
     calls.append(("gather3", (n3_ro, kk, jj, rw(np.zeros((2, 3))))))

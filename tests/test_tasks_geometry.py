@@ -233,3 +233,40 @@ def test_point_cloud_path_for_an_all_sphere_robot():
     expected = a[kk] - pts[jj]
     expected /= np.linalg.norm(expected, axis=1)[:, None]
     np.testing.assert_allclose(far.pair_normals(kk, jj), expected, atol=1e-12)
+
+
+@pytest.mark.parametrize(
+    ("name", "tool"), [("ur5", "gripper_210mm"), ("ur5", None), ("iiwa14", None)]
+)
+@pytest.mark.parametrize("m", [1, 4, 400])  # 400 obstacles: the cloud path
+def test_distances_from_the_robots_frames_equal_those_from_its_segments(
+    robot_factory, name, tool, m
+):
+    """The tick's path (endpoints gathered in the kernel) is bit for bit the public one."""
+    from tasks.geometry import CLOUD_PAIRS, frame_region_distances
+
+    robot = robot_factory(name, tool)
+    inputs = robot.region_distance_inputs()
+    assert inputs is not None  # both robots have the live view: the fast path is the tick's
+    rng = np.random.default_rng(m)
+    for _ in range(5):
+        q = rng.uniform(robot.q_min_rad, robot.q_max_rad)
+        robot.update(q)
+        a, b = robot.region_segments()
+        obstacles = ObstacleSet.from_points(
+            rng.uniform(-0.8, 0.8, (m, 3)), radius_m=rng.uniform(0.0, 0.05, m)
+        )
+        obstacles = ObstacleSet(
+            np.vstack([obstacles.position_m[:-1], a[2:3]]),  # one centre on a region's axis end
+            obstacles.velocity_m_s,
+            obstacles.radius_m,
+        )
+        want = region_distances(a, b, robot.region_radius_m, obstacles)
+        got = frame_region_distances(*inputs, obstacles)
+        assert (len(a) * m > CLOUD_PAIRS) == (got._p3 is None)
+        np.testing.assert_array_equal(got.dist_m, want.dist_m)
+        np.testing.assert_array_equal(got.t, want.t)
+        np.testing.assert_array_equal(got.normal, want.normal)
+        np.testing.assert_array_equal(got.p_robot_m, want.p_robot_m)
+        np.testing.assert_array_equal(got._seg_a, a)
+        assert got.closest() == want.closest()

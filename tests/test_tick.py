@@ -7,6 +7,7 @@ supervisor unit tests).
 
 from __future__ import annotations
 
+import dataclasses
 import re
 from pathlib import Path
 
@@ -188,6 +189,34 @@ def test_phase_timings_add_up(robot_factory):
     assert 0.0 < parts <= tt.total_us + 1e-6
     assert 0.0 < tt.solve_us <= tt.law_us
     assert out.closest_region >= 0 and np.isfinite(out.min_dist_m)
+
+
+def test_the_tick_builds_its_frozen_records_whole(robot_factory):
+    """The tick sets its records' fields at once (no __init__): every field is there, no
+    other, and they stay frozen."""
+    robot = robot_factory("iiwa14", None)
+    q = robot.q_home_rad.copy()
+    controller = Controller(robot, ControllerConfig(law="dls"), dt_s=DT)
+    captured = {}
+    supervisor = controller.supervisor
+    check_law = supervisor.check_law
+
+    def spy(out, **kwargs):
+        captured["world"] = kwargs["world"]
+        return check_law(out, **kwargs)
+
+    supervisor.check_law = spy
+    out = controller.tick(TickInput(0.0, q, _hold(robot, q), _far_obstacle(robot, q)))
+    records = (out, out.state, out.timings, captured["world"])
+    names = ["TickOutput", "TickState", "TickTimings", "World"]
+    assert [type(r).__name__ for r in records] == names
+    for record in records:
+        assert list(vars(record)) == [f.name for f in dataclasses.fields(record)]
+        name = dataclasses.fields(record)[0].name
+        with pytest.raises(dataclasses.FrozenInstanceError):
+            setattr(record, name, None)
+    assert out.state.q is q and out.state.mode == "full" and out.state.dt_s == DT
+    assert captured["world"].distances is out.distances and out.reference is out.state.reference
 
 
 # ----------------------------------------------------------------------------- structure
