@@ -9,7 +9,7 @@ import numpy as np
 __all__ = ["ReferenceSample"]
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, init=False)
 class ReferenceSample:
     """Desired tool pose and twist at one instant, world (base) frame.
 
@@ -27,3 +27,11 @@ class ReferenceSample:
     R: np.ndarray
     v_m_s: np.ndarray
     w_rad_s: np.ndarray
+
+    # One per tick: the fields set at once, not one object.__setattr__ each (frozen).
+    def __init__(
+        self, p_m: np.ndarray, R: np.ndarray, v_m_s: np.ndarray, w_rad_s: np.ndarray
+    ) -> None:
+        object.__setattr__(
+            self, "__dict__", {"p_m": p_m, "R": R, "v_m_s": v_m_s, "w_rad_s": w_rad_s}
+        )

@@ -61,7 +61,7 @@ class LawStatus(StrEnum):
     NON_FINITE = "non_finite"
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, init=False)
 class LawOutput:
     """A law's proposal for this tick, before the supervisor.
 
@@ -81,6 +81,33 @@ class LawOutput:
     status: LawStatus = LawStatus.OK
     detail: str = ""
     info: dict[str, Any] = field(default_factory=dict)
+
+    # Every law builds one per tick: set the fields at once instead of one
+    # object.__setattr__ per field as the frozen dataclass's own __init__ does (~1 µs).
+    def __init__(
+        self,
+        dq: np.ndarray,
+        slack: float = 0.0,
+        solve_time_s: float = 0.0,
+        status: LawStatus = LawStatus.OK,
+        detail: str = "",
+        info: dict[str, Any] | None = None,
+    ) -> None:
+        _set(
+            self,
+            "__dict__",
+            {
+                "dq": dq,
+                "slack": slack,
+                "solve_time_s": solve_time_s,
+                "status": status,
+                "detail": detail,
+                "info": {} if info is None else info,
+            },
+        )
+
+
+_set = object.__setattr__
 
 
 class Law(ABC):
