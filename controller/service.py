@@ -185,9 +185,36 @@ def check_transform(value: Any) -> np.ndarray:
     return T
 
 
-def _quat_wxyz(R: np.ndarray) -> list[float]:
-    q = pin.Quaternion(R)
-    return [float(q.w), float(q.x), float(q.y), float(q.z)]
+def quat_wxyz(R: np.ndarray) -> list[float]:
+    """The unit quaternion [w, x, y, z] of the rotation matrix ``R`` (3, 3).
+
+    Eigen's own conversion (the one ``pin.Quaternion(R)`` runs, same signs), in plain
+    Python: ``pin.Quaternion(R)`` with a C-ordered ``R`` leaks 80 bytes of native memory per
+    call with eigenpy 3.13 (the column-major copy of ``R`` is never freed), and telemetry
+    converts two rotations per tick, which was the controller's whole RSS growth at 1 kHz
+    (about 9.5 MB/min).
+    """
+    m = np.asarray(R, dtype=float).tolist()
+    trace = m[0][0] + m[1][1] + m[2][2]
+    if trace > 0.0:
+        t = math.sqrt(trace + 1.0)
+        w = 0.5 * t
+        t = 0.5 / t
+        return [w, (m[2][1] - m[1][2]) * t, (m[0][2] - m[2][0]) * t, (m[1][0] - m[0][1]) * t]
+    i = 0
+    if m[1][1] > m[0][0]:
+        i = 1
+    if m[2][2] > m[i][i]:
+        i = 2
+    j = (i + 1) % 3
+    k = (j + 1) % 3
+    t = math.sqrt(m[i][i] - m[j][j] - m[k][k] + 1.0)
+    xyz = [0.0, 0.0, 0.0]
+    xyz[i] = 0.5 * t
+    t = 0.5 / t
+    xyz[j] = (m[j][i] + m[i][j]) * t
+    xyz[k] = (m[k][i] + m[i][k]) * t
+    return [(m[k][j] - m[j][k]) * t, *xyz]
 
 
 def _rotation_from_wxyz(q: list[float]) -> np.ndarray:
@@ -817,10 +844,10 @@ class ControlService:
             "tool_error_rad": err_r,
             "q": out.state.q.tolist(),
             "dq": out.command.dq.tolist(),
-            "tool_pose": [*T[:3, 3].tolist(), *_quat_wxyz(T[:3, :3])],
+            "tool_pose": [*T[:3, 3].tolist(), *quat_wxyz(T[:3, :3])],
             "counters": dict(self.counters),
             "servo_angular_ignored": self._servo_angular_ignored,
-            "ref_pose": [*np.asarray(ref.p_m).tolist(), *_quat_wxyz(ref.R)],
+            "ref_pose": [*np.asarray(ref.p_m).tolist(), *quat_wxyz(ref.R)],
         }
 
     def idle_telemetry(self, now: float) -> dict[str, Any]:
@@ -837,7 +864,7 @@ class ControlService:
         pose = [0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0]
         ref = self._last_ref  # the last tick's reference (None before the first tick)
         if T is not None:
-            pose = [*T[:3, 3].tolist(), *_quat_wxyz(T[:3, :3])]
+            pose = [*T[:3, 3].tolist(), *quat_wxyz(T[:3, :3])]
         return {
             "mode": cfg.mode,
             "law": cfg.law,
@@ -857,9 +884,7 @@ class ControlService:
             "tool_pose": pose,
             "counters": dict(self.counters),
             "servo_angular_ignored": self._servo_angular_ignored,
-            "ref_pose": None
-            if ref is None
-            else [*np.asarray(ref.p_m).tolist(), *_quat_wxyz(ref.R)],
+            "ref_pose": None if ref is None else [*np.asarray(ref.p_m).tolist(), *quat_wxyz(ref.R)],
         }
 
     # ------------------------------------------------------------------ stop
@@ -1072,4 +1097,5 @@ __all__ = [
     "check_transform",
     "load_tracker_transform",
     "planning_error_text",
+    "quat_wxyz",
 ]

@@ -370,11 +370,15 @@ def run(args: argparse.Namespace) -> int:
     # The garbage collector stays out of the ticks: what start-up built is frozen (never
     # scanned again), automatic collection is off, and the collector runs right after a
     # command went out, with the standard thresholds (or in full while no state arrives).
+    from transport.nodes._memtrace import MemProbe
+
+    probe = MemProbe()
     gc.collect()
     gc.freeze()
     gc.disable()
     try:
         while not stop.is_set() and time.monotonic() < t_end:
+            probe.maybe_dump()
             polled = state_sub.recv(IDLE_PERIOD_S)
             drain_inputs()
             if polled.sample is None:
