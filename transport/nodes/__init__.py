@@ -19,6 +19,8 @@ import argparse
 import signal
 import threading
 import time
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from typing import Any
 
 from transport.keys import DEFAULT_PREFIX
@@ -39,6 +41,9 @@ NODES: dict[str, str] = {
 #: Instance name of a node without ``--robot`` when ``--name`` is not given (with a robot,
 #: the default name is the robot's).
 DEFAULT_NAME = "ur5"
+#: Where a hub listens by default (the value of ``transport.session.DEFAULT_ENDPOINT``,
+#: repeated here so that parsing options imports no zenoh).
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 #: Robot of a node when ``--robot`` is not given.
 ROBOTS = ("ur5", "iiwa14")
 
@@ -46,15 +51,22 @@ ROBOTS = ("ur5", "iiwa14")
 def add_session_arguments(
     parser: argparse.ArgumentParser, *, listen: str | None = None, connect: str | None = None
 ) -> None:
-    """The options every node shares: instance name, key prefix and the zenoh session.
+    """The network options every node takes, the same flags everywhere.
+
+    ``--name`` (instance name; default the robot's name when the node has ``--robot``, else
+    :data:`DEFAULT_NAME`), ``--prefix``, ``--listen`` and ``--connect`` (repeatable),
+    ``--zenoh-mode`` and ``--zenoh-config``.
 
     Args:
         parser: The node's sub-parser.
-        listen, connect: Defaults of ``--listen`` / ``--connect`` (one endpoint, or None).
+        listen, connect: Defaults of ``--listen`` / ``--connect`` (one endpoint, or None),
+            used when neither the flag nor ``--zenoh-config`` is given.
     """
     g = parser.add_argument_group("network")
     g.add_argument(
-        "--name", default=None, help="instance name (default: the robot's name, else ur5)"
+        "--name",
+        default=None,
+        help=f"instance name (default: the robot's name, else {DEFAULT_NAME})",
     )
     g.add_argument(
         "--prefix", default=DEFAULT_PREFIX, help=f"key prefix (default {DEFAULT_PREFIX})"
@@ -64,14 +76,14 @@ def add_session_arguments(
         action="append",
         default=None,
         metavar="ENDPOINT",
-        help=f"zenoh endpoint to listen on, loopback only (default {listen or 'none'})",
+        help=f"zenoh endpoint to listen on, loopback only, repeatable (default {listen or 'none'})",
     )
     g.add_argument(
         "--connect",
         action="append",
         default=None,
         metavar="ENDPOINT",
-        help=f"zenoh endpoint to connect to (default {connect or 'none'})",
+        help=f"zenoh endpoint to connect to, repeatable (default {connect or 'none'})",
     )
     g.add_argument(
         "--zenoh-mode",
@@ -83,19 +95,27 @@ def add_session_arguments(
     parser.set_defaults(_listen_default=listen, _connect_default=connect)
 
 
-def session_config(args: argparse.Namespace) -> Any:
-    """The :class:`transport.session.SessionConfig` of the parsed session options."""
+def session_config(args: argparse.Namespace, *, mode: str | None = None) -> Any:
+    """The :class:`transport.session.SessionConfig` of the parsed session options.
+
+    Args:
+        args: Parsed options of :func:`add_session_arguments`.
+        mode: The mode when ``--zenoh-mode`` is not given (None: the file's, else peer).
+    """
     from pathlib import Path
 
     from transport.session import SessionConfig
 
-    listen = args.listen if args.listen is not None else _one(args._listen_default)
-    connect = args.connect if args.connect is not None else _one(args._connect_default)
+    file = getattr(args, "zenoh_config", None)
+    listen, connect = args.listen, args.connect
+    if file is None:
+        listen = listen if listen is not None else _one(getattr(args, "_listen_default", None))
+        connect = connect if connect is not None else _one(getattr(args, "_connect_default", None))
     return SessionConfig(
-        listen=tuple(listen),
-        connect=tuple(connect),
-        config_file=None if args.zenoh_config is None else Path(args.zenoh_config),
-        mode=args.zenoh_mode,
+        listen=tuple(listen or ()),
+        connect=tuple(connect or ()),
+        config_file=None if file is None else Path(file),
+        mode=getattr(args, "zenoh_mode", None) or mode,
     )
 
 
@@ -104,7 +124,11 @@ def _one(value: str | None) -> list[str]:
 
 
 def node_keys(args: argparse.Namespace) -> Any:
-    """The :class:`transport.keys.Keys` of ``--name`` and ``--prefix``."""
+    """The :class:`transport.keys.Keys` of ``--name`` and ``--prefix``.
+
+    Raises:
+        KeyExprError: A malformed name or prefix.
+    """
     from transport.keys import Keys
 
     return Keys(instance_name(args), args.prefix)
@@ -125,6 +149,55 @@ def stop_event() -> threading.Event:
     signal.signal(signal.SIGINT, _handler)
     signal.signal(signal.SIGTERM, _handler)
     return event
+
+
+@contextmanager
+def stop_on_signals() -> Iterator[threading.Event]:
+    """An event set by SIGINT or SIGTERM while the block runs; the old handlers come back after.
+
+    Must be entered from the main thread (Python delivers signals there only).
+    """
+    stop = threading.Event()
+
+    def _handler(signum: int, frame: object) -> None:
+        stop.set()
+
+    old = {s: signal.signal(s, _handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield stop
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
+def run_main(
+    prog: str,
+    description: str,
+    add_arguments: Callable[[argparse.ArgumentParser], None],
+    run: Callable[[argparse.Namespace], int],
+    argv: Sequence[str] | None = None,
+) -> int:
+    """Parse ``argv`` and run a node outside the ``veer`` command (``python -m ...``).
+
+    A VeerError (bad endpoint, bad file, ...) or a zenoh error is printed on one line and
+    gives exit status 1.
+    """
+    import logging
+    import sys
+
+    import zenoh
+
+    from robots.errors import VeerError
+
+    parser = argparse.ArgumentParser(prog=prog, description=description)
+    add_arguments(parser)
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
+    try:
+        return run(args)
+    except (VeerError, zenoh.ZError) as exc:
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        return 1
 
 
 def parse_floats(text: str, field: str) -> list[float]:
@@ -178,6 +251,7 @@ def ok_reply(data: dict[str, Any]) -> bytes:
 
 
 __all__ = [
+    "DEFAULT_ENDPOINT",
     "DEFAULT_NAME",
     "NODES",
     "ROBOTS",
@@ -188,7 +262,9 @@ __all__ = [
     "ok_reply",
     "parse_floats",
     "reply",
+    "run_main",
     "session_config",
     "sleep_until",
     "stop_event",
+    "stop_on_signals",
 ]

@@ -29,9 +29,9 @@ from typing import Any, NamedTuple
 
 from transport import messages as m
 from transport.errors import TransportError
-from transport.nodes._session_args import (
+from transport.nodes import (
     add_session_arguments,
-    keys_of,
+    node_keys,
     run_main,
     session_config,
     stop_on_signals,
@@ -272,7 +272,7 @@ def run(args: argparse.Namespace) -> int:
         radius=args.radius,
         radius_of=parse_radius_of(args.radius_of),
     )
-    keys = keys_of(args)
+    keys = node_keys(args)
     key = keys.obstacle_source(args.source)
     limiter = RateLimitedLog(log)
     frames: queue.Queue[tuple[float, Any]] = queue.Queue(FRAME_QUEUE)

@@ -22,7 +22,7 @@ from typing import TYPE_CHECKING
 
 from transport import messages as m
 from transport.errors import TransportError
-from transport.nodes._session_args import run_main
+from transport.nodes import run_main
 
 if TYPE_CHECKING:
     from controller.sim.run import RunResult

@@ -27,9 +27,9 @@ import msgspec
 from transport import messages as m
 from transport.errors import KeyExprError
 from transport.keys import Keys
-from transport.nodes._session_args import (
+from transport.nodes import (
     add_session_arguments,
-    keys_of,
+    node_keys,
     run_main,
     session_config,
     stop_on_signals,
@@ -214,7 +214,7 @@ def run(args: argparse.Namespace) -> int:
     if duration is not None and not 0.0 < duration <= MAX_DURATION_S:
         log.error("--duration=%r: expected 0 < S <= %g", duration, MAX_DURATION_S)
         return 2
-    keys = keys_of(args)
+    keys = node_keys(args)
     pattern = args.keys or f"{keys.root}/**"
     limiter = RateLimitedLog(log)
     session = open_session(session_config(args))

@@ -1,6 +1,6 @@
 """``veer router``: a Zenoh router (a ``mode: "router"`` session) that client nodes meet at.
 
-Listens on :data:`transport.session.DEFAULT_ENDPOINT` unless told otherwise (loopback only:
+Listens on :data:`transport.nodes.DEFAULT_ENDPOINT` unless told otherwise (loopback only:
 a listen endpoint off loopback is refused by :class:`transport.session.SessionConfig`), runs
 until SIGINT/SIGTERM or ``--duration``.
 """
@@ -11,13 +11,13 @@ import argparse
 import logging
 import time
 
-from transport.nodes._session_args import (
+from transport.nodes import (
+    DEFAULT_ENDPOINT,
     add_session_arguments,
     run_main,
     session_config,
     stop_on_signals,
 )
-from transport.session import DEFAULT_ENDPOINT
 
 log = logging.getLogger(__name__)
 
@@ -28,7 +28,7 @@ WAKE_PERIOD_S = 0.2
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The flags of ``veer router`` (``--listen`` defaults to DEFAULT_ENDPOINT)."""
-    add_session_arguments(parser)
+    add_session_arguments(parser, listen=DEFAULT_ENDPOINT)
     parser.add_argument("--duration", type=float, default=None, help="stop after S seconds")
 
 
@@ -40,8 +40,9 @@ def run(args: argparse.Namespace) -> int:
     if duration is not None and not 0.0 < duration <= MAX_DURATION_S:
         log.error("--duration=%r: expected 0 < S <= %g", duration, MAX_DURATION_S)
         return 2
-    if not args.listen and args.zenoh_config is None:
-        args.listen = [DEFAULT_ENDPOINT]
+    if args.zenoh_mode not in (None, "router"):
+        log.error("--zenoh-mode=%s: a router runs in mode router only", args.zenoh_mode)
+        return 2
     cfg = session_config(args, mode="router")
     deadline = None if duration is None else time.monotonic() + duration
     with stop_on_signals() as stop:

@@ -21,11 +21,11 @@ import subprocess
 import sys
 import time
 
-from transport.nodes import ROBOTS, instance_name
+from transport.nodes import DEFAULT_ENDPOINT, ROBOTS, add_session_arguments, instance_name
 
 #: Scenario of each robot when ``--scenario`` is not given.
 DEFAULT_SCENARIO = {"ur5": "paper-test1", "iiwa14": "paper-test5"}
-DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
+DEFAULT_LISTEN = DEFAULT_ENDPOINT
 #: How long a child gets between SIGTERM and SIGKILL, s.
 TERM_TIMEOUT_S = 5.0
 #: How long to wait for the simulator's port to open, s.
@@ -44,11 +44,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--law", default=None, help="override the scenario's law")
     parser.add_argument("--mode", choices=("full", "reduced"), default=None, help="mode")
-    parser.add_argument(
-        "--listen", default=DEFAULT_LISTEN, help=f"the simulator's endpoint ({DEFAULT_LISTEN})"
-    )
-    parser.add_argument("--name", default=None, help="instance name (default: the robot's)")
     parser.add_argument("--duration", type=float, default=None, help="stop after S seconds")
+    # The simulator's session takes these (it is the hub: it listens, the other nodes
+    # connect to its first --listen endpoint as clients).
+    add_session_arguments(parser, listen=DEFAULT_LISTEN)
     web = parser.add_argument_group("web page")
     web.add_argument("--no-web", action="store_true", help="do not start the web page")
     web.add_argument(
@@ -161,14 +160,25 @@ def run(args: argparse.Namespace) -> int:
         if problem is not None:
             print(f"veer run: error: {problem}", file=sys.stderr)
             return 2
+    if args.zenoh_mode == "client":
+        print("veer run: error: --zenoh-mode client: the simulator listens (peer or router)")
+        return 2
     stop = stop_event()
     scenario = args.scenario or DEFAULT_SCENARIO[args.robot]
-    endpoint = args.listen
+    listen = args.listen or [DEFAULT_LISTEN]
+    endpoint = listen[0]
     host, port = _host_port(endpoint)
     args.name = instance_name(args)
-    keys = Keys(args.name)
+    keys = Keys(args.name, args.prefix)
     veer = [sys.executable, "-m", "controller.cli"]
-    client = ["--connect", endpoint, "--zenoh-mode", "client", "--name", args.name]
+    names = ["--name", args.name, "--prefix", args.prefix]
+    client = ["--connect", endpoint, "--zenoh-mode", "client", *names]
+    hub = [x for e in listen for x in ("--listen", e)]
+    hub += [x for e in args.connect or () for x in ("--connect", e)]
+    if args.zenoh_mode is not None:
+        hub += ["--zenoh-mode", args.zenoh_mode]
+    if args.zenoh_config is not None:
+        hub += ["--zenoh-config", args.zenoh_config]
     ctl = ["controller", "--robot", args.robot, "--scenario", scenario, "--enable", *client]
     if args.law:
         ctl += ["--law", args.law]
@@ -182,17 +192,15 @@ def run(args: argparse.Namespace) -> int:
             args.robot,
             "--scenario",
             scenario,
-            "--listen",
-            endpoint,
-            "--name",
-            args.name,
+            *hub,
+            *names,
         ],
         "controller": [*veer, *ctl],
         "obstacles": [*veer, "obstacles", "--scenario", scenario, *client],
     }
     if not args.no_web:
         web = [*veer, "web", "--connect", endpoint, "--zenoh-mode", "client"]
-        web += ["--name", args.name, "--robot", args.robot]
+        web += [*names, "--robot", args.robot]
         web += ["--host", args.web_host, "--port", str(args.web_port)]
         if args.web_token is not None:
             web += ["--token", args.web_token]

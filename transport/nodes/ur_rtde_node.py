@@ -24,9 +24,9 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 from transport import messages as m
-from transport.nodes._session_args import (
+from transport.nodes import (
     add_session_arguments,
-    keys_of,
+    node_keys,
     run_main,
     session_config,
     stop_on_signals,
@@ -217,7 +217,7 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as e:
         log.error("%s", e)
         return 2
-    keys = keys_of(args)
+    keys = node_keys(args)
     limiter = RateLimitedLog(log)
     with stop_on_signals() as stop:
         driver = _make_driver(args, params.period_s)
