@@ -10,6 +10,8 @@ Rust allocations, numba, BLAS) only in ``mallinfo2``; malloc fragmentation as fr
 the arenas that RSS keeps.
 
 Call :meth:`MemProbe.maybe_dump` from the node's loop; it costs one clock read when not due.
+:meth:`MemProbe.time_us` collects durations (the controller node times its receive → tick →
+publish path with it) whose percentiles go into the next line.
 """
 
 from __future__ import annotations
@@ -89,6 +91,7 @@ class MemProbe:
         self._types0: collections.Counter[str] | None = None
         self._snap0: Any = None
         self.extra: dict[str, Any] = {}
+        self._times: dict[str, list[float]] = {}
         if self.path is not None and os.environ.get(ENV_TRACEMALLOC) == "1":
             import tracemalloc
 
@@ -97,6 +100,12 @@ class MemProbe:
     @property
     def enabled(self) -> bool:
         return self.path is not None
+
+    def time_us(self, name: str, value_us: float) -> None:
+        """Add one duration to the ``name`` series (percentiles in the next line), us."""
+        series = self._times.setdefault(name, [])
+        if len(series) < 200_000:
+            series.append(value_us)
 
     def maybe_dump(self) -> None:
         """Write one line if the period elapsed."""
@@ -145,5 +154,19 @@ class MemProbe:
                 for s in stats
             ]
         rec.update(self.extra)
+        if self._times:
+            import numpy as np
+
+            rec["times_us"] = {
+                name: {
+                    "n": len(v),
+                    "p50": round(float(np.percentile(v, 50)), 1),
+                    "p99": round(float(np.percentile(v, 99)), 1),
+                    "max": round(float(np.max(v)), 1),
+                }
+                for name, v in self._times.items()
+                if v
+            }
+            self._times = {}
         with self.path.open("a") as f:
             f.write(json.dumps(rec) + "\n")

@@ -257,6 +257,7 @@ def run(args: argparse.Namespace) -> int:
     )
     from transport.messages import JointCommand, Plan, Telemetry, encode
     from transport.nodes import node_keys, session_config, stop_event
+    from transport.nodes._memtrace import MemProbe
     from transport.session import open_session
 
     logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
@@ -296,6 +297,7 @@ def run(args: argparse.Namespace) -> int:
     plan_pub = session.declare_publisher(keys.plan)
     queries = _Queries(session, keys, service, ratelog)
     queries.start()
+    probe = MemProbe()  # off unless VEER_MEMTRACE is set
     seq = 0
     tel_seq = 0
     plan_version = 0
@@ -345,12 +347,26 @@ def run(args: argparse.Namespace) -> int:
     def tick_on(polled: Any) -> bool:
         nonlocal last_stamp, plan_version
         service.counters["skipped_states"] += polled.skipped
+        t0 = time.perf_counter()
         taken = take_state(service, polled.sample.payload, polled.sample.arrival, ratelog)
         if taken is None:
             return False
         out, last_stamp = taken
+        t1 = time.perf_counter()
         publish_command(out.dq)
+        t2 = time.perf_counter()
         publish_telemetry(out.telemetry)
+        if probe.enabled:
+            # Transport costs outside the tick: state published → taken out of the ring
+            # (same clock on one machine), decoding and the service around the tick, the
+            # command's encode + put, the telemetry's.
+            t3 = time.perf_counter()
+            tick_us = out.telemetry["tick_us"]
+            probe.time_us("state_to_take", (time.time() - (t1 - t0) - last_stamp) * 1e6)
+            probe.time_us("tick", tick_us)
+            probe.time_us("take_state_minus_tick", (t1 - t0) * 1e6 - tick_us)
+            probe.time_us("publish_command", (t2 - t1) * 1e6)
+            probe.time_us("publish_telemetry", (t3 - t2) * 1e6)
         info = service.plan_info
         if info is not None and info.version != plan_version:
             plan_version = info.version
@@ -370,9 +386,6 @@ def run(args: argparse.Namespace) -> int:
     # The garbage collector stays out of the ticks: what start-up built is frozen (never
     # scanned again), automatic collection is off, and the collector runs right after a
     # command went out, with the standard thresholds (or in full while no state arrives).
-    from transport.nodes._memtrace import MemProbe
-
-    probe = MemProbe()
     gc.collect()
     gc.freeze()
     gc.disable()
