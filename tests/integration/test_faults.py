@@ -16,6 +16,7 @@ from collections.abc import Iterator
 
 import numpy as np
 import pytest
+import zenoh
 from netharness import Collector, Hub, Procs, wait_for
 
 from robots import load_robot
@@ -194,8 +195,20 @@ def test_source_killed_liveliness_stops_at_once(
     running: Hub, module_procs: Procs, scenario_path: str
 ) -> None:
     # With a 1 s obstacle timeout, only the source's liveliness loss can stop it within 100 ms.
+    # Two parts: the killed process's teardown (the kernel closes its socket only after
+    # unmapping its memory; the hub's zenoh then drops the token at once, seen here by a
+    # liveliness callback on the hub), then the controller (the DELETE routed to it, taken
+    # out with the next joint state, the tick that reports STALE_OBSTACLES).
     assert running.query(KEYS.config, {"obstacle_timeout_s": 1.0}).ok
     tel = Collector(running.session, KEYS.telemetry)
+    gone: list[float] = []
+
+    def on_token(sample) -> None:
+        deleted = sample.kind == zenoh.SampleKind.DELETE
+        if deleted and str(sample.key_expr) == KEYS.alive("scripted"):
+            gone.append(time.time())
+
+    watcher = running.session.liveliness().declare_subscriber(KEYS.alive_wildcard, on_token)
     try:
         _wait_moving(tel, 10.0, module_procs)
         tel.clear()
@@ -206,16 +219,22 @@ def test_source_killed_liveliness_stops_at_once(
             "STALE_OBSTACLES after the source's kill",
         )
         latency = stale.stamp - t_kill
+        assert gone, "the hub never saw the source's token go"
+        teardown = gone[0] - t_kill
         ok_between = [t for t in tel.items if t.stamp < stale.stamp]
         print(
             f"\nsource SIGKILLed: STALE_OBSTACLES in telemetry {latency * 1e3:.1f} ms later "
-            f"({len(ok_between)} OK telemetry in between)"
+            f"(token gone at the hub after {teardown * 1e3:.1f} ms; {len(ok_between)} OK "
+            "telemetry in between)"
         )
-        assert latency < 0.1
+        # The controller's part: a few state periods at most, whatever the load.
+        assert latency - teardown < 0.05, (latency, teardown)
+        assert latency < 0.1, f"{latency * 1e3:.0f} ms, of which teardown {teardown * 1e3:.0f} ms"
         module_procs.procs["obstacles"].wait(timeout=5.0)
         _start(module_procs, running, "obstacles", scenario_path)
         _wait_moving(tel, 30.0, module_procs)  # a restarted source: it moves again
     finally:
+        watcher.undeclare()
         tel.close()
         assert running.query(KEYS.config, {"obstacle_timeout_s": 0.05}).ok
 

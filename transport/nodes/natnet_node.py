@@ -305,7 +305,9 @@ def run(args: argparse.Namespace) -> int:
                 return 1
             log.info("connected to %s (NatNet %s)", args.server, client.protocol_version)
             client.run_async()
-            token = declare_alive(session, keys, NODE_NAME)
+            # The token is named after the source, so that the controller marks this
+            # source's obstacles stale at once when the token goes away.
+            token = declare_alive(session, keys, args.source)
             deadline = None if args.duration is None else time.monotonic() + args.duration
             last_put = -math.inf
             try:
