@@ -40,11 +40,12 @@ servo_timeout_s     (0, 1]      s
 from __future__ import annotations
 
 import concurrent.futures
+import functools
 import json
 import math
 import threading
 import tomllib
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -329,13 +330,19 @@ class ServiceTick:
 
     Attributes:
         dq: Joint velocity command, (n,) rad/s (finite, within the limits).
-        telemetry: The Telemetry fields of this tick (without version, stamp, seq).
         output: The controller tick's whole output.
+        telemetry: The Telemetry fields of this tick (without version, stamp, seq), built
+            on first access from what the tick captured: the node publishes the command
+            first and builds the telemetry after it (about 25 us off the command's path).
     """
 
     dq: np.ndarray
-    telemetry: dict[str, Any]
     output: TickOutput
+    build_telemetry: Callable[[], dict[str, Any]] = field(repr=False, compare=False)
+
+    @functools.cached_property
+    def telemetry(self) -> dict[str, Any]:
+        return self.build_telemetry()
 
 
 @dataclass(frozen=True)
@@ -794,7 +801,17 @@ class ControlService:
             raise ServiceInputError("dq", "non-finite", "a finite command")
         state = self._state_of(out, obs_state)
         self._count(state, out)
-        return ServiceTick(out.command.dq, self._telemetry(out, state), out)
+        # What the telemetry reads that a later tick or a config change would alter.
+        snapshot = (
+            self._T_tool,
+            dict(self.counters),
+            self._enabled,
+            self.scenario.name,
+            self._servo_angular_ignored,
+        )
+        return ServiceTick(
+            out.command.dq, out, functools.partial(self._telemetry, out, state, snapshot)
+        )
 
     def _state_of(self, out: TickOutput, obs_state: str) -> str:
         ev = out.command.events
@@ -821,8 +838,10 @@ class ControlService:
             self.counters["fallbacks"] += 1
         self._prev_state = state
 
-    def _telemetry(self, out: TickOutput, state: str) -> dict[str, Any]:
-        T = self._T_tool
+    def _telemetry(
+        self, out: TickOutput, state: str, snapshot: tuple[np.ndarray, dict, bool, str, bool]
+    ) -> dict[str, Any]:
+        T, counters, enabled, scenario, servo_angular_ignored = snapshot
         ref = out.reference
         cfg = out.config
         err_p = float(np.linalg.norm(ref.p_m - T[:3, 3]))
@@ -832,8 +851,8 @@ class ControlService:
             "mode": cfg.mode,
             "law": cfg.law,
             "solver": cfg.solver,
-            "enabled": self._enabled,
-            "scenario": self.scenario.name,
+            "enabled": enabled,
+            "scenario": scenario,
             "supervisor": state,
             "min_dist_m": out.min_dist_m if math.isfinite(out.min_dist_m) else None,
             "closest_region": names[out.closest_region] if out.closest_region >= 0 else None,
@@ -845,8 +864,8 @@ class ControlService:
             "q": out.state.q.tolist(),
             "dq": out.command.dq.tolist(),
             "tool_pose": [*T[:3, 3].tolist(), *quat_wxyz(T[:3, :3])],
-            "counters": dict(self.counters),
-            "servo_angular_ignored": self._servo_angular_ignored,
+            "counters": counters,
+            "servo_angular_ignored": servo_angular_ignored,
             "ref_pose": [*np.asarray(ref.p_m).tolist(), *quat_wxyz(ref.R)],
         }
 
