@@ -17,6 +17,11 @@ Run from the repository root::
     .venv/bin/python benchmarks/e2e_latency.py --quick         # 4 cases x 5 s, then 20 s RSS
     .venv/bin/python benchmarks/e2e_latency.py --laws qp --rates 1000 --duration 60 --json out.json
 
+With ``VEER_MEMTRACE=<file>`` (and ``VEER_MEMTRACE_PERIOD=<s>``) in the environment each
+controller appends memory lines (smaps, glibc ``mallinfo2``, object counts; tracemalloc with
+``VEER_TRACEMALLOC=1``) and the percentiles of its receive → tick → publish steps to the file
+(``transport/nodes/_memtrace.py``).
+
 Everything listens on 127.0.0.1 only; the children run in their own process groups and are
 stopped by group (SIGTERM, then SIGKILL) whatever happens.
 """
