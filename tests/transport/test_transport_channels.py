@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import threading
 import time
 from collections.abc import Callable
 
@@ -82,6 +83,68 @@ def test_recv_times_out_within_bounds(local: zenoh.Session) -> None:
         local.delete(KEYS.joint_state)
         polled = sub.recv(0.5)
         assert polled.sample is not None and polled.sample.kind == "delete" and polled.skipped == 1
+
+
+def _wake_threads() -> list[threading.Thread]:
+    return [t for t in threading.enumerate() if t.name.startswith("wake ")]
+
+
+def test_woken_subscriber_keeps_the_newest_and_counts_skipped(local: zenoh.Session) -> None:
+    with LatestSubscriber(local, KEYS.joint_state, capacity=16, wake=True) as sub:
+        assert sub.poll() == (None, 0, False)
+        for i in range(5):
+            local.put(KEYS.joint_state, str(i).encode())
+        seen, newest = 0, None
+        deadline = time.monotonic() + 2.0
+        while newest != b"4" and time.monotonic() < deadline:
+            polled = sub.recv(0.5)
+            assert polled.sample is not None and not polled.saturated
+            seen += polled.skipped + 1
+            newest = polled.sample.payload
+        assert newest == b"4" and seen == 5, "every sample taken once, the newest last"
+        assert sub.poll().sample is None
+
+
+def test_woken_subscriber_wakes_at_once_and_times_out(
+    pair: tuple[zenoh.Session, zenoh.Session],
+) -> None:
+    a, b = pair
+    with LatestSubscriber(a, KEYS.joint_state, wake=True) as sub:
+        t0 = time.monotonic()
+        assert sub.recv(0.05).sample is None
+        assert 0.05 <= time.monotonic() - t0 < 0.1
+        with pytest.raises(ValueError):
+            sub.recv(-1.0)
+        assert _until(lambda: b.put(KEYS.joint_state, b"ping") or sub.poll().sample is not None)
+        time.sleep(0.2)  # pings still in flight arrive
+        sub.poll()
+        put_at: list[float] = []
+        timer = threading.Timer(
+            0.1, lambda: (put_at.append(time.monotonic()), b.put(KEYS.joint_state, b"q"))
+        )
+        timer.start()
+        try:
+            polled = sub.recv(2.0)
+        finally:
+            timer.join()
+        assert polled.sample is not None and polled.sample.payload == b"q"
+        # Woken by the sample, not by a poll period or the timeout (generous for a loaded box).
+        assert polled.sample.arrival - put_at[0] < 0.05
+    assert not _wake_threads(), "close() ends the wake thread"
+
+
+@pytest.mark.parametrize("wake", [False, True])
+def test_subscriber_after_its_session_closed(open_zenoh: OpenZenoh, wake: bool) -> None:
+    session = open_zenoh(SessionConfig().to_zenoh_config())
+    sub = LatestSubscriber(session, KEYS.joint_state, wake=wake)
+    assert len(_wake_threads()) == int(wake)
+    session.close()
+    t0 = time.monotonic()
+    with pytest.raises(zenoh.ZError):  # the ring is gone, in either mode
+        sub.recv(0.5)
+    assert time.monotonic() - t0 < 0.1
+    sub.close()
+    assert not _wake_threads()
 
 
 def test_fifo_subscriber_gets_every_source_in_order(local: zenoh.Session) -> None:

@@ -247,6 +247,7 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from controller.errors import ConfigError, VeerError
+    from controller.realtime import keep_heap
     from controller.service import ControlService, load_tracker_transform
     from transport.channels import (
         FifoSubscriber,
@@ -284,11 +285,14 @@ def run(args: argparse.Namespace) -> int:
     except VeerError as e:
         log.error("%s", e)
         return 2
+    heap_kept = keep_heap()  # before the first tick: large freed blocks stay for reuse
     keys = node_keys(args)
     n = service.robot.nq
     session = open_session(session_config(args))
     token = declare_alive(session, keys, "controller")
-    state_sub = LatestSubscriber(session, keys.joint_state)
+    # Woken as soon as a joint state arrives (no polling delay); the timeout is the
+    # fallback telemetry period.
+    state_sub = LatestSubscriber(session, keys.joint_state, wake=True)
     obs_sub = FifoSubscriber(session, keys.obstacles_wildcard, capacity=512)
     servo_sub = FifoSubscriber(session, keys.servo, capacity=64)
     live = Liveliness(session, keys)
@@ -304,11 +308,12 @@ def run(args: argparse.Namespace) -> int:
     last_stamp = 0.0
     t_end = math.inf if args.duration is None else time.monotonic() + args.duration
     log.info(
-        "controller %s on %s: %s, %s",
+        "controller %s on %s: %s, %s, heap %s",
         args.robot,
         keys.root,
         service.scenario.name,
         "enabled" if args.enable else "disabled (hold)",
+        "kept (mallopt)" if heap_kept else "default (mallopt unavailable)",
     )
 
     def drain_inputs() -> None:
@@ -362,7 +367,7 @@ def run(args: argparse.Namespace) -> int:
             # command's encode + put, the telemetry's.
             t3 = time.perf_counter()
             tick_us = out.telemetry["tick_us"]
-            probe.time_us("state_to_take", (time.time() - (t1 - t0) - last_stamp) * 1e6)
+            probe.time_us("state_to_take", (time.time() - (t3 - t0) - last_stamp) * 1e6)
             probe.time_us("tick", tick_us)
             probe.time_us("take_state_minus_tick", (t1 - t0) * 1e6 - tick_us)
             probe.time_us("publish_command", (t2 - t1) * 1e6)
