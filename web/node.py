@@ -13,27 +13,18 @@ import signal
 import sys
 import threading
 
+from transport.nodes import add_session_arguments, session_config
+
 DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Add the ``veer web`` options to ``parser``."""
-    parser.add_argument(
-        "--connect",
-        action="append",
-        default=None,
-        help=f"Zenoh endpoint of the controller (repeatable; default {DEFAULT_CONNECT})",
-    )
-    parser.add_argument(
-        "--zenoh-mode",
-        choices=("peer", "client"),
-        default="peer",
-        help="zenoh session mode (default peer; client of a hub that routes, as veer run uses)",
-    )
-    parser.add_argument("--name", default="ur5", help="instance name: veer/<name>/... keys")
+    """Add the ``veer web`` options to ``parser``: the page's own and the network options
+    every node takes (``transport.nodes.add_session_arguments``: ``--name`` defaulting to
+    the robot's, ``--prefix``, ``--listen``, ``--connect`` defaulting to
+    :data:`DEFAULT_CONNECT`, ``--zenoh-mode``, ``--zenoh-config``)."""
     parser.add_argument("--robot", default="ur5", help="robot name or directory (ur5, iiwa14)")
     parser.add_argument("--tool", default=None, help="robot tool (default: none, the flange)")
-    parser.add_argument("--prefix", default="veer", help="key prefix (default veer)")
     parser.add_argument("--host", default="127.0.0.1", help="address to serve the page on")
     parser.add_argument("--port", type=int, default=8080, help="port to serve the page on")
     parser.add_argument(
@@ -50,20 +41,28 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--max-runtime-s", type=float, default=None, help="stop after this long (tests)"
     )
+    add_session_arguments(parser, connect=DEFAULT_CONNECT)
+
+
+def _instance_name(args: argparse.Namespace) -> str:
+    """``--name``, else the robot's name (the last part of a robot directory)."""
+    from pathlib import Path
+
+    return args.name or Path(args.robot).name
 
 
 def run(args: argparse.Namespace) -> int:
     """Serve the page until SIGINT/SIGTERM (or ``--max-runtime-s``); returns the exit code."""
     from robots.errors import VeerError
-    from transport.session import SessionConfig
     from web.app import WebApp, WebConfig
 
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     try:
+        session_cfg = session_config(args)
         cfg = WebConfig(
             robot=args.robot,
-            name=args.name,
-            connect=tuple(args.connect or (DEFAULT_CONNECT,)),
+            name=_instance_name(args),
+            connect=session_cfg.connect,
             host=args.host,
             port=args.port,
             token=args.token,
@@ -72,7 +71,7 @@ def run(args: argparse.Namespace) -> int:
             scripted_source=args.scripted_source,
             lite=args.lite,
         )
-        app = WebApp(cfg, SessionConfig(connect=cfg.connect, mode=args.zenoh_mode))
+        app = WebApp(cfg, session_cfg)
     except VeerError as e:
         print(f"veer web: error: {e}", file=sys.stderr)
         return 2

@@ -95,3 +95,21 @@ def test_run_forwards_the_network_flags() -> None:
     args = _parser("run").parse_args([])
     assert args.listen is None and args.prefix == "veer"
     assert nodes.session_config(args).listen == (DEFAULT_ENDPOINT,)
+
+
+def test_web_takes_the_same_network_flags() -> None:
+    from web import node as web_node
+
+    parser = argparse.ArgumentParser(prog="veer web")
+    web_node.add_arguments(parser)
+    assert NETWORK_FLAGS <= _flags(parser)
+    args = parser.parse_args(["--robot", "iiwa14"])
+    assert web_node._instance_name(args) == "iiwa14", "the name defaults to the robot's"
+    cfg = nodes.session_config(args)
+    assert cfg.connect == (web_node.DEFAULT_CONNECT,) and cfg.listen == ()
+    assert cfg.mode is None  # peer, as before
+    argv = ["--name", "left", "--prefix", "lab", "--connect", "tcp/127.0.0.1:9002"]
+    args = parser.parse_args([*argv, "--zenoh-mode", "client"])
+    assert web_node._instance_name(args) == "left" and args.prefix == "lab"
+    cfg = nodes.session_config(args)
+    assert (cfg.connect, cfg.mode) == (("tcp/127.0.0.1:9002",), "client")
