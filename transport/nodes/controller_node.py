@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import gc
 import logging
+import queue
 import threading
 import time
 from typing import Any
@@ -27,8 +28,8 @@ GC_THRESHOLDS = (700, 10, 10)
 IDLE_PERIOD_S = 0.02
 #: Longest the shutdown waits for states to decelerate on, s.
 SHUTDOWN_S = 3.0
-#: Poll period of the query worker, s.
-QUERY_POLL_S = 0.002
+#: Longest the query worker waits for a query before it checks for shutdown, s.
+QUERY_WAIT_S = 0.25
 
 
 def _collect_between_ticks() -> None:
@@ -71,7 +72,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 class _Queries:
-    """Answers config / goal / plan queries on its own thread."""
+    """Answers config / goal / plan queries on its own thread.
+
+    One thread per queryable blocks in its ring's ``recv()`` (GIL released) and hands the
+    queries to the worker through a queue, so nothing polls: the control thread is not
+    interrupted by a worker waking every few milliseconds to look for queries.
+    """
 
     def __init__(self, session: Any, keys: Any, service: Any, ratelog: Any) -> None:
         import zenoh
@@ -85,28 +91,46 @@ class _Queries:
             "goal": session.declare_queryable(keys.goal, zenoh.handlers.RingChannel(32)),
             "plan": session.declare_queryable(keys.plan, zenoh.handlers.RingChannel(32)),
         }
+        self._inbox: queue.SimpleQueue[tuple[str, Any]] = queue.SimpleQueue()
+        self._pumps = [
+            threading.Thread(
+                target=self._pump, args=(kind, q.handler), name=f"query {kind}", daemon=True
+            )
+            for kind, q in self._qs.items()
+        ]
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._loop, name="queries", daemon=True)
 
     def start(self) -> None:
+        for pump in self._pumps:
+            pump.start()
         self._thread.start()
 
     def close(self) -> None:
         self._stop.set()
         self._thread.join(timeout=PLAN_JOIN_S)
         for q in self._qs.values():
-            q.undeclare()
+            q.undeclare()  # ends the pumps' recv()
+        for pump in self._pumps:
+            pump.join(timeout=1.0)
+
+    def _pump(self, kind: str, handler: Any) -> None:
+        import zenoh
+
+        while True:
+            try:
+                query = handler.recv()
+            except zenoh.ZError:
+                return  # undeclared, or the session closed
+            self._inbox.put((kind, query))
 
     def _loop(self) -> None:
         while not self._stop.is_set():
-            idle = True
-            for kind, q in self._qs.items():
-                query = q.try_recv()
-                if query is not None:
-                    idle = False
-                    self._answer(kind, query)
-            if idle:
-                time.sleep(QUERY_POLL_S)
+            try:
+                kind, query = self._inbox.get(timeout=QUERY_WAIT_S)
+            except queue.Empty:
+                continue
+            self._answer(kind, query)
 
     def _answer(self, kind: str, query: Any) -> None:
         from controller.errors import ConfigError, PlanningError
