@@ -11,12 +11,16 @@ Measured on loopback TCP between two sessions of one process: put to ``recv`` re
 zenoh callback; an empty :meth:`LatestSubscriber.poll` costs about 1 us.
 
 A :class:`LatestSubscriber` made with ``wake=True`` (the controller's joint states) instead
-runs one Python thread that blocks in the ring's ``recv()`` (GIL released) and hands each
-sample to the caller through a short deque and a :class:`threading.Event`, which the
-caller's ``recv(timeout_s)`` waits on: woken within tens of microseconds of the sample, a
-real timeout, no CPU while idle, and zenoh's threads still never wait for Python (the ring
-stays in front). Measured between two processes at 1 kHz: publish → woken p50 about 0.1 ms,
-against 0.27 ms for the 0.2 ms sleep-poll.
+blocks in the ring's own ``recv()``, which releases the GIL, so it returns as soon as zenoh
+hands the sample over. That ``recv()`` has no timeout, so a timer thread ends the wait at
+its deadline with an empty put that only this session sees (``allowed_destination`` session-
+local) and that carries a random attachment no remote sender knows; the timer sleeps
+until the deadline the waiting ``recv`` posted, so it wakes at most once per timeout period
+(50 Hz for the controller) while samples flow. Measured between two processes at 1 kHz
+(the controller node and the e2e benchmark's robot, iiwa, machine load 2-4): state published
+→ taken out p50 200-300 us against 325-450 us with the 0.2 ms sleep-poll; an idle controller
+(no states, 50 Hz fallback telemetry, its query worker no longer polling either) uses 3 % of
+a core against 12 %. ``wake`` needs a key without wildcards (the timer puts on it).
 
 Each sample is stamped with ``time.monotonic()`` when it is taken out of the channel; that
 arrival time is what freshness is judged by. It is at most one poll period (or
@@ -166,6 +170,9 @@ class LatestSubscriber(_RingSubscriber):
         self._handler: Any = None
         if not wake:
             return
+        if "*" in key or "$" in key:
+            self.close()
+            raise ValueError(f"key={key!r}: wake=True needs a key without wildcards")
         self._handler = self._sub.handler
         # The timer's wake-up: an empty put carrying this attachment, delivered only inside
         # this session; nobody else knows the attachment, so no remote sample passes for it.
@@ -209,7 +216,10 @@ class LatestSubscriber(_RingSubscriber):
                 self._kick.clear()
                 continue
             if self._blocked:
-                self._waker.put(b"", attachment=self._token)
+                try:
+                    self._waker.put(b"", attachment=self._token)
+                except zenoh.ZError:
+                    return  # the session closed: recv() fails on the closed ring itself
             # Park until recv() posts a later deadline (it kicks when it sees _parked).
             self._parked = True
             if self._deadline == deadline and not self._closing:

@@ -109,10 +109,14 @@ def test_woken_subscriber_wakes_at_once_and_times_out(
     pair: tuple[zenoh.Session, zenoh.Session],
 ) -> None:
     a, b = pair
+    spy = LatestSubscriber(b, KEYS.joint_state)
     with LatestSubscriber(a, KEYS.joint_state, wake=True) as sub:
+        time.sleep(0.2)  # the peers have exchanged their subscriptions
         t0 = time.monotonic()
         assert sub.recv(0.05).sample is None
         assert 0.05 <= time.monotonic() - t0 < 0.1
+        time.sleep(0.1)
+        assert spy.poll().sample is None, "the timer's wake-up stays inside its session"
         with pytest.raises(ValueError):
             sub.recv(-1.0)
         assert _until(lambda: b.put(KEYS.joint_state, b"ping") or sub.poll().sample is not None)
@@ -131,6 +135,12 @@ def test_woken_subscriber_wakes_at_once_and_times_out(
         # Woken by the sample, not by a poll period or the timeout (generous for a loaded box).
         assert polled.sample.arrival - put_at[0] < 0.05
     assert not _wake_threads(), "close() ends the wake thread"
+
+
+def test_woken_subscriber_needs_a_concrete_key(local: zenoh.Session) -> None:
+    with pytest.raises(ValueError, match="wildcards"):
+        LatestSubscriber(local, KEYS.obstacles_wildcard, wake=True)
+    assert not _wake_threads()
 
 
 @pytest.mark.parametrize("wake", [False, True])
