@@ -20,7 +20,7 @@ import zenoh
 from netharness import Collector, Hub, Procs, wait_for
 
 from robots import load_robot
-from transport.channels import FifoSubscriber
+from transport.channels import FifoSubscriber, Received
 from transport.keys import Keys
 from transport.messages import decode_joint_state
 
@@ -244,11 +244,20 @@ def test_controller_killed_sim_stops_within_its_timeout(running: Hub, module_pro
     states = FifoSubscriber(running.session, KEYS.joint_state, capacity=8192)
     period = 1.0 / 500.0  # the sim's default rate
     try:
-        states.drain()
-        time.sleep(0.05)
+        # Kill while the arm moves clearly (not while it slows down at a leg's end).
+        recent: list[Received] = []
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline:
+            recent = states.drain() or recent
+            if (
+                recent
+                and np.abs(decode_joint_state(recent[-1].payload).dq).max() > 2 * MOVING_RAD_S
+            ):
+                break
+            time.sleep(0.01)
         t_kill = _signal(module_procs, "controller", signal.SIGKILL)
         time.sleep(1.0)
-        msgs = [decode_joint_state(r.payload) for r in states.drain()]
+        msgs = [decode_joint_state(r.payload) for r in [*recent[-1:], *states.drain()]]
     finally:
         states.close()
     dq = np.array([m.dq for m in msgs])
