@@ -40,11 +40,12 @@ servo_timeout_s     (0, 1]      s
 from __future__ import annotations
 
 import concurrent.futures
+import functools
 import json
 import math
 import threading
 import tomllib
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -185,9 +186,36 @@ def check_transform(value: Any) -> np.ndarray:
     return T
 
 
-def _quat_wxyz(R: np.ndarray) -> list[float]:
-    q = pin.Quaternion(R)
-    return [float(q.w), float(q.x), float(q.y), float(q.z)]
+def quat_wxyz(R: np.ndarray) -> list[float]:
+    """The unit quaternion [w, x, y, z] of the rotation matrix ``R`` (3, 3).
+
+    Eigen's own conversion (the one ``pin.Quaternion(R)`` runs, same signs), in plain
+    Python: ``pin.Quaternion(R)`` with a C-ordered ``R`` leaks 80 bytes of native memory per
+    call with eigenpy 3.13 (the column-major copy of ``R`` is never freed), and telemetry
+    converts two rotations per tick, which was the controller's whole RSS growth at 1 kHz
+    (about 9.5 MB/min).
+    """
+    m = np.asarray(R, dtype=float).tolist()
+    trace = m[0][0] + m[1][1] + m[2][2]
+    if trace > 0.0:
+        t = math.sqrt(trace + 1.0)
+        w = 0.5 * t
+        t = 0.5 / t
+        return [w, (m[2][1] - m[1][2]) * t, (m[0][2] - m[2][0]) * t, (m[1][0] - m[0][1]) * t]
+    i = 0
+    if m[1][1] > m[0][0]:
+        i = 1
+    if m[2][2] > m[i][i]:
+        i = 2
+    j = (i + 1) % 3
+    k = (j + 1) % 3
+    t = math.sqrt(m[i][i] - m[j][j] - m[k][k] + 1.0)
+    xyz = [0.0, 0.0, 0.0]
+    xyz[i] = 0.5 * t
+    t = 0.5 / t
+    xyz[j] = (m[j][i] + m[i][j]) * t
+    xyz[k] = (m[k][i] + m[i][k]) * t
+    return [(m[k][j] - m[j][k]) * t, *xyz]
 
 
 def _rotation_from_wxyz(q: list[float]) -> np.ndarray:
@@ -302,13 +330,19 @@ class ServiceTick:
 
     Attributes:
         dq: Joint velocity command, (n,) rad/s (finite, within the limits).
-        telemetry: The Telemetry fields of this tick (without version, stamp, seq).
         output: The controller tick's whole output.
+        telemetry: The Telemetry fields of this tick (without version, stamp, seq), built
+            on first access from what the tick captured: the node publishes the command
+            first and builds the telemetry after it (about 25 us off the command's path).
     """
 
     dq: np.ndarray
-    telemetry: dict[str, Any]
     output: TickOutput
+    build_telemetry: Callable[[], dict[str, Any]] = field(repr=False, compare=False)
+
+    @functools.cached_property
+    def telemetry(self) -> dict[str, Any]:
+        return self.build_telemetry()
 
 
 @dataclass(frozen=True)
@@ -767,7 +801,17 @@ class ControlService:
             raise ServiceInputError("dq", "non-finite", "a finite command")
         state = self._state_of(out, obs_state)
         self._count(state, out)
-        return ServiceTick(out.command.dq, self._telemetry(out, state), out)
+        # What the telemetry reads that a later tick or a config change would alter.
+        snapshot = (
+            self._T_tool,
+            dict(self.counters),
+            self._enabled,
+            self.scenario.name,
+            self._servo_angular_ignored,
+        )
+        return ServiceTick(
+            out.command.dq, out, functools.partial(self._telemetry, out, state, snapshot)
+        )
 
     def _state_of(self, out: TickOutput, obs_state: str) -> str:
         ev = out.command.events
@@ -794,8 +838,10 @@ class ControlService:
             self.counters["fallbacks"] += 1
         self._prev_state = state
 
-    def _telemetry(self, out: TickOutput, state: str) -> dict[str, Any]:
-        T = self._T_tool
+    def _telemetry(
+        self, out: TickOutput, state: str, snapshot: tuple[np.ndarray, dict, bool, str, bool]
+    ) -> dict[str, Any]:
+        T, counters, enabled, scenario, servo_angular_ignored = snapshot
         ref = out.reference
         cfg = out.config
         err_p = float(np.linalg.norm(ref.p_m - T[:3, 3]))
@@ -805,8 +851,8 @@ class ControlService:
             "mode": cfg.mode,
             "law": cfg.law,
             "solver": cfg.solver,
-            "enabled": self._enabled,
-            "scenario": self.scenario.name,
+            "enabled": enabled,
+            "scenario": scenario,
             "supervisor": state,
             "min_dist_m": out.min_dist_m if math.isfinite(out.min_dist_m) else None,
             "closest_region": names[out.closest_region] if out.closest_region >= 0 else None,
@@ -817,10 +863,10 @@ class ControlService:
             "tool_error_rad": err_r,
             "q": out.state.q.tolist(),
             "dq": out.command.dq.tolist(),
-            "tool_pose": [*T[:3, 3].tolist(), *_quat_wxyz(T[:3, :3])],
-            "counters": dict(self.counters),
-            "servo_angular_ignored": self._servo_angular_ignored,
-            "ref_pose": [*np.asarray(ref.p_m).tolist(), *_quat_wxyz(ref.R)],
+            "tool_pose": [*T[:3, 3].tolist(), *quat_wxyz(T[:3, :3])],
+            "counters": counters,
+            "servo_angular_ignored": servo_angular_ignored,
+            "ref_pose": [*np.asarray(ref.p_m).tolist(), *quat_wxyz(ref.R)],
         }
 
     def idle_telemetry(self, now: float) -> dict[str, Any]:
@@ -837,7 +883,7 @@ class ControlService:
         pose = [0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0]
         ref = self._last_ref  # the last tick's reference (None before the first tick)
         if T is not None:
-            pose = [*T[:3, 3].tolist(), *_quat_wxyz(T[:3, :3])]
+            pose = [*T[:3, 3].tolist(), *quat_wxyz(T[:3, :3])]
         return {
             "mode": cfg.mode,
             "law": cfg.law,
@@ -857,9 +903,7 @@ class ControlService:
             "tool_pose": pose,
             "counters": dict(self.counters),
             "servo_angular_ignored": self._servo_angular_ignored,
-            "ref_pose": None
-            if ref is None
-            else [*np.asarray(ref.p_m).tolist(), *_quat_wxyz(ref.R)],
+            "ref_pose": None if ref is None else [*np.asarray(ref.p_m).tolist(), *quat_wxyz(ref.R)],
         }
 
     # ------------------------------------------------------------------ stop
@@ -1072,4 +1116,5 @@ __all__ = [
     "check_transform",
     "load_tracker_transform",
     "planning_error_text",
+    "quat_wxyz",
 ]

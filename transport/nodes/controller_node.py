@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import gc
 import logging
+import queue
 import threading
 import time
 from typing import Any
@@ -27,8 +28,8 @@ GC_THRESHOLDS = (700, 10, 10)
 IDLE_PERIOD_S = 0.02
 #: Longest the shutdown waits for states to decelerate on, s.
 SHUTDOWN_S = 3.0
-#: Poll period of the query worker, s.
-QUERY_POLL_S = 0.002
+#: Longest the query worker waits for a query before it checks for shutdown, s.
+QUERY_WAIT_S = 0.25
 
 
 def _collect_between_ticks() -> None:
@@ -71,7 +72,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 class _Queries:
-    """Answers config / goal / plan queries on its own thread."""
+    """Answers config / goal / plan queries on its own thread.
+
+    One thread per queryable blocks in its ring's ``recv()`` (GIL released) and hands the
+    queries to the worker through a queue, so nothing polls: the control thread is not
+    interrupted by a worker waking every few milliseconds to look for queries.
+    """
 
     def __init__(self, session: Any, keys: Any, service: Any, ratelog: Any) -> None:
         import zenoh
@@ -85,28 +91,46 @@ class _Queries:
             "goal": session.declare_queryable(keys.goal, zenoh.handlers.RingChannel(32)),
             "plan": session.declare_queryable(keys.plan, zenoh.handlers.RingChannel(32)),
         }
+        self._inbox: queue.SimpleQueue[tuple[str, Any]] = queue.SimpleQueue()
+        self._pumps = [
+            threading.Thread(
+                target=self._pump, args=(kind, q.handler), name=f"query {kind}", daemon=True
+            )
+            for kind, q in self._qs.items()
+        ]
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._loop, name="queries", daemon=True)
 
     def start(self) -> None:
+        for pump in self._pumps:
+            pump.start()
         self._thread.start()
 
     def close(self) -> None:
         self._stop.set()
         self._thread.join(timeout=PLAN_JOIN_S)
         for q in self._qs.values():
-            q.undeclare()
+            q.undeclare()  # ends the pumps' recv()
+        for pump in self._pumps:
+            pump.join(timeout=1.0)
+
+    def _pump(self, kind: str, handler: Any) -> None:
+        import zenoh
+
+        while True:
+            try:
+                query = handler.recv()
+            except zenoh.ZError:
+                return  # undeclared, or the session closed
+            self._inbox.put((kind, query))
 
     def _loop(self) -> None:
         while not self._stop.is_set():
-            idle = True
-            for kind, q in self._qs.items():
-                query = q.try_recv()
-                if query is not None:
-                    idle = False
-                    self._answer(kind, query)
-            if idle:
-                time.sleep(QUERY_POLL_S)
+            try:
+                kind, query = self._inbox.get(timeout=QUERY_WAIT_S)
+            except queue.Empty:
+                continue
+            self._answer(kind, query)
 
     def _answer(self, kind: str, query: Any) -> None:
         from controller.errors import ConfigError, PlanningError
@@ -247,6 +271,7 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from controller.errors import ConfigError, VeerError
+    from controller.realtime import keep_heap
     from controller.service import ControlService, load_tracker_transform
     from transport.channels import (
         FifoSubscriber,
@@ -257,6 +282,7 @@ def run(args: argparse.Namespace) -> int:
     )
     from transport.messages import JointCommand, Plan, Telemetry, encode
     from transport.nodes import node_keys, session_config, stop_event
+    from transport.nodes._memtrace import MemProbe
     from transport.session import open_session
 
     logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
@@ -283,11 +309,14 @@ def run(args: argparse.Namespace) -> int:
     except VeerError as e:
         log.error("%s", e)
         return 2
+    heap_kept = keep_heap()  # before the first tick: large freed blocks stay for reuse
     keys = node_keys(args)
     n = service.robot.nq
     session = open_session(session_config(args))
     token = declare_alive(session, keys, "controller")
-    state_sub = LatestSubscriber(session, keys.joint_state)
+    # Woken as soon as a joint state arrives (no polling delay); the timeout is the
+    # fallback telemetry period.
+    state_sub = LatestSubscriber(session, keys.joint_state, wake=True)
     obs_sub = FifoSubscriber(session, keys.obstacles_wildcard, capacity=512)
     servo_sub = FifoSubscriber(session, keys.servo, capacity=64)
     live = Liveliness(session, keys)
@@ -296,17 +325,19 @@ def run(args: argparse.Namespace) -> int:
     plan_pub = session.declare_publisher(keys.plan)
     queries = _Queries(session, keys, service, ratelog)
     queries.start()
+    probe = MemProbe()  # off unless VEER_MEMTRACE is set
     seq = 0
     tel_seq = 0
     plan_version = 0
     last_stamp = 0.0
     t_end = math.inf if args.duration is None else time.monotonic() + args.duration
     log.info(
-        "controller %s on %s: %s, %s",
+        "controller %s on %s: %s, %s, heap %s",
         args.robot,
         keys.root,
         service.scenario.name,
         "enabled" if args.enable else "disabled (hold)",
+        "kept (mallopt)" if heap_kept else "default (mallopt unavailable)",
     )
 
     def drain_inputs() -> None:
@@ -345,12 +376,26 @@ def run(args: argparse.Namespace) -> int:
     def tick_on(polled: Any) -> bool:
         nonlocal last_stamp, plan_version
         service.counters["skipped_states"] += polled.skipped
+        t0 = time.perf_counter()
         taken = take_state(service, polled.sample.payload, polled.sample.arrival, ratelog)
         if taken is None:
             return False
         out, last_stamp = taken
+        t1 = time.perf_counter()
         publish_command(out.dq)
+        t2 = time.perf_counter()
         publish_telemetry(out.telemetry)
+        if probe.enabled:
+            # Transport costs outside the tick: state published → taken out of the ring
+            # (same clock on one machine), decoding and the service around the tick, the
+            # command's encode + put, the telemetry's.
+            t3 = time.perf_counter()
+            tick_us = out.telemetry["tick_us"]
+            probe.time_us("state_to_take", (time.time() - (t3 - t0) - last_stamp) * 1e6)
+            probe.time_us("tick", tick_us)
+            probe.time_us("take_state_minus_tick", (t1 - t0) * 1e6 - tick_us)
+            probe.time_us("publish_command", (t2 - t1) * 1e6)
+            probe.time_us("publish_telemetry", (t3 - t2) * 1e6)
         info = service.plan_info
         if info is not None and info.version != plan_version:
             plan_version = info.version
@@ -375,6 +420,7 @@ def run(args: argparse.Namespace) -> int:
     gc.disable()
     try:
         while not stop.is_set() and time.monotonic() < t_end:
+            probe.maybe_dump()
             polled = state_sub.recv(IDLE_PERIOD_S)
             drain_inputs()
             if polled.sample is None:
