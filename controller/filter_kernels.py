@@ -44,11 +44,13 @@ __all__ = [
     "CODE_NON_FINITE",
     "CODE_NON_FINITE_BOX",
     "FLAG_CHECK",
+    "FLAG_OBJECTIVE",
     "FLAG_ROWS",
     "FLAG_STORED_NORMALS",
     "F_BRAKING",
     "F_D_MARGIN",
     "F_K_POSITION",
+    "F_MU",
     "F_R0",
     "F_R_MAX",
     "F_R_SCALAR",
@@ -56,6 +58,7 @@ __all__ = [
     "F_SLACK_MAX",
     "F_TOL",
     "F_T_REACT",
+    "F_W",
     "F_XI",
     "RADIUS_DENSE",
     "RADIUS_GIVEN",
@@ -66,8 +69,9 @@ __all__ = [
     "warmup",
 ]
 
-# Entries of ``ip`` before the robot's frame ids: K_robot, E, rows.
-_IP_HEAD = 3
+# Entries of ``ip`` before the robot's frame ids: K_robot, E, rows, the tool's row in the
+# positions (-1: the objective is not computed in the kernel).
+_IP_HEAD = 4
 
 # Same threshold as tasks.geometry / tasks.kernels: below it a pair is coincident.
 MIN_CENTRE_DIST_M = 1e-12
@@ -83,13 +87,18 @@ F_R_MAX = 6  # largest influence radius, m
 F_K_POSITION = 7  # gamma / dt of the joint limits, 1/s
 F_BRAKING = 8  # 1.0: braking bound on
 F_R_SCALAR = 9  # the one influence radius of RADIUS_SCALAR, m
-F_SIZE = 10
+F_MU = 10  # weight μ of ‖q̇ − q̇_law‖²
+F_W = 11  # the six residual weights W of the tool's rows (F_W .. F_W + 5)
+F_SIZE = 17
 
 # Bits and fields of the kernel's ``flags``.
 FLAG_ROWS = 1  # there are obstacles: build damper rows
 FLAG_CHECK = 2  # run the pass-through check (no lock rows follow)
 FLAG_STORED_NORMALS = 4  # pair normals from the stored (3, K, M) field, else from geometry
 _RADIUS_SHIFT = 3
+#: With FLAG_CHECK: when the proposal does not pass, write ``H, f`` (the tool Jacobian from
+#: ``J`` and the tool's position ``pos[ip[3]]``) into the workspace.
+FLAG_OBJECTIVE = 64
 RADIUS_SCALAR = 0  # one radius fp[F_R_SCALAR] for every pair
 RADIUS_GIVEN = 1  # a (K, M) radius matrix
 RADIUS_DENSE = 2  # computed, every pair (tasks.kernels._radius_dense)
@@ -268,9 +277,10 @@ def _row_passes(dq, C, bupper, blower, p, e, tol):
 def _fill_views(
     dq_law, q, dq_prev, dt, lim, fp, ip, support, J, pos,
     dist, t, r_mat, flags, n3, seg_a, seg_ab, po, vel,
-    C, bupper, blower, dterm, iwork, fwork,
+    C, bupper, blower, dterm, iwork, fwork, tsup, Jt, H, fvec,
 ):  # fmt: skip
-    """One tick's joint box, damper rows, slack column and cap (and pass-through check).
+    """One tick's joint box, damper rows, slack column and cap (and pass-through check, and
+    the objective when the proposal does not pass).
 
     Args:
         dq_law, q, dq_prev: (n,) proposal rad/s, positions rad, previous command rad/s.
@@ -290,6 +300,9 @@ def _fill_views(
         iwork: int64 scratch, >= K M + max_rows: the candidate pairs' flat indices, then
             the kept pairs' (in ascending order, iwork[:p]).
         fwork: float64 scratch, >= 1 + M + 2 K M.
+        tsup: (n,) 1 where joint c moves the tool. Jt: (6, n) out: the tool Jacobian.
+        H, fvec: (n + 1, n + 1), (n + 1,) out (FLAG_OBJECTIVE, not passed): ``H[:n, :n]``,
+            ``f[:n]`` as :func:`_objective` writes them from the tool Jacobian ``Jt``.
 
     Returns:
         ``2 p + passed`` (p damper rows; passed: FLAG_CHECK and the proposal holds every
@@ -314,7 +327,7 @@ def _fill_views(
         k_count = dist.shape[0]
         m_count = dist.shape[1]
         km = k_count * m_count
-        rmode = flags >> _RADIUS_SHIFT
+        rmode = (flags >> _RADIUS_SHIFT) & 7
         stored = (flags & FLAG_STORED_NORMALS) != 0
         cap = C.shape[0] - 3
         if t.shape[0] != k_count or t.shape[1] != m_count:
@@ -561,13 +574,32 @@ def _fill_views(
     passed = 0
     if flags & FLAG_CHECK and _row_passes(dq_law, C, bupper, blower, p, 0, fp[F_TOL]):
         passed = 1
+    if passed == 0 and flags & FLAG_OBJECTIVE:
+        _tool_jacobian(J, pos, ip[3], tsup, Jt)
+        _objective_views(Jt, fp[F_W : F_W + 6], fp[F_MU], dq_law, H, fvec)
     return 2 * p + passed
+
+
+def _tool_jacobian(J, pos, row, tsup, Jt):
+    """The tool point's (6, n) Jacobian, world axes, from ``data.J`` (``J_v + ω × p``, as
+    robots.kernels._point_jacobians writes a point's) and the tool's position ``pos[row]``."""
+    px, py, pz = pos[row, 0], pos[row, 1], pos[row, 2]
+    for c in range(J.shape[1]):
+        wx, wy, wz = J[3, c], J[4, c], J[5, c]
+        sa = tsup[c]
+        Jt[0, c] = (J[0, c] + (wy * pz - wz * py)) * sa
+        Jt[1, c] = (J[1, c] + (wz * px - wx * pz)) * sa
+        Jt[2, c] = (J[2, c] + (wx * py - wy * px)) * sa
+        Jt[3, c] = wx * sa
+        Jt[4, c] = wy * sa
+        Jt[5, c] = wz * sa
 
 
 def _layout(n, e_count, rows):
     """Offsets in the workspace ``ws`` of lim (4, n), fp (F_SIZE,), support (E, n),
-    C (rows, n + 1), bupper (m,), blower (m,), dterm (rows,) with m = n + 1 + rows, and its
-    size: (o_fp, o_support, o_C, o_bupper, o_blower, o_dterm, size)."""
+    C (rows, n + 1), bupper (m,), blower (m,), dterm (rows,), tsup (n,), Jt (6, n),
+    H (n + 1, n + 1), f (n + 1,) with m = n + 1 + rows, and its size: (o_fp, o_support, o_C,
+    o_bupper, o_blower, o_dterm, o_tsup, o_Jt, o_H, o_f, size)."""
     m = n + 1 + rows
     o_fp = 4 * n
     o_support = o_fp + F_SIZE
@@ -575,7 +607,13 @@ def _layout(n, e_count, rows):
     o_bupper = o_c + rows * (n + 1)
     o_blower = o_bupper + m
     o_dterm = o_blower + m
-    return o_fp, o_support, o_c, o_bupper, o_blower, o_dterm, o_dterm + rows
+    o_tsup = o_dterm + rows
+    o_jt = o_tsup + n
+    o_h = o_jt + 6 * n
+    o_f = o_h + (n + 1) * (n + 1)
+    return (
+        o_fp, o_support, o_c, o_bupper, o_blower, o_dterm, o_tsup, o_jt, o_h, o_f, o_f + n + 1
+    )  # fmt: skip
 
 
 def _fill(
@@ -588,15 +626,18 @@ def _fill(
     n = q.shape[0]
     e_count = ip[1]
     rows = ip[2]
-    o_fp, o_sup, o_c, o_bu, o_bl, o_dt, size = _layout(n, e_count, rows)
+    o_fp, o_sup, o_c, o_bu, o_bl, o_dt, o_ts, o_jt, o_h, o_f, size = _layout(n, e_count, rows)
     if ws.shape[0] != size:
+        return CODE_BAD_SHAPE
+    if flags & FLAG_OBJECTIVE and not (ip[3] >= 0 and ip[3] < pos.shape[0]):
         return CODE_BAD_SHAPE
     m = n + 1 + rows
     return _fill_views(
         dq_law, q, dq_prev, dt, ws[:o_fp].reshape((4, n)), ws[o_fp:o_sup], ip,
         ws[o_sup:o_c].reshape((e_count, n)), J, pos, dist, t, r_mat, flags, n3, seg_a, seg_ab,
         po, vel, ws[o_c:o_bu].reshape((rows, n + 1)), ws[o_bu : o_bu + m],
-        ws[o_bl : o_bl + m], ws[o_dt : o_dt + rows], iwork, fwork,
+        ws[o_bl : o_bl + m], ws[o_dt : o_dt + rows], iwork, fwork, ws[o_ts:o_jt],
+        ws[o_jt:o_h].reshape((6, n)), ws[o_h:o_f].reshape((n + 1, n + 1)), ws[o_f : o_f + n + 1],
     )  # fmt: skip
 
 
@@ -607,6 +648,11 @@ def _passes(dq, C, bupper, blower, p, e, tol):
 
 def _objective(J, w, mu, dq_law, H, f):
     """``H[:n, :n] = 2 (J_toolᵀ W² J_tool + μ I)``, ``f[:n] = −H q̇_law``; J (6, n), w (6,)."""
+    _objective_views(J, w, mu, dq_law, H, f)
+
+
+def _objective_views(J, w, mu, dq_law, H, f):
+    """:func:`_objective`'s arithmetic (inlined into the fill kernel too)."""
     n = J.shape[1]
     for a in range(n):
         for b in range(a, n):
@@ -676,6 +722,8 @@ _HELPERS = (
     "_joint_box",
     "_row_passes",
     "_layout",
+    "_tool_jacobian",
+    "_objective_views",
     "_fill_views",
 )
 _compiled: SimpleNamespace | None = None
@@ -698,12 +746,13 @@ def _fill_args(layout: str) -> tuple:
     size = _layout(n, e_count, rows)[-1]
     ws = np.zeros(size)
     ws[: 4 * n] = [-1.0, -1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0]
-    ws[4 * n : 4 * n + F_SIZE] = [0.5, 0.031, 1e-9, 10.0, 0.15, 0.3, 0.3, 250.0, 1.0, 0.15]
+    ws[4 * n : 4 * n + 10] = [0.5, 0.031, 1e-9, 10.0, 0.15, 0.3, 0.3, 250.0, 1.0, 0.15]
+    ws[4 * n + F_SIZE - 7 : 4 * n + F_SIZE] = [1e-3, 1.0, 1.0, 1.0, 0.5, 0.5, 0.5]
     ins = {
         "dq_law": np.zeros(n),
         "q": np.zeros(n),
         "dq_prev": np.zeros(n),
-        "ip": np.array([2, e_count, rows, 0, 1, 0, 1, 0, 1], dtype=np.int64),
+        "ip": np.array([2, e_count, rows, 1, 0, 1, 0, 1, 0, 1], dtype=np.int64),
         "J": np.zeros((6, n)),
         "pos": np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 0.1]]),
         "dist": np.full((k, m), 0.05),
@@ -729,7 +778,7 @@ def _fill_args(layout: str) -> tuple:
     i, o = ins, outs
     return (
         i["dq_law"], i["q"], i["dq_prev"], 0.002, o["ws"], i["ip"], i["J"], i["pos"],
-        i["dist"], i["t"], i["r_mat"], FLAG_ROWS | FLAG_CHECK, i["n3"], i["seg_a"],
+        i["dist"], i["t"], i["r_mat"], FLAG_ROWS | FLAG_CHECK | FLAG_OBJECTIVE, i["n3"], i["seg_a"],
         i["seg_ab"], i["po"], i["vel"], o["iwork"], o["fwork"],
     )  # fmt: skip
 

@@ -285,16 +285,14 @@ class SafetyFilter:
         m = n + 1 + rows
         self._w = np.array([params.w_position] * 3 + [params.w_orientation] * 3)
         self._Jt = np.empty((6, n))  # the tool Jacobian, a writable copy for the kernel
-        self._H = np.zeros((n + 1, n + 1))
-        self._H[n, n] = 2.0 * params.slack_weight
-        self._f = np.empty(n + 1)
-        self._f[n] = params.slack_weight
         # One float64 workspace holds the kernel's fixed arrays (one argument instead of
-        # seven: numba's call costs per argument); the attributes are views of it.
+        # eleven: numba's call costs per argument); the attributes are views of it.
         jac_in = robot.point_jacobian_inputs()
         frame_ids = jac_in.frame_ids
         e_count = frame_ids.shape[0]
-        o_fp, o_sup, o_c, o_bu, o_bl, o_dt, size = fk._layout(n, e_count, rows)
+        o_fp, o_sup, o_c, o_bu, o_bl, o_dt, o_ts, o_jt, o_h, o_f, size = fk._layout(
+            n, e_count, rows
+        )
         ws = self._ws = np.zeros(size)
         self._lim = ws[:o_fp].reshape(4, n)  # q_min, q_max, v_max, a_max
         self._fp = ws[o_fp:o_sup]
@@ -304,6 +302,12 @@ class SafetyFilter:
         self._bupper = ws[o_bu : o_bu + m]
         self._blower = ws[o_bl : o_bl + m]
         self._blower[n + 1 :] = -_DAQP_INF
+        self._tsup = ws[o_ts:o_jt]  # 1 where joint c moves the tool
+        self._Jt_kernel = ws[o_jt:o_h].reshape(6, n)
+        self._H = ws[o_h:o_f].reshape(n + 1, n + 1)
+        self._H[n, n] = 2.0 * params.slack_weight
+        self._f = ws[o_f : o_f + n + 1]
+        self._f[n] = params.slack_weight
         self._sense = np.zeros(m, dtype=np.intc)
         # Each damper row's ξ(d − d_m)/(r_eff − d_m) term (negative inside the margin).
         self._dterm = ws[o_dt : o_dt + rows]
@@ -318,12 +322,20 @@ class SafetyFilter:
         fp[fk.F_D_MARGIN] = params.d_margin_m
         fp[fk.F_TOL] = params.tol
         fp[fk.F_SLACK_MAX] = params.slack_max_m_s
+        fp[fk.F_MU] = params.mu
+        fp[fk.F_W : fk.F_W + 6] = self._w
         self._repulsion: RepulsionParams | None = None  # whose gains are in fp
         self._set_limits(limits)
         # The robot's region point Jacobian data (robots.kernels._point_jacobians' inputs).
-        head = [jac_in.ia.shape[0], e_count, rows]
-        self._ip = np.concatenate([head, frame_ids, jac_in.ia, jac_in.ib]).astype(np.int64)
         self._J_world = jac_in.J_world
+        tool_row = self._tool_row(robot, jac_in.J_world)
+        head = [jac_in.ia.shape[0], e_count, rows, tool_row]
+        self._ip = np.concatenate([head, frame_ids, jac_in.ia, jac_in.ib]).astype(np.int64)
+        # Full mode: the kernel writes H, f when the proposal does not pass (no Python call,
+        # no copy of the tool Jacobian), when it can read the tool's position.
+        self._check_flags = fk.FLAG_CHECK | (fk.FLAG_OBJECTIVE if tool_row >= 0 else 0)
+        # DAQP's arguments for p damper rows (full mode: no equality, sense all zero).
+        self._solve_args: dict[int, tuple] = {}
         # Kernel scratch, grown to the largest scene seen (K M candidate pairs at most).
         self._iwork = np.zeros(params.max_rows + 64, dtype=np.int64)
         self._fwork = np.zeros(1 + 64 * 3)
@@ -331,6 +343,28 @@ class SafetyFilter:
         self._no_km = np.zeros((1, 1))
         self._no_3km = np.zeros((3, 1, 1))
         self._no_k3 = np.zeros((1, 3))
+
+    def _tool_row(self, robot: RobotModel, J_world: np.ndarray) -> int:
+        """The tool's row in ``robot.point_jacobian_positions()`` for the kernel's tool
+        Jacobian (the joints that move it into ``_tsup``), or -1 when the positions are not
+        every frame's or the kernel's Jacobian is not the model's (then ``_objective``)."""
+        model = robot.model
+        pos = robot.point_jacobian_positions()
+        tool_id = model.getFrameId(robot.tool_frame)
+        if pos.shape != (model.nframes, 3) or pos.dtype != np.float64:
+            return -1
+        tsup = self._tsup
+        tsup[:] = 0.0
+        for joint in model.supports[model.frames[tool_id].parentJoint]:
+            if joint > 0:
+                tsup[model.idx_vs[joint]] = 1.0
+        J = np.asarray(J_world)
+        Jt = np.empty((6, self.n))
+        Jt[:3] = (J[:3] + np.cross(J[3:].T, pos[tool_id]).T) * tsup
+        Jt[3:] = J[3:] * tsup
+        if not np.allclose(Jt, robot.tool_jacobian(), rtol=0.0, atol=1e-12):
+            return -1
+        return int(tool_id)
 
     # ------------------------------------------------------------------ per tick
 
@@ -375,7 +409,7 @@ class SafetyFilter:
         """
         if dt_s != self._dt_s and dt_s > 0.0 and dt_s < math.inf:
             self._limits_for(dt_s)
-        flags = fk.FLAG_CHECK if check else 0
+        flags = self._check_flags if check else 0
         no_km, no_k3 = self._no_km, self._no_k3
         dist = t = r_mat = no_km
         n3, seg_a, seg_ab, po, vel = self._no_3km, no_k3, no_k3, no_k3, no_k3
@@ -629,29 +663,42 @@ class SafetyFilter:
         p = code >> 1
         C, bupper = self._C, self._bupper
         kn = self._kn
-        tol = self.params.tol
+        n = self.n
+        o = n + 1
         if full:
-            e = 0
             if code & 1:  # holds every constraint: passes bit for bit
                 return _result(dq_law.copy(), True, False, 0.0, p, REASON_OK)
+            if not self._check_flags & fk.FLAG_OBJECTIVE:
+                self._objective(dq_law)
+            e = 0
+            m = o + p
+            args = self._solve_args.get(p)
+            if args is None:
+                args = self._solve_args[p] = (
+                    self._H,
+                    self._f,
+                    C[:p],
+                    bupper[:m],
+                    self._blower[:m],
+                    self._sense[:m],
+                )
+            blower = args[4]
+            x, _, exitflag, _ = daqp.solve(*args, **self._settings)
         else:
             e = self._lock(p, reference)
             if e < 0:
                 return _result(
                     self._fallback(q, dq_prev, dt_s), False, True, math.inf, 0, REASON_NON_FINITE
                 )
-            if kn.passes(dq_law, C, bupper, self._blower, p, e, tol):
+            if kn.passes(dq_law, C, bupper, self._blower, p, e, self.params.tol):
                 return _result(dq_law.copy(), True, False, 0.0, p, REASON_OK)
-        self._objective(dq_law)
-        n = self.n
-        o = n + 1
-        m = o + p + e
-        sense = self._sense[:m]
-        sense[: o + p] = _SENSE_INEQUALITY
-        sense[o + p :] = _SENSE_EQUALITY
-        blower = self._blower[:m]
-        blower[o + p :] = bupper[o + p : m]  # equality: lower = upper = b
-        x, exitflag = self._solve(p + e, m, blower, sense)
+            self._objective(dq_law)
+            m = o + p + e
+            sense = self._sense[:m]
+            sense[o + p :] = _SENSE_EQUALITY
+            blower = self._blower[:m]
+            blower[o + p :] = bupper[o + p : m]  # equality: lower = upper = b
+            x, exitflag = self._solve(p + e, m, blower, sense)
         reason = REASON_OK
         if exitflag == _DAQP_EXIT_INFEASIBLE and p:
             # No command keeps every close pair retreating at the damper's rate (an obstacle
@@ -662,9 +709,11 @@ class SafetyFilter:
             rows = bupper[o : o + p]
             relax = np.where(hard, np.minimum(self._dterm[:p], 0.0), 0.0)
             rows -= relax
-            x, exitflag = self._solve(p + e, m, blower, sense)
+            x, exitflag = self._solve(p + e, m, blower, self._sense[:m])
             reason = REASON_RETREAT
-        blower[o + p :] = -_DAQP_INF
+        if e:
+            self._sense[o + p : m] = _SENSE_INEQUALITY
+            blower[o + p :] = -_DAQP_INF
         if exitflag != _DAQP_EXIT_OPTIMAL:
             reason = REASON_INFEASIBLE if exitflag == _DAQP_EXIT_INFEASIBLE else REASON_SOLVER
             return _result(self._fallback(q, dq_prev, dt_s), False, True, math.inf, p, reason)
