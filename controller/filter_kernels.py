@@ -620,6 +620,17 @@ def _fill(
     dq_law, q, dq_prev, dt, ws, ip, J, pos, dist, t, r_mat, flags, n3, seg_a, seg_ab, po,
     vel, iwork, fwork,
 ):  # fmt: skip
+    """:func:`_fill_ws` (the kernel callable from Python)."""
+    return _fill_ws(
+        dq_law, q, dq_prev, dt, ws, ip, J, pos, dist, t, r_mat, flags, n3, seg_a, seg_ab, po,
+        vel, iwork, fwork,
+    )  # fmt: skip
+
+
+def _fill_ws(
+    dq_law, q, dq_prev, dt, ws, ip, J, pos, dist, t, r_mat, flags, n3, seg_a, seg_ab, po,
+    vel, iwork, fwork,
+):  # fmt: skip
     """:func:`_fill_views` on the filter's one workspace ``ws`` (float64, laid out by
     :func:`_layout` from n, ``ip[1]`` = E and ``ip[2]`` = rows): seven arrays passed as one,
     numba's call costs per argument."""
@@ -639,6 +650,101 @@ def _fill(
         ws[o_bl : o_bl + m], ws[o_dt : o_dt + rows], iwork, fwork, ws[o_ts:o_jt],
         ws[o_jt:o_h].reshape((6, n)), ws[o_h:o_f].reshape((n + 1, n + 1)), ws[o_f : o_f + n + 1],
     )  # fmt: skip
+
+
+# Slots of ``fx``, the addresses and sizes of the filter's fixed arrays (int64): the tick's
+# kernel reads them through these instead of taking them as six arguments.
+X_WS, X_WS_SIZE, X_IP, X_IP_SIZE, X_J, X_POS, X_POS_ROWS, X_POS_STRIDE = range(8)
+X_IWORK, X_IWORK_SIZE, X_FWORK, X_FWORK_SIZE = range(8, 12)
+X_SIZE = 12
+# Arrays over an address, numba functions set by kernels() (_pointer_helpers).
+_carray_f64 = _carray_i64 = _farray_f64 = _carray2_f64 = None
+
+
+def _fill_fixed(dq_law, q, dq_prev, dt, fx, dist, t, r_mat, flags, n3, seg_a, seg_ab, po, vel):
+    """:func:`_fill` with the fixed arrays (workspace, ``ip``, ``data.J`` (6, n) Fortran
+    order, the frame positions (rows of ``fx[X_POS_STRIDE]`` float64, the position in the
+    first three), ``iwork``, ``fwork``) given by address in ``fx``: numba's call costs per
+    argument. The caller keeps those arrays alive and ``fx`` up to date."""
+    n = q.shape[0]
+    ws = _carray_f64(fx[X_WS], fx[X_WS_SIZE])
+    ip = _carray_i64(fx[X_IP], fx[X_IP_SIZE])
+    J = _farray_f64(fx[X_J], n)
+    pos = _carray2_f64(fx[X_POS], fx[X_POS_ROWS], fx[X_POS_STRIDE])
+    iwork = _carray_i64(fx[X_IWORK], fx[X_IWORK_SIZE])
+    fwork = _carray_f64(fx[X_FWORK], fx[X_FWORK_SIZE])
+    return _fill_ws(
+        dq_law, q, dq_prev, dt, ws, ip, J, pos, dist, t, r_mat, flags, n3, seg_a, seg_ab, po,
+        vel, iwork, fwork,
+    )  # fmt: skip
+
+
+def _pointer_helpers(numba):
+    """``_carray_f64``, ``_carray_i64``, ``_farray_f64``, ``_carray2_f64``: arrays over an
+    address (an int64), built with numba's ``carray``/``farray``."""
+    from numba import types
+    from numba.extending import intrinsic
+
+    def caster(dtype):
+        @intrinsic
+        def cast(typingctx, addr):
+            ptr = types.CPointer(dtype)
+
+            def codegen(context, builder, signature, args):
+                return builder.inttoptr(args[0], context.get_value_type(ptr))
+
+            return ptr(types.int64), codegen
+
+        return cast
+
+    f64 = caster(types.float64)
+    i64 = caster(types.int64)
+    opts = {"cache": True, "nogil": True, "inline": "always"}
+
+    def carray_f64(addr, size):
+        return numba.carray(f64(addr), (size,))
+
+    def carray_i64(addr, size):
+        return numba.carray(i64(addr), (size,))
+
+    def farray_f64(addr, n):
+        return numba.farray(f64(addr), (6, n))
+
+    def carray2_f64(addr, rows, stride):
+        return numba.carray(f64(addr), (rows, stride))
+
+    return {
+        "_carray_f64": numba.njit(**opts)(carray_f64),
+        "_carray_i64": numba.njit(**opts)(carray_i64),
+        "_farray_f64": numba.njit(**opts)(farray_f64),
+        "_carray2_f64": numba.njit(**opts)(carray2_f64),
+    }
+
+
+def fixed_addresses(ws, ip, J, pos, iwork, fwork) -> np.ndarray | None:
+    """``fx`` for :func:`_fill_fixed`, or None when an array's layout is not the one it reads
+    (``J`` (6, n) Fortran float64, ``pos`` (F, 3) float64 rows of whole float64 strides,
+    ``ws``, ``fwork`` float64 and ``ip``, ``iwork`` int64, all C-contiguous)."""
+    ok = (
+        ws.dtype == np.float64 and ws.ndim == 1 and ws.flags.c_contiguous
+        and fwork.dtype == np.float64 and fwork.ndim == 1 and fwork.flags.c_contiguous
+        and ip.dtype == np.int64 and ip.ndim == 1 and ip.flags.c_contiguous
+        and iwork.dtype == np.int64 and iwork.ndim == 1 and iwork.flags.c_contiguous
+        and J.dtype == np.float64 and J.ndim == 2 and J.shape[0] == 6
+        and J.flags.f_contiguous
+        and pos.dtype == np.float64 and pos.ndim == 2 and pos.shape[1] == 3
+        and pos.strides[1] == 8 and pos.strides[0] % 8 == 0 and pos.strides[0] >= 24
+    )  # fmt: skip
+    if not ok:
+        return None
+    fx = np.zeros(X_SIZE, dtype=np.int64)
+    fx[X_WS], fx[X_WS_SIZE] = ws.ctypes.data, ws.shape[0]
+    fx[X_IP], fx[X_IP_SIZE] = ip.ctypes.data, ip.shape[0]
+    fx[X_J] = J.ctypes.data
+    fx[X_POS], fx[X_POS_ROWS], fx[X_POS_STRIDE] = pos.ctypes.data, pos.shape[0], pos.strides[0] // 8
+    fx[X_IWORK], fx[X_IWORK_SIZE] = iwork.ctypes.data, iwork.shape[0]
+    fx[X_FWORK], fx[X_FWORK_SIZE] = fwork.ctypes.data, fwork.shape[0]
+    return fx
 
 
 def _passes(dq, C, bupper, blower, p, e, tol):
@@ -725,6 +831,7 @@ _HELPERS = (
     "_tool_jacobian",
     "_objective_views",
     "_fill_views",
+    "_fill_ws",
 )
 _compiled: SimpleNamespace | None = None
 
@@ -788,6 +895,13 @@ def _warm_calls() -> list[tuple[str, tuple]]:
     calls: list[tuple[str, tuple]] = []
     for layout in ("general", "tick"):
         calls.append(("fill", _fill_args(layout)))
+    args = list(_fill_args("tick"))
+    pos = np.zeros((2, 12))[:, :3]
+    pos[:] = args[7]
+    ws, ip, J, iwork, fwork = args[4], args[5], args[6], args[17], args[18]
+    fx = fixed_addresses(ws, ip, J, pos, iwork, fwork)
+    keep = (ws, ip, J, pos, iwork, fwork)  # alive until the call: fx holds their addresses
+    calls.append(("fill_fixed", (*args[:4], fx, *args[8:17], keep)))
     n = 2
     for general in (True, False):
         ro = (lambda x: _general(x, False)) if general else (lambda x: x)
@@ -802,7 +916,7 @@ def _warm_calls() -> list[tuple[str, tuple]]:
 
 
 def kernels() -> SimpleNamespace:
-    """The compiled kernels (``fill``, ``passes``, ``objective``, ``accept``).
+    """The compiled kernels (``fill``, ``fill_fixed``, ``passes``, ``objective``, ``accept``).
 
     The first call imports numba, compiles them (or loads them from numba's cache) for the
     layouts of :func:`_warm_calls`, runs each once and closes them to further compilation,
@@ -814,6 +928,7 @@ def kernels() -> SimpleNamespace:
 
         space = globals()
         options = {"cache": True, "nogil": True, "error_model": "numpy"}
+        space.update(_pointer_helpers(numba))
         for name in _HELPERS:
             space[name] = numba.njit(**options)(space[name])
         compiled = {}
@@ -821,6 +936,8 @@ def kernels() -> SimpleNamespace:
             fn = compiled.get(name)
             if fn is None:
                 fn = compiled[name] = numba.njit(**options)(space["_" + name])
+            if name == "fill_fixed":
+                args = args[:-1]  # the last entry keeps fx's arrays alive
             fn(*args)
         for name, fn in compiled.items():
             fn.disable_compile()

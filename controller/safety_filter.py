@@ -339,10 +339,27 @@ class SafetyFilter:
         # Kernel scratch, grown to the largest scene seen (K M candidate pairs at most).
         self._iwork = np.zeros(params.max_rows + 64, dtype=np.int64)
         self._fwork = np.zeros(1 + 64 * 3)
+        # The tick's kernel reads the fixed arrays by address (``filter_kernels.fill_fixed``:
+        # six arguments fewer) when the frame positions are one live array it can read.
+        self._pos_live = robot.point_jacobian_positions()
+        if self._pos_live is not robot.point_jacobian_positions():
+            self._pos_live = None
+        self._fx: np.ndarray | None = None
+        self._set_fixed()
         # Stand-ins for the arrays a tick without them does not read.
         self._no_km = np.zeros((1, 1))
         self._no_3km = np.zeros((3, 1, 1))
         self._no_k3 = np.zeros((1, 3))
+
+    def _set_fixed(self) -> None:
+        """``_fx``: the addresses of the kernel's fixed arrays (after any is reallocated), or
+        None when the positions are not one live array (then ``fill`` takes them all)."""
+        self._fx = None
+        if self._pos_live is not None:
+            self._fx = fk.fixed_addresses(
+                self._ws, self._ip, self._J_world, self._pos_live, self._iwork, self._fwork
+            )
+        self._fill_fixed = self._kn.fill_fixed
 
     def _tool_row(self, robot: RobotModel, J_world: np.ndarray) -> int:
         """The tool's row in ``robot.point_jacobian_positions()`` for the kernel's tool
@@ -457,18 +474,25 @@ class SafetyFilter:
             km = dist.size
             if self._fwork.shape[0] < 1 + dist.shape[1] + 2 * km:
                 self._fwork = np.zeros(1 + dist.shape[1] + 2 * km)
+                self._set_fixed()
             if self._iwork.shape[0] < km + self.params.max_rows:
                 self._iwork = np.zeros(km + self.params.max_rows, dtype=np.int64)
+                self._set_fixed()
             flags |= fk.FLAG_ROWS | (rmode << fk._RADIUS_SHIFT)
             t = distances.t
             vel = obstacles.velocity_m_s
-        robot = self.robot
+        fx = self._fx
         try:
-            code = self._fill_kernel(
-                dq_law, q, dq_prev, dt_s, self._ws, self._ip, self._J_world,
-                robot.point_jacobian_positions(), dist, t, r_mat, flags, n3, seg_a, seg_ab, po, vel,
-                self._iwork, self._fwork,
-            )  # fmt: skip
+            if fx is not None:
+                code = self._fill_fixed(
+                    dq_law, q, dq_prev, dt_s, fx, dist, t, r_mat, flags, n3, seg_a, seg_ab, po, vel
+                )
+            else:
+                code = self._fill_kernel(
+                    dq_law, q, dq_prev, dt_s, self._ws, self._ip, self._J_world,
+                    self.robot.point_jacobian_positions(), dist, t, r_mat, flags, n3, seg_a,
+                    seg_ab, po, vel, self._iwork, self._fwork,
+                )  # fmt: skip
         except TypeError:  # no compiled signature: another dtype or rank
             code = self._call(
                 dq_law, q, dq_prev, dt_s, flags, dist, t, r_mat, n3, seg_a, seg_ab, po, vel

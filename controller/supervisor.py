@@ -4,13 +4,19 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
 from controller.errors import ConfigError
 from controller.laws.base import LawOutput, LawStatus
-from controller.safety_filter import REASON_NON_FINITE, REASON_RETREAT, SafetyFilter
+from controller.safety_filter import (
+    REASON_NON_FINITE,
+    REASON_RETREAT,
+    FilterResult,
+    SafetyFilter,
+)
+from robots.errors import InputError
 from tasks.joint_limits import braking_speed
 from tasks.repulsion import RepulsionParams, influence_radius
 
@@ -90,9 +96,9 @@ class SupervisedCommand:
     correction_rad_s: float = 0.0
 
 
-@dataclass(frozen=True)
-class World:
-    """What the safety filter reads of one tick besides the proposal.
+class World(NamedTuple):
+    """What the safety filter reads of one tick besides the proposal (immutable; a tuple,
+    built every tick at a fraction of a frozen dataclass's cost).
 
     Attributes:
         distances: Region × obstacle distances at ``q``, or None without obstacles.
@@ -285,6 +291,54 @@ class Supervisor:
         hold: bool,
     ) -> SupervisedCommand:
         """:meth:`check` with positional arguments: the tick's call."""
+        # The usual tick with the project's own filter: one call into it; its proposal's
+        # finiteness is the filter's kernel's to check (a non-finite one makes the filter
+        # infeasible, and the general path below then sorts out why).
+        if (
+            self._own_filter
+            and world is not None
+            and not hold
+            and status is LawStatus.OK
+            and not obstacle_age_s > self.obstacle_timeout_s
+            and not math.isnan(min_dist_m)
+            and not slack > self.slack_tolerance
+        ):
+            try:
+                result = self.safety_filter._apply(
+                    dq_law, q, dq_prev, dt_s, world.distances, world.obstacles, None,
+                    world.mode, world.reference, self.repulsion,
+                )  # fmt: skip
+            except (InputError, ConfigError):
+                # A non-finite proposal stops before the filter reads anything: that path's.
+                result = None
+            if result is not None and result.feasible:
+                if not result.intervened:  # passed unchanged: nothing to report
+                    return _command(result.dq, {}, False, 0.0)
+                return self._filtered(result, {})
+            return self._general(
+                dq_law, status, slack, dq_prev, q, dt_s, min_dist_m, obstacle_age_s, detail,
+                world, hold,
+            )  # fmt: skip
+        return self._general(
+            dq_law, status, slack, dq_prev, q, dt_s, min_dist_m, obstacle_age_s, detail, world,
+            hold,
+        )  # fmt: skip
+
+    def _general(
+        self,
+        dq_law: np.ndarray,
+        status: LawStatus,
+        slack: float,
+        dq_prev: np.ndarray,
+        q: np.ndarray,
+        dt_s: float,
+        min_dist_m: float,
+        obstacle_age_s: float,
+        detail: str,
+        world: World | None,
+        hold: bool,
+    ) -> SupervisedCommand:
+        """:meth:`_check` on every path (events, stops, any filter)."""
         filtering = self.safety_filter is not None and world is not None
         # The usual tick: nothing to report before the filter or the scaling.
         if (
@@ -369,6 +423,10 @@ class Supervisor:
             kind = WORLD_UNKNOWN if result.reason == REASON_NON_FINITE else PROTECTIVE_STOP
             events[kind] = f"safety filter: {result.reason}"
             return SupervisedCommand(self.decelerate(dq_prev, dt_s), events, True)
+        return self._filtered(result, events)
+
+    def _filtered(self, result: FilterResult, events: dict[str, str]) -> SupervisedCommand:
+        """The command of a feasible filter result, its events added to ``events``."""
         if result.intervened:
             events[FILTERED] = f"command corrected by {result.correction_rad_s:.3g} rad/s"
         if result.reason == REASON_RETREAT:
