@@ -850,6 +850,92 @@ def test_supervisor_with_the_kernel_radii_sends_what_the_array_radii_give(robot_
     assert len(kinds) >= 2
 
 
+@pytest.mark.parametrize("name", ROBOTS)
+def test_kernel_objective_is_the_models_tool_jacobians(name, robot_factory):
+    """When the proposal does not pass, the fill kernel writes H, f from data.J and the
+    tool's position: the numbers _objective builds from RobotModel.tool_jacobian()."""
+    robot = robot_factory(name)
+    rng = np.random.default_rng(141)
+    flt = SafetyFilter(robot, PARAMS, _limits(robot))
+    assert flt._check_flags & fk.FLAG_OBJECTIVE and flt._ip[3] >= 0
+    solved = 0
+    for count in (0, 3, 400):
+        for _ in range(6):
+            q, dq_prev, obstacles, distances = _state(robot, rng, max(count, 1), cloud=count > 3)
+            if not count:
+                distances = None
+            for dq_law in _proposals(robot, rng, dq_prev):
+                flt._H[:-1, :-1] = np.nan
+                flt._f[:-1] = np.nan
+                code = flt._kernel_fill(
+                    dq_law, q, dq_prev, DT, distances, obstacles, None, REPULSION, True
+                )
+                if code & 1:
+                    assert np.isnan(flt._f[:-1]).all()  # passed: no objective written
+                    continue
+                H, f = flt._H.copy(), flt._f.copy()
+                flt._objective(dq_law)
+                np.testing.assert_allclose(H, flt._H, rtol=TOL, atol=TOL)
+                np.testing.assert_allclose(f, flt._f, rtol=TOL, atol=TOL)
+                solved += 1
+    assert solved >= 10
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+def test_kernel_by_address_fills_what_the_full_argument_kernel_fills(name, robot_factory):
+    robot = robot_factory(name)
+    rng = np.random.default_rng(151)
+    by_address = SafetyFilter(robot, PARAMS, _limits(robot))
+    full = SafetyFilter(robot, PARAMS, _limits(robot))
+    assert by_address._fx is not None
+    full._pos_live = None
+    full._set_fixed()
+    assert full._fx is None
+    for count, cloud in ((3, False), (5, False), (400, True), (900, True)):
+        for _ in range(4):
+            q, dq_prev, obstacles, distances = _state(robot, rng, count, cloud=cloud)
+            for dq_law in _proposals(robot, rng, dq_prev):
+                a = by_address._apply(
+                    dq_law, q, dq_prev, DT, distances, obstacles, None, "full", None, REPULSION
+                )
+                b = full._apply(
+                    dq_law, q, dq_prev, DT, distances, obstacles, None, "full", None, REPULSION
+                )
+                _assert_same_result(a, b)
+                assert a.dq.tolist() == b.dq.tolist()
+                assert by_address._ws.tolist() == full._ws.tolist()
+                assert by_address._iwork[: a.n_rows].tolist() == full._iwork[: b.n_rows].tolist()
+
+
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")
+def test_supervisor_one_call_path_is_the_general_path(robot_factory):
+    """The own filter's usual tick (one call into the filter) against the general path, on
+    passing, filtered, non-finite, huge and stopped proposals."""
+    robot = robot_factory("iiwa14")
+    rng = np.random.default_rng(161)
+    flt = SafetyFilter(robot, PARAMS, _limits(robot))
+    args = (robot.q_min_rad, robot.q_max_rad, robot.dq_max_rad_s, robot.ddq_max_rad_s2)
+    sup = Supervisor(*args, PARAMS.d_safe_m, safety_filter=flt, repulsion=REPULSION)
+    kinds = set()
+    for i in range(24):
+        q, dq_prev, obstacles, distances = _state(robot, rng, 3)
+        world = World(distances, obstacles, "full", None)
+        odd = [np.full(robot.nq, np.nan), np.full(robot.nq, 1e200), np.full(robot.nq, 1e308)]
+        for dq_law in [*_proposals(robot, rng, dq_prev), odd[i % 3]]:
+            status = LawStatus.OK if i % 8 else LawStatus.SOLVER_FAILED
+            pos = (dq_law, status, 0.0, dq_prev, q, DT, float(distances.dist_m.min()))
+            tail = (0.2 if i % 5 == 0 else 0.0, "", world, i % 7 == 0)
+            a, b = sup._check(*pos, *tail), sup._general(*pos, *tail)
+            assert a.dq.tolist() == b.dq.tolist()
+            assert (a.events, a.stopping, a.correction_rad_s) == (
+                b.events,
+                b.stopping,
+                b.correction_rad_s,
+            )
+            kinds.update(a.events)
+    assert {"FILTERED", "NON_FINITE", "WORLD_UNKNOWN", "HOLD", "LAW_FAILURE"} <= kinds, kinds
+
+
 # ----------------------------------------------------------------------------- compilation
 
 
