@@ -741,11 +741,14 @@ class SafetyFilter:
         if exitflag != _DAQP_EXIT_OPTIMAL:
             reason = REASON_INFEASIBLE if exitflag == _DAQP_EXIT_INFEASIBLE else REASON_SOLVER
             return _result(self._fallback(q, dq_prev, dt_s), False, True, math.inf, p, reason)
-        if type(x) is not np.ndarray or x.dtype != np.float64 or not x.flags.writeable:
-            x = np.array(x, dtype=np.float64)
         # Clip x[:n] into the joint box (it moves by at most DAQP's primal tolerance), then
-        # check the rows with the solution's slack.
-        correction = kn.accept(x, dq_law, C, bupper, self._blower, p, e, self.params.accept_tol)
+        # check the rows with the solution's slack. (An x the kernel has no signature for, not
+        # a writable float64 vector, is copied into one first.)
+        try:
+            correction = kn.accept(x, dq_law, C, bupper, self._blower, p, e, self.params.accept_tol)
+        except TypeError:
+            x = np.array(x, dtype=np.float64)
+            correction = kn.accept(x, dq_law, C, bupper, self._blower, p, e, self.params.accept_tol)
         if correction < 0.0:
             reason = REASON_SOLVER if correction == -1.0 else REASON_INACCURATE
             return _result(self._fallback(q, dq_prev, dt_s), False, True, math.inf, p, reason)
