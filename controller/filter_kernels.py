@@ -73,6 +73,11 @@ __all__ = [
 # positions (-1: the objective is not computed in the kernel).
 _IP_HEAD = 4
 
+# The still-cloud scan's block of pairs, and the |d − r| below which a squared gap cannot
+# overflow a sum over any cloud (1e200 × 1e100 pairs is still finite).
+_BLOCK = 256
+_HUGE = 1e100
+
 # Same threshold as tasks.geometry / tasks.kernels: below it a pair is coincident.
 MIN_CENTRE_DIST_M = 1e-12
 
@@ -226,6 +231,48 @@ def _select(cand_f, cand_d, cand_r, count, cap, heap):
     return cap
 
 
+def _uniform_exact(dist, r_one, cand_f, cand_d, cand_r, out):
+    """The still cloud's pairs inside ``r_one`` and the sum of squares of ``d − r_one``
+    (into ``out[0]``) in the order of the original loop: four pairs at a time, four
+    partial sums. Returns the candidates' count."""
+    k_count, m_count = dist.shape
+    s0 = s1 = s2 = s3 = 0.0
+    count = 0
+    for k in range(k_count):
+        base = k * m_count
+        j = 0
+        while j + 4 <= m_count:
+            g0 = dist[k, j] - r_one
+            g1 = dist[k, j + 1] - r_one
+            g2 = dist[k, j + 2] - r_one
+            g3 = dist[k, j + 3] - r_one
+            s0 += g0 * g0
+            s1 += g1 * g1
+            s2 += g2 * g2
+            s3 += g3 * g3
+            if g0 < 0.0 or g1 < 0.0 or g2 < 0.0 or g3 < 0.0:
+                for jj in range(j, j + 4):
+                    d = dist[k, jj]
+                    if d - r_one < 0.0:
+                        cand_f[count] = base + jj
+                        cand_d[count] = d
+                        cand_r[count] = r_one
+                        count += 1
+            j += 4
+        while j < m_count:
+            d = dist[k, j]
+            g = d - r_one
+            s0 += g * g
+            if g < 0.0:
+                cand_f[count] = base + j
+                cand_d[count] = d
+                cand_r[count] = r_one
+                count += 1
+            j += 1
+    out[0] = (s0 + s1) + (s2 + s3)
+    return count
+
+
 def _joint_box(q, dq_prev, lim, k_pos, dt, braking, lower, upper):
     """tasks.kernels._joint_bounds (tasks.joint_limits.JointLimits.velocity_bounds):
     lim rows q_min, q_max, v_max, a_max."""
@@ -371,38 +418,43 @@ def _fill_views(
         count = 0
         if uniform:
             # Every pair's radius is r_one (a scalar, or a cloud of still points): the hot
-            # loop of a point cloud, four pairs at a time, four partial sums.
+            # loop of a point cloud. Blocks of _BLOCK pairs are counted first, branch-free
+            # (a loop the compiler vectorises): how many are inside r_one, how many have
+            # |d − r_one| >= _HUGE or NaN; only a block with a pair inside is scanned again
+            # for its candidates. With every |d − r_one| < _HUGE the sum of squares the
+            # finite check reads is finite; otherwise the exact loop runs instead.
+            huge = 0
             for k in range(k_count):
                 base = k * m_count
-                j = 0
-                while j + 4 <= m_count:
-                    g0 = dist[k, j] - r_one
-                    g1 = dist[k, j + 1] - r_one
-                    g2 = dist[k, j + 2] - r_one
-                    g3 = dist[k, j + 3] - r_one
-                    s0 += g0 * g0
-                    s1 += g1 * g1
-                    s2 += g2 * g2
-                    s3 += g3 * g3
-                    if g0 < 0.0 or g1 < 0.0 or g2 < 0.0 or g3 < 0.0:
-                        for jj in range(j, j + 4):
-                            d = dist[k, jj]
+                row = dist[k]
+                n_blocks = m_count // _BLOCK
+                for b in range(n_blocks):
+                    o = b * _BLOCK
+                    inside = 0
+                    for i in range(_BLOCK):
+                        g = row[o + i] - r_one
+                        inside += 1 if g < 0.0 else 0
+                        huge += 0 if abs(g) < _HUGE else 1
+                    if inside:
+                        for jj in range(o, o + _BLOCK):
+                            d = row[jj]
                             if d - r_one < 0.0:
                                 cand_f[count] = base + jj
                                 cand_d[count] = d
                                 cand_r[count] = r_one
                                 count += 1
-                    j += 4
-                while j < m_count:
-                    d = dist[k, j]
+                for jj in range(n_blocks * _BLOCK, m_count):
+                    d = row[jj]
                     g = d - r_one
-                    s0 += g * g
+                    huge += 0 if abs(g) < _HUGE else 1
                     if g < 0.0:
-                        cand_f[count] = base + j
+                        cand_f[count] = base + jj
                         cand_d[count] = d
                         cand_r[count] = r_one
                         count += 1
-                    j += 1
+            if huge:
+                count = _uniform_exact(dist, r_one, cand_f, cand_d, cand_r, fwork)
+                s0 = fwork[0]
         elif one:
             # A pair can have d < r only when d < reach[j] (>= its radius, r0 if it is not
             # computed). The hot loop of a point cloud tests that, four pairs at a time, four
@@ -825,6 +877,7 @@ _HELPERS = (
     "_unit_normal",
     "_speed_radius",
     "_select",
+    "_uniform_exact",
     "_joint_box",
     "_row_passes",
     "_layout",

@@ -850,6 +850,28 @@ def test_supervisor_with_the_kernel_radii_sends_what_the_array_radii_give(robot_
     assert len(kinds) >= 2
 
 
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")
+@pytest.mark.parametrize("name", ROBOTS)
+def test_still_cloud_blocks_and_huge_gaps_give_the_reference(name, robot_factory):
+    """The one-radius scan in blocks (a cloud wider than a block), with gaps past the block
+    test's bound (the exact loop then decides: a squared sum that stays finite, one that
+    overflows), NaN and inf, in blocks and in a row's tail."""
+    robot = robot_factory(name)
+    rng = np.random.default_rng(171)
+    m_count = 2 * fk._BLOCK + 37
+    kinds = set()
+    for value in (None, 1e120, 1e150, 1e160, 1e200, np.nan, np.inf, -np.inf):
+        for j in (5, fk._BLOCK + 3, m_count - 2):
+            q, dq_prev, obstacles, distances = _state(robot, rng, m_count, cloud=True)
+            if value is not None:
+                distances.dist_m[1, j] = value
+            for dq_law in _proposals(robot, rng, dq_prev)[1:]:
+                kw = _kw(q, dq_prev, distances, obstacles, REPULSION.r0_m)
+                result = _compare(robot, PARAMS, dq_law, **kw)
+                kinds.add(None if result is None else (result.reason, result.n_rows > 0))
+    assert ("non_finite", False) in kinds and any(k and k[1] for k in kinds), kinds
+
+
 @pytest.mark.parametrize("name", ROBOTS)
 def test_kernel_objective_is_the_models_tool_jacobians(name, robot_factory):
     """When the proposal does not pass, the fill kernel writes H, f from data.J and the
