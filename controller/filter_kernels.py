@@ -75,7 +75,7 @@ _IP_HEAD = 4
 
 # The still-cloud scan's block of pairs, and the |d − r| below which a squared gap cannot
 # overflow a sum over any cloud (1e200 × 1e100 pairs is still finite).
-_BLOCK = 256
+_BLOCK = 64
 _HUGE = 1e100
 
 # Same threshold as tasks.geometry / tasks.kernels: below it a pair is coincident.
@@ -402,15 +402,30 @@ def _fill_views(
         one = sparse or rmode == RADIUS_SCALAR
         uniform = rmode == RADIUS_SCALAR  # one radius for every pair
         r_one = fp[F_R_SCALAR] if uniform else r0
+        vsum = 0.0  # the velocities' sum of squares (finite check), in obstacle order
+        have_vsum = False
         if sparse:
-            # the largest radius obstacle j's speed can give (tasks.kernels._reach)
+            # the largest radius obstacle j's speed can give (tasks.kernels._reach); a still
+            # obstacle's (v = 0, no square root) is the same for all; vsum on the way
             uniform = True
+            any_still = False
+            r_still = min(0.0 * t_react + r0, r_max)
             for j in range(m_count):
                 vx, vy, vz = vel[j, 0], vel[j, 1], vel[j, 2]
-                v = math.sqrt(vx * vx + vy * vy + vz * vz)
-                reach[j] = min(v * t_react + r0, r_max)
-                if reach[j] > r0 or not v == v:
-                    uniform = False
+                v2 = vx * vx + vy * vy + vz * vz
+                vsum += v2
+                if v2 == 0.0:
+                    rj = r_still
+                    any_still = True
+                else:
+                    v = math.sqrt(v2)
+                    rj = min(v * t_react + r0, r_max)
+                    if rj > r0 or not v == v:
+                        uniform = False
+                reach[j] = rj
+            if any_still and r_still > r0:
+                uniform = False
+            have_vsum = True
         elif one:
             for j in range(m_count):
                 reach[j] = r_one
@@ -538,9 +553,9 @@ def _fill_views(
                         cand_d[count] = d
                         cand_r[count] = r
                         count += 1
-        vsum = 0.0
-        for j in range(m_count):
-            vsum += vel[j, 0] * vel[j, 0] + vel[j, 1] * vel[j, 1] + vel[j, 2] * vel[j, 2]
+        if not have_vsum:
+            for j in range(m_count):
+                vsum += vel[j, 0] * vel[j, 0] + vel[j, 1] * vel[j, 1] + vel[j, 2] * vel[j, 2]
         if not (math.isfinite((s0 + s1) + (s2 + s3)) and math.isfinite(vsum)):
             return CODE_NON_FINITE_BOX
         p = _select(cand_f, cand_d, cand_r, count, cap, iwork[km : km + max(cap, 0)])
