@@ -22,6 +22,11 @@ Finite checks: a vector counts as finite when the sum of its squares is (as
 ``controller.safety_filter._finite`` did with ``x · x``): NaN/inf, or a magnitude beyond
 ~1e154 that no joint velocity, distance or radius has, fails it (failing safe).
 
+The tick calls ``fill_fixed``: ``fill`` with the filter's fixed arrays (workspace, indices,
+``data.J``, the frame positions, scratch) read by address from one int64 vector, since
+numba's dispatch costs ~0.1 µs per argument; when the proposal does not pass it also writes
+``H, f`` from ``data.J`` and the tool's position (no Python call for the objective).
+
 numba is imported, and the kernels compiled (or loaded from numba's on-disk cache), on the
 first :func:`kernels` call; :func:`warmup` is registered with ``robots.kernels`` so that it
 runs when a ``RobotModel`` is built, never inside a timed tick.
