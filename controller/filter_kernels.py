@@ -22,6 +22,11 @@ Finite checks: a vector counts as finite when the sum of its squares is (as
 ``controller.safety_filter._finite`` did with ``x · x``): NaN/inf, or a magnitude beyond
 ~1e154 that no joint velocity, distance or radius has, fails it (failing safe).
 
+The tick calls ``fill_fixed``: ``fill`` with the filter's fixed arrays (workspace, indices,
+``data.J``, the frame positions, scratch) read by address from one int64 vector, since
+numba's dispatch costs ~0.1 µs per argument; when the proposal does not pass it also writes
+``H, f`` from ``data.J`` and the tool's position (no Python call for the objective).
+
 numba is imported, and the kernels compiled (or loaded from numba's on-disk cache), on the
 first :func:`kernels` call; :func:`warmup` is registered with ``robots.kernels`` so that it
 runs when a ``RobotModel`` is built, never inside a timed tick.
@@ -44,11 +49,13 @@ __all__ = [
     "CODE_NON_FINITE",
     "CODE_NON_FINITE_BOX",
     "FLAG_CHECK",
+    "FLAG_OBJECTIVE",
     "FLAG_ROWS",
     "FLAG_STORED_NORMALS",
     "F_BRAKING",
     "F_D_MARGIN",
     "F_K_POSITION",
+    "F_MU",
     "F_R0",
     "F_R_MAX",
     "F_R_SCALAR",
@@ -56,6 +63,7 @@ __all__ = [
     "F_SLACK_MAX",
     "F_TOL",
     "F_T_REACT",
+    "F_W",
     "F_XI",
     "RADIUS_DENSE",
     "RADIUS_GIVEN",
@@ -66,8 +74,14 @@ __all__ = [
     "warmup",
 ]
 
-# Entries of ``ip`` before the robot's frame ids: K_robot, E, rows.
-_IP_HEAD = 3
+# Entries of ``ip`` before the robot's frame ids: K_robot, E, rows, the tool's row in the
+# positions (-1: the objective is not computed in the kernel).
+_IP_HEAD = 4
+
+# The still-cloud scan's block of pairs, and the |d − r| below which a squared gap cannot
+# overflow a sum over any cloud (1e200 × 1e100 pairs is still finite).
+_BLOCK = 64
+_HUGE = 1e100
 
 # Same threshold as tasks.geometry / tasks.kernels: below it a pair is coincident.
 MIN_CENTRE_DIST_M = 1e-12
@@ -83,13 +97,18 @@ F_R_MAX = 6  # largest influence radius, m
 F_K_POSITION = 7  # gamma / dt of the joint limits, 1/s
 F_BRAKING = 8  # 1.0: braking bound on
 F_R_SCALAR = 9  # the one influence radius of RADIUS_SCALAR, m
-F_SIZE = 10
+F_MU = 10  # weight μ of ‖q̇ − q̇_law‖²
+F_W = 11  # the six residual weights W of the tool's rows (F_W .. F_W + 5)
+F_SIZE = 17
 
 # Bits and fields of the kernel's ``flags``.
 FLAG_ROWS = 1  # there are obstacles: build damper rows
 FLAG_CHECK = 2  # run the pass-through check (no lock rows follow)
 FLAG_STORED_NORMALS = 4  # pair normals from the stored (3, K, M) field, else from geometry
 _RADIUS_SHIFT = 3
+#: With FLAG_CHECK: when the proposal does not pass, write ``H, f`` (the tool Jacobian from
+#: ``J`` and the tool's position ``pos[ip[3]]``) into the workspace.
+FLAG_OBJECTIVE = 64
 RADIUS_SCALAR = 0  # one radius fp[F_R_SCALAR] for every pair
 RADIUS_GIVEN = 1  # a (K, M) radius matrix
 RADIUS_DENSE = 2  # computed, every pair (tasks.kernels._radius_dense)
@@ -217,6 +236,48 @@ def _select(cand_f, cand_d, cand_r, count, cap, heap):
     return cap
 
 
+def _uniform_exact(dist, r_one, cand_f, cand_d, cand_r, out):
+    """The still cloud's pairs inside ``r_one`` and the sum of squares of ``d − r_one``
+    (into ``out[0]``) in the order of the original loop: four pairs at a time, four
+    partial sums. Returns the candidates' count."""
+    k_count, m_count = dist.shape
+    s0 = s1 = s2 = s3 = 0.0
+    count = 0
+    for k in range(k_count):
+        base = k * m_count
+        j = 0
+        while j + 4 <= m_count:
+            g0 = dist[k, j] - r_one
+            g1 = dist[k, j + 1] - r_one
+            g2 = dist[k, j + 2] - r_one
+            g3 = dist[k, j + 3] - r_one
+            s0 += g0 * g0
+            s1 += g1 * g1
+            s2 += g2 * g2
+            s3 += g3 * g3
+            if g0 < 0.0 or g1 < 0.0 or g2 < 0.0 or g3 < 0.0:
+                for jj in range(j, j + 4):
+                    d = dist[k, jj]
+                    if d - r_one < 0.0:
+                        cand_f[count] = base + jj
+                        cand_d[count] = d
+                        cand_r[count] = r_one
+                        count += 1
+            j += 4
+        while j < m_count:
+            d = dist[k, j]
+            g = d - r_one
+            s0 += g * g
+            if g < 0.0:
+                cand_f[count] = base + j
+                cand_d[count] = d
+                cand_r[count] = r_one
+                count += 1
+            j += 1
+    out[0] = (s0 + s1) + (s2 + s3)
+    return count
+
+
 def _joint_box(q, dq_prev, lim, k_pos, dt, braking, lower, upper):
     """tasks.kernels._joint_bounds (tasks.joint_limits.JointLimits.velocity_bounds):
     lim rows q_min, q_max, v_max, a_max."""
@@ -268,9 +329,10 @@ def _row_passes(dq, C, bupper, blower, p, e, tol):
 def _fill_views(
     dq_law, q, dq_prev, dt, lim, fp, ip, support, J, pos,
     dist, t, r_mat, flags, n3, seg_a, seg_ab, po, vel,
-    C, bupper, blower, dterm, iwork, fwork,
+    C, bupper, blower, dterm, iwork, fwork, tsup, Jt, H, fvec,
 ):  # fmt: skip
-    """One tick's joint box, damper rows, slack column and cap (and pass-through check).
+    """One tick's joint box, damper rows, slack column and cap (and pass-through check, and
+    the objective when the proposal does not pass).
 
     Args:
         dq_law, q, dq_prev: (n,) proposal rad/s, positions rad, previous command rad/s.
@@ -290,6 +352,9 @@ def _fill_views(
         iwork: int64 scratch, >= K M + max_rows: the candidate pairs' flat indices, then
             the kept pairs' (in ascending order, iwork[:p]).
         fwork: float64 scratch, >= 1 + M + 2 K M.
+        tsup: (n,) 1 where joint c moves the tool. Jt: (6, n) out: the tool Jacobian.
+        H, fvec: (n + 1, n + 1), (n + 1,) out (FLAG_OBJECTIVE, not passed): ``H[:n, :n]``,
+            ``f[:n]`` as :func:`_objective` writes them from the tool Jacobian ``Jt``.
 
     Returns:
         ``2 p + passed`` (p damper rows; passed: FLAG_CHECK and the proposal holds every
@@ -314,7 +379,7 @@ def _fill_views(
         k_count = dist.shape[0]
         m_count = dist.shape[1]
         km = k_count * m_count
-        rmode = flags >> _RADIUS_SHIFT
+        rmode = (flags >> _RADIUS_SHIFT) & 7
         stored = (flags & FLAG_STORED_NORMALS) != 0
         cap = C.shape[0] - 3
         if t.shape[0] != k_count or t.shape[1] != m_count:
@@ -342,15 +407,30 @@ def _fill_views(
         one = sparse or rmode == RADIUS_SCALAR
         uniform = rmode == RADIUS_SCALAR  # one radius for every pair
         r_one = fp[F_R_SCALAR] if uniform else r0
+        vsum = 0.0  # the velocities' sum of squares (finite check), in obstacle order
+        have_vsum = False
         if sparse:
-            # the largest radius obstacle j's speed can give (tasks.kernels._reach)
+            # the largest radius obstacle j's speed can give (tasks.kernels._reach); a still
+            # obstacle's (v = 0, no square root) is the same for all; vsum on the way
             uniform = True
+            any_still = False
+            r_still = min(0.0 * t_react + r0, r_max)
             for j in range(m_count):
                 vx, vy, vz = vel[j, 0], vel[j, 1], vel[j, 2]
-                v = math.sqrt(vx * vx + vy * vy + vz * vz)
-                reach[j] = min(v * t_react + r0, r_max)
-                if reach[j] > r0 or not v == v:
-                    uniform = False
+                v2 = vx * vx + vy * vy + vz * vz
+                vsum += v2
+                if v2 == 0.0:
+                    rj = r_still
+                    any_still = True
+                else:
+                    v = math.sqrt(v2)
+                    rj = min(v * t_react + r0, r_max)
+                    if rj > r0 or not v == v:
+                        uniform = False
+                reach[j] = rj
+            if any_still and r_still > r0:
+                uniform = False
+            have_vsum = True
         elif one:
             for j in range(m_count):
                 reach[j] = r_one
@@ -358,38 +438,43 @@ def _fill_views(
         count = 0
         if uniform:
             # Every pair's radius is r_one (a scalar, or a cloud of still points): the hot
-            # loop of a point cloud, four pairs at a time, four partial sums.
+            # loop of a point cloud. Blocks of _BLOCK pairs are counted first, branch-free
+            # (a loop the compiler vectorises): how many are inside r_one, how many have
+            # |d − r_one| >= _HUGE or NaN; only a block with a pair inside is scanned again
+            # for its candidates. With every |d − r_one| < _HUGE the sum of squares the
+            # finite check reads is finite; otherwise the exact loop runs instead.
+            huge = 0
             for k in range(k_count):
                 base = k * m_count
-                j = 0
-                while j + 4 <= m_count:
-                    g0 = dist[k, j] - r_one
-                    g1 = dist[k, j + 1] - r_one
-                    g2 = dist[k, j + 2] - r_one
-                    g3 = dist[k, j + 3] - r_one
-                    s0 += g0 * g0
-                    s1 += g1 * g1
-                    s2 += g2 * g2
-                    s3 += g3 * g3
-                    if g0 < 0.0 or g1 < 0.0 or g2 < 0.0 or g3 < 0.0:
-                        for jj in range(j, j + 4):
-                            d = dist[k, jj]
+                row = dist[k]
+                n_blocks = m_count // _BLOCK
+                for b in range(n_blocks):
+                    o = b * _BLOCK
+                    inside = 0
+                    for i in range(_BLOCK):
+                        g = row[o + i] - r_one
+                        inside += 1 if g < 0.0 else 0
+                        huge += 0 if abs(g) < _HUGE else 1
+                    if inside:
+                        for jj in range(o, o + _BLOCK):
+                            d = row[jj]
                             if d - r_one < 0.0:
                                 cand_f[count] = base + jj
                                 cand_d[count] = d
                                 cand_r[count] = r_one
                                 count += 1
-                    j += 4
-                while j < m_count:
-                    d = dist[k, j]
+                for jj in range(n_blocks * _BLOCK, m_count):
+                    d = row[jj]
                     g = d - r_one
-                    s0 += g * g
+                    huge += 0 if abs(g) < _HUGE else 1
                     if g < 0.0:
-                        cand_f[count] = base + j
+                        cand_f[count] = base + jj
                         cand_d[count] = d
                         cand_r[count] = r_one
                         count += 1
-                    j += 1
+            if huge:
+                count = _uniform_exact(dist, r_one, cand_f, cand_d, cand_r, fwork)
+                s0 = fwork[0]
         elif one:
             # A pair can have d < r only when d < reach[j] (>= its radius, r0 if it is not
             # computed). The hot loop of a point cloud tests that, four pairs at a time, four
@@ -473,9 +558,9 @@ def _fill_views(
                         cand_d[count] = d
                         cand_r[count] = r
                         count += 1
-        vsum = 0.0
-        for j in range(m_count):
-            vsum += vel[j, 0] * vel[j, 0] + vel[j, 1] * vel[j, 1] + vel[j, 2] * vel[j, 2]
+        if not have_vsum:
+            for j in range(m_count):
+                vsum += vel[j, 0] * vel[j, 0] + vel[j, 1] * vel[j, 1] + vel[j, 2] * vel[j, 2]
         if not (math.isfinite((s0 + s1) + (s2 + s3)) and math.isfinite(vsum)):
             return CODE_NON_FINITE_BOX
         p = _select(cand_f, cand_d, cand_r, count, cap, iwork[km : km + max(cap, 0)])
@@ -561,13 +646,32 @@ def _fill_views(
     passed = 0
     if flags & FLAG_CHECK and _row_passes(dq_law, C, bupper, blower, p, 0, fp[F_TOL]):
         passed = 1
+    if passed == 0 and flags & FLAG_OBJECTIVE:
+        _tool_jacobian(J, pos, ip[3], tsup, Jt)
+        _objective_views(Jt, fp[F_W : F_W + 6], fp[F_MU], dq_law, H, fvec)
     return 2 * p + passed
+
+
+def _tool_jacobian(J, pos, row, tsup, Jt):
+    """The tool point's (6, n) Jacobian, world axes, from ``data.J`` (``J_v + ω × p``, as
+    robots.kernels._point_jacobians writes a point's) and the tool's position ``pos[row]``."""
+    px, py, pz = pos[row, 0], pos[row, 1], pos[row, 2]
+    for c in range(J.shape[1]):
+        wx, wy, wz = J[3, c], J[4, c], J[5, c]
+        sa = tsup[c]
+        Jt[0, c] = (J[0, c] + (wy * pz - wz * py)) * sa
+        Jt[1, c] = (J[1, c] + (wz * px - wx * pz)) * sa
+        Jt[2, c] = (J[2, c] + (wx * py - wy * px)) * sa
+        Jt[3, c] = wx * sa
+        Jt[4, c] = wy * sa
+        Jt[5, c] = wz * sa
 
 
 def _layout(n, e_count, rows):
     """Offsets in the workspace ``ws`` of lim (4, n), fp (F_SIZE,), support (E, n),
-    C (rows, n + 1), bupper (m,), blower (m,), dterm (rows,) with m = n + 1 + rows, and its
-    size: (o_fp, o_support, o_C, o_bupper, o_blower, o_dterm, size)."""
+    C (rows, n + 1), bupper (m,), blower (m,), dterm (rows,), tsup (n,), Jt (6, n),
+    H (n + 1, n + 1), f (n + 1,) with m = n + 1 + rows, and its size: (o_fp, o_support, o_C,
+    o_bupper, o_blower, o_dterm, o_tsup, o_Jt, o_H, o_f, size)."""
     m = n + 1 + rows
     o_fp = 4 * n
     o_support = o_fp + F_SIZE
@@ -575,10 +679,27 @@ def _layout(n, e_count, rows):
     o_bupper = o_c + rows * (n + 1)
     o_blower = o_bupper + m
     o_dterm = o_blower + m
-    return o_fp, o_support, o_c, o_bupper, o_blower, o_dterm, o_dterm + rows
+    o_tsup = o_dterm + rows
+    o_jt = o_tsup + n
+    o_h = o_jt + 6 * n
+    o_f = o_h + (n + 1) * (n + 1)
+    return (
+        o_fp, o_support, o_c, o_bupper, o_blower, o_dterm, o_tsup, o_jt, o_h, o_f, o_f + n + 1
+    )  # fmt: skip
 
 
 def _fill(
+    dq_law, q, dq_prev, dt, ws, ip, J, pos, dist, t, r_mat, flags, n3, seg_a, seg_ab, po,
+    vel, iwork, fwork,
+):  # fmt: skip
+    """:func:`_fill_ws` (the kernel callable from Python)."""
+    return _fill_ws(
+        dq_law, q, dq_prev, dt, ws, ip, J, pos, dist, t, r_mat, flags, n3, seg_a, seg_ab, po,
+        vel, iwork, fwork,
+    )  # fmt: skip
+
+
+def _fill_ws(
     dq_law, q, dq_prev, dt, ws, ip, J, pos, dist, t, r_mat, flags, n3, seg_a, seg_ab, po,
     vel, iwork, fwork,
 ):  # fmt: skip
@@ -588,16 +709,114 @@ def _fill(
     n = q.shape[0]
     e_count = ip[1]
     rows = ip[2]
-    o_fp, o_sup, o_c, o_bu, o_bl, o_dt, size = _layout(n, e_count, rows)
+    o_fp, o_sup, o_c, o_bu, o_bl, o_dt, o_ts, o_jt, o_h, o_f, size = _layout(n, e_count, rows)
     if ws.shape[0] != size:
+        return CODE_BAD_SHAPE
+    if flags & FLAG_OBJECTIVE and not (ip[3] >= 0 and ip[3] < pos.shape[0]):
         return CODE_BAD_SHAPE
     m = n + 1 + rows
     return _fill_views(
         dq_law, q, dq_prev, dt, ws[:o_fp].reshape((4, n)), ws[o_fp:o_sup], ip,
         ws[o_sup:o_c].reshape((e_count, n)), J, pos, dist, t, r_mat, flags, n3, seg_a, seg_ab,
         po, vel, ws[o_c:o_bu].reshape((rows, n + 1)), ws[o_bu : o_bu + m],
-        ws[o_bl : o_bl + m], ws[o_dt : o_dt + rows], iwork, fwork,
+        ws[o_bl : o_bl + m], ws[o_dt : o_dt + rows], iwork, fwork, ws[o_ts:o_jt],
+        ws[o_jt:o_h].reshape((6, n)), ws[o_h:o_f].reshape((n + 1, n + 1)), ws[o_f : o_f + n + 1],
     )  # fmt: skip
+
+
+# Slots of ``fx``, the addresses and sizes of the filter's fixed arrays (int64): the tick's
+# kernel reads them through these instead of taking them as six arguments.
+X_WS, X_WS_SIZE, X_IP, X_IP_SIZE, X_J, X_POS, X_POS_ROWS, X_POS_STRIDE = range(8)
+X_IWORK, X_IWORK_SIZE, X_FWORK, X_FWORK_SIZE = range(8, 12)
+X_SIZE = 12
+# Arrays over an address, numba functions set by kernels() (_pointer_helpers).
+_carray_f64 = _carray_i64 = _farray_f64 = _carray2_f64 = None
+
+
+def _fill_fixed(dq_law, q, dq_prev, dt, fx, dist, t, r_mat, flags, n3, seg_a, seg_ab, po, vel):
+    """:func:`_fill` with the fixed arrays (workspace, ``ip``, ``data.J`` (6, n) Fortran
+    order, the frame positions (rows of ``fx[X_POS_STRIDE]`` float64, the position in the
+    first three), ``iwork``, ``fwork``) given by address in ``fx``: numba's call costs per
+    argument. The caller keeps those arrays alive and ``fx`` up to date."""
+    n = q.shape[0]
+    ws = _carray_f64(fx[X_WS], fx[X_WS_SIZE])
+    ip = _carray_i64(fx[X_IP], fx[X_IP_SIZE])
+    J = _farray_f64(fx[X_J], n)
+    pos = _carray2_f64(fx[X_POS], fx[X_POS_ROWS], fx[X_POS_STRIDE])
+    iwork = _carray_i64(fx[X_IWORK], fx[X_IWORK_SIZE])
+    fwork = _carray_f64(fx[X_FWORK], fx[X_FWORK_SIZE])
+    return _fill_ws(
+        dq_law, q, dq_prev, dt, ws, ip, J, pos, dist, t, r_mat, flags, n3, seg_a, seg_ab, po,
+        vel, iwork, fwork,
+    )  # fmt: skip
+
+
+def _pointer_helpers(numba):
+    """``_carray_f64``, ``_carray_i64``, ``_farray_f64``, ``_carray2_f64``: arrays over an
+    address (an int64), built with numba's ``carray``/``farray``."""
+    from numba import types
+    from numba.extending import intrinsic
+
+    def caster(dtype):
+        @intrinsic
+        def cast(typingctx, addr):
+            ptr = types.CPointer(dtype)
+
+            def codegen(context, builder, signature, args):
+                return builder.inttoptr(args[0], context.get_value_type(ptr))
+
+            return ptr(types.int64), codegen
+
+        return cast
+
+    f64 = caster(types.float64)
+    i64 = caster(types.int64)
+    opts = {"cache": True, "nogil": True, "inline": "always"}
+
+    def carray_f64(addr, size):
+        return numba.carray(f64(addr), (size,))
+
+    def carray_i64(addr, size):
+        return numba.carray(i64(addr), (size,))
+
+    def farray_f64(addr, n):
+        return numba.farray(f64(addr), (6, n))
+
+    def carray2_f64(addr, rows, stride):
+        return numba.carray(f64(addr), (rows, stride))
+
+    return {
+        "_carray_f64": numba.njit(**opts)(carray_f64),
+        "_carray_i64": numba.njit(**opts)(carray_i64),
+        "_farray_f64": numba.njit(**opts)(farray_f64),
+        "_carray2_f64": numba.njit(**opts)(carray2_f64),
+    }
+
+
+def fixed_addresses(ws, ip, J, pos, iwork, fwork) -> np.ndarray | None:
+    """``fx`` for :func:`_fill_fixed`, or None when an array's layout is not the one it reads
+    (``J`` (6, n) Fortran float64, ``pos`` (F, 3) float64 rows of whole float64 strides,
+    ``ws``, ``fwork`` float64 and ``ip``, ``iwork`` int64, all C-contiguous)."""
+    ok = (
+        ws.dtype == np.float64 and ws.ndim == 1 and ws.flags.c_contiguous
+        and fwork.dtype == np.float64 and fwork.ndim == 1 and fwork.flags.c_contiguous
+        and ip.dtype == np.int64 and ip.ndim == 1 and ip.flags.c_contiguous
+        and iwork.dtype == np.int64 and iwork.ndim == 1 and iwork.flags.c_contiguous
+        and J.dtype == np.float64 and J.ndim == 2 and J.shape[0] == 6
+        and J.flags.f_contiguous
+        and pos.dtype == np.float64 and pos.ndim == 2 and pos.shape[1] == 3
+        and pos.strides[1] == 8 and pos.strides[0] % 8 == 0 and pos.strides[0] >= 24
+    )  # fmt: skip
+    if not ok:
+        return None
+    fx = np.zeros(X_SIZE, dtype=np.int64)
+    fx[X_WS], fx[X_WS_SIZE] = ws.ctypes.data, ws.shape[0]
+    fx[X_IP], fx[X_IP_SIZE] = ip.ctypes.data, ip.shape[0]
+    fx[X_J] = J.ctypes.data
+    fx[X_POS], fx[X_POS_ROWS], fx[X_POS_STRIDE] = pos.ctypes.data, pos.shape[0], pos.strides[0] // 8
+    fx[X_IWORK], fx[X_IWORK_SIZE] = iwork.ctypes.data, iwork.shape[0]
+    fx[X_FWORK], fx[X_FWORK_SIZE] = fwork.ctypes.data, fwork.shape[0]
+    return fx
 
 
 def _passes(dq, C, bupper, blower, p, e, tol):
@@ -607,6 +826,11 @@ def _passes(dq, C, bupper, blower, p, e, tol):
 
 def _objective(J, w, mu, dq_law, H, f):
     """``H[:n, :n] = 2 (J_toolᵀ W² J_tool + μ I)``, ``f[:n] = −H q̇_law``; J (6, n), w (6,)."""
+    _objective_views(J, w, mu, dq_law, H, f)
+
+
+def _objective_views(J, w, mu, dq_law, H, f):
+    """:func:`_objective`'s arithmetic (inlined into the fill kernel too)."""
     n = J.shape[1]
     for a in range(n):
         for b in range(a, n):
@@ -673,10 +897,14 @@ _HELPERS = (
     "_unit_normal",
     "_speed_radius",
     "_select",
+    "_uniform_exact",
     "_joint_box",
     "_row_passes",
     "_layout",
+    "_tool_jacobian",
+    "_objective_views",
     "_fill_views",
+    "_fill_ws",
 )
 _compiled: SimpleNamespace | None = None
 
@@ -698,12 +926,13 @@ def _fill_args(layout: str) -> tuple:
     size = _layout(n, e_count, rows)[-1]
     ws = np.zeros(size)
     ws[: 4 * n] = [-1.0, -1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0]
-    ws[4 * n : 4 * n + F_SIZE] = [0.5, 0.031, 1e-9, 10.0, 0.15, 0.3, 0.3, 250.0, 1.0, 0.15]
+    ws[4 * n : 4 * n + 10] = [0.5, 0.031, 1e-9, 10.0, 0.15, 0.3, 0.3, 250.0, 1.0, 0.15]
+    ws[4 * n + F_SIZE - 7 : 4 * n + F_SIZE] = [1e-3, 1.0, 1.0, 1.0, 0.5, 0.5, 0.5]
     ins = {
         "dq_law": np.zeros(n),
         "q": np.zeros(n),
         "dq_prev": np.zeros(n),
-        "ip": np.array([2, e_count, rows, 0, 1, 0, 1, 0, 1], dtype=np.int64),
+        "ip": np.array([2, e_count, rows, 1, 0, 1, 0, 1, 0, 1], dtype=np.int64),
         "J": np.zeros((6, n)),
         "pos": np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 0.1]]),
         "dist": np.full((k, m), 0.05),
@@ -729,7 +958,7 @@ def _fill_args(layout: str) -> tuple:
     i, o = ins, outs
     return (
         i["dq_law"], i["q"], i["dq_prev"], 0.002, o["ws"], i["ip"], i["J"], i["pos"],
-        i["dist"], i["t"], i["r_mat"], FLAG_ROWS | FLAG_CHECK, i["n3"], i["seg_a"],
+        i["dist"], i["t"], i["r_mat"], FLAG_ROWS | FLAG_CHECK | FLAG_OBJECTIVE, i["n3"], i["seg_a"],
         i["seg_ab"], i["po"], i["vel"], o["iwork"], o["fwork"],
     )  # fmt: skip
 
@@ -739,6 +968,13 @@ def _warm_calls() -> list[tuple[str, tuple]]:
     calls: list[tuple[str, tuple]] = []
     for layout in ("general", "tick"):
         calls.append(("fill", _fill_args(layout)))
+    args = list(_fill_args("tick"))
+    pos = np.zeros((2, 12))[:, :3]
+    pos[:] = args[7]
+    ws, ip, J, iwork, fwork = args[4], args[5], args[6], args[17], args[18]
+    fx = fixed_addresses(ws, ip, J, pos, iwork, fwork)
+    keep = (ws, ip, J, pos, iwork, fwork)  # alive until the call: fx holds their addresses
+    calls.append(("fill_fixed", (*args[:4], fx, *args[8:17], keep)))
     n = 2
     for general in (True, False):
         ro = (lambda x: _general(x, False)) if general else (lambda x: x)
@@ -753,7 +989,7 @@ def _warm_calls() -> list[tuple[str, tuple]]:
 
 
 def kernels() -> SimpleNamespace:
-    """The compiled kernels (``fill``, ``passes``, ``objective``, ``accept``).
+    """The compiled kernels (``fill``, ``fill_fixed``, ``passes``, ``objective``, ``accept``).
 
     The first call imports numba, compiles them (or loads them from numba's cache) for the
     layouts of :func:`_warm_calls`, runs each once and closes them to further compilation,
@@ -765,6 +1001,7 @@ def kernels() -> SimpleNamespace:
 
         space = globals()
         options = {"cache": True, "nogil": True, "error_model": "numpy"}
+        space.update(_pointer_helpers(numba))
         for name in _HELPERS:
             space[name] = numba.njit(**options)(space[name])
         compiled = {}
@@ -772,6 +1009,8 @@ def kernels() -> SimpleNamespace:
             fn = compiled.get(name)
             if fn is None:
                 fn = compiled[name] = numba.njit(**options)(space["_" + name])
+            if name == "fill_fixed":
+                args = args[:-1]  # the last entry keeps fx's arrays alive
             fn(*args)
         for name, fn in compiled.items():
             fn.disable_compile()
