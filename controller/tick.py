@@ -435,7 +435,7 @@ class Controller:
             dt_s=self.dt_s,
             min_dist_m=min_dist,
             obstacle_age_s=inp.obstacle_age_s,
-            world=_world(distances, obstacles, config.mode, ref),
+            world=World(distances, obstacles, config.mode, ref),
             hold=inp.hold,
         )
         t5 = time.perf_counter_ns()
@@ -476,23 +476,11 @@ class Controller:
         return result
 
 
-# The tick builds its frozen dataclasses (TickState, World, TickTimings, TickOutput) by
-# setting their __dict__ at once: the same objects as their __init__ makes, without one
-# object.__setattr__ per field (~2 µs a tick for the four; docs/architecture.md §2).
+# The tick builds its frozen dataclasses (TickState, TickTimings, TickOutput) by setting
+# their __dict__ at once: the same objects as their __init__ makes, without one
+# object.__setattr__ per field (~2 µs a tick for the three; docs/architecture.md §2).
 _new = object.__new__
 _set = object.__setattr__
-
-
-def _world(
-    distances: RegionDistances | None, obstacles: ObstacleSet, mode: str, ref: ReferenceSample
-) -> World:
-    world = _new(World)
-    _set(
-        world,
-        "__dict__",
-        {"distances": distances, "obstacles": obstacles, "mode": mode, "reference": ref},
-    )
-    return world
 
 
 def config_summary(config: ControllerConfig) -> dict[str, Any]:

@@ -207,9 +207,8 @@ def test_the_tick_builds_its_frozen_records_whole(robot_factory):
 
     supervisor.check_law = spy
     out = controller.tick(TickInput(0.0, q, _hold(robot, q), _far_obstacle(robot, q)))
-    records = (out, out.state, out.timings, captured["world"])
-    names = ["TickOutput", "TickState", "TickTimings", "World"]
-    assert [type(r).__name__ for r in records] == names
+    records = (out, out.state, out.timings)
+    assert [type(r).__name__ for r in records] == ["TickOutput", "TickState", "TickTimings"]
     for record in records:
         assert list(vars(record)) == [f.name for f in dataclasses.fields(record)]
         name = dataclasses.fields(record)[0].name
