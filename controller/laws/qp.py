@@ -39,13 +39,14 @@ from controller.solvers import DEFAULT_SOLVER, QPSolver, SolverError, make_solve
 from controller.solvers.base import SolveStatus
 from controller.solvers.daqp_backend import DAQPSolver, exit_status
 from robots import RobotModel
+from robots.errors import InputError
 from tasks.base import Constraint
 from tasks.ee_tracking import ee_tracking
 from tasks.joint_limits import JointLimits
 from tasks.kernels import kernels as task_kernels
 from tasks.orientation_lock import orientation_lock
 from tasks.regularization import null_space_posture_objective, regularization_objective
-from tasks.repulsion import closest_repulsion, influence_radius
+from tasks.repulsion import _DENSE_PAIRS, closest_repulsion, influence_radius
 from tasks.velocity_damper import DamperParams, DamperRows, velocity_damper
 
 #: Largest slack the problem may use, m/s (a finite box keeps every backend happy).
@@ -520,7 +521,19 @@ class QpWorkspace:
         self.params = params
         self.damper_params = damper
         w = params.qp
-        prm = np.zeros(qp_kernels.N_PRM)
+        kn = qp_kernels
+        jac_in = robot.point_jacobian_inputs()
+        e_count = int(jac_in.frame_ids.shape[0])
+        k_regions = int(jac_in.ia.shape[0])
+        self._kn = kn.kernels()
+        self._tk = task_kernels()
+        # One float64 workspace (qp_kernels.layout) holds every buffer, one int64 workspace
+        # the indices and one intc array the levels' senses: the fused kernels take three
+        # arguments where the buffers were dozens; the attributes below are views of them.
+        o = [int(x) for x in kn.layout(n, e_count, rows)]
+        fw = self._fw = np.zeros(o[-1])
+        self._prm = prm = fw[o[0] : o[1]]
+        rp = params.repulsion
         values = {
             "k_e": params.k_e, "k_o": params.k_o, "w_pos": w.position, "w_ori": w.orientation,
             "damping": w.damping, "smooth_w": math.sqrt(w.smoothness),
@@ -528,61 +541,97 @@ class QpWorkspace:
             "k_p": params.k_p, "posture_w": math.sqrt(w.posture),
         }  # fmt: skip
         for name, value in values.items():
-            prm[qp_kernels.PRM[name]] = float(value)
-        self._prm = prm
-        self._reduced_at = qp_kernels.PRM["reduced"]
-        # The objective's buffers, and level 1's (qp's) over [q̇; s], are views into one pack
-        # each (qp_kernels._unpack_obj / _unpack_qp), so that one kernel call fills them all.
+            prm[kn.PRM[name]] = float(value)
+        scalars = {
+            kn.S_XI: damper.xi_m_s, kn.S_D_T: damper.d_target_m, kn.S_R0: rp.r0_m,
+            kn.S_T_REACT: rp.t_react_s, kn.S_R_MAX: rp.r_max_m, kn.S_D_CRIT: rp.d_crit_m,
+            kn.S_V_REP: rp.v_rep_m_s, kn.S_NULL_W: math.sqrt(w.null_repulsion),
+            kn.S_SLACK_W: 2 * w.slack, kn.S_SLACK_L: w.slack, kn.S_SLACK_MAX: SLACK_MAX_M_S,
+            kn.S_PULL1: _HQP_LEVEL1_PULL, kn.S_RTOL: HQP_SLACK_RTOL, kn.S_DAMPING: w.damping,
+            kn.S_PULL2: HQP_LEVEL2_PULL, kn.S_ZERO_ROW: _ZERO_ROW, kn.S_PIN_TOL: HQP_PIN_TOL,
+        }  # fmt: skip
+        for slot, value in scalars.items():
+            prm[slot] = float(value)
+        self._reduced_at = kn.PRM["reduced"]
+        self._lim = fw[o[1] : o[2]].reshape(4, n)
+        fw[o[2] : o[3]] = np.asarray(jac_in.support, dtype=np.float64).ravel()
+        self._limits_key: JointLimits | None = None
+        # The objective's buffers, and level 1's (qp's) over [q̇; s]: packs
+        # (qp_kernels._unpack_obj / _unpack_qp) that one kernel call fills.
         nn = n * n
-        self._obj = np.zeros(2 * nn + 5 * n + 3)
-        o = np.cumsum([0, nn, n, nn, n, 3 * n, 3])
-        self.Ht = self._obj[o[0] : o[1]].reshape(n, n)
-        self.ct = self._obj[o[1] : o[2]]
-        self.Hr = self._obj[o[2] : o[3]].reshape(n, n)
-        self.cr = self._obj[o[3] : o[4]]
-        self.A_eq = self._obj[o[4] : o[5]].reshape(3, n)
-        self.b_eq = self._obj[o[5] : o[6]]
+        self._obj = fw[o[3] : o[4]]
+        q = np.cumsum([0, nn, n, nn, n, 3 * n, 3])
+        self.Ht = self._obj[q[0] : q[1]].reshape(n, n)
+        self.ct = self._obj[q[1] : q[2]]
+        self.Hr = self._obj[q[2] : q[3]].reshape(n, n)
+        self.cr = self._obj[q[3] : q[4]]
+        self.A_eq = self._obj[q[4] : q[5]].reshape(3, n)
+        self.b_eq = self._obj[q[5] : q[6]]
         self.n_eq = 0
-        self.G, self.h = np.zeros((rows, n)), np.ones(rows)
+        self.G, self.h = fw[o[5] : o[6]].reshape(rows, n), fw[o[6] : o[7]]
+        self.h[:] = 1.0
         self.p = 0
-        self._flat = np.zeros(rows, dtype=np.int64)
-        self._kk = np.zeros(rows, dtype=np.int64)
-        self._jj = np.zeros(rows, dtype=np.int64)
-        self._d_rows, self._r_rows, self._t_rows = np.zeros(rows), np.zeros(rows), np.zeros(rows)
-        self._normals = np.zeros((rows, 3))
-        self.lower, self.upper = np.zeros(n), np.zeros(n)
+        self.lower, self.upper = fw[o[7] : o[8]], fw[o[8] : o[9]]
+        self._d_rows = fw[o[9] : o[9] + rows]
+        self._r_rows = fw[o[9] + rows : o[9] + 2 * rows]
+        self._t_rows = fw[o[9] + 2 * rows : o[10]]
+        self._normals = fw[o[10] : o[11]].reshape(rows, 3)
+        self.rep_jacobian = fw[o[12] : o[13]].reshape(3, n)
+        self.rep_normal = fw[o[13] : o[14]]
+        self._H_obj, self._c_obj = fw[o[14] : o[15]].reshape(n, n), fw[o[15] : o[16]]
+        self._H1 = fw[o[18] : o[19]].reshape(n, n)
+        self._H1[...] = np.eye(n) * (2.0 * _HQP_LEVEL1_PULL)
+        self._c1 = fw[o[19] : o[20]]
+        self._zero_H, self._zero_c = fw[o[20] : o[21]].reshape(n, n), fw[o[21] : o[22]]
+        # indices: head, ia, ib, frame ids, kk, jj, flat
+        iw = self._iw = np.zeros(kn.I_HEAD + 2 * k_regions + e_count + 3 * rows, dtype=np.int64)
+        iw[kn.I_N], iw[kn.I_E], iw[kn.I_K], iw[kn.I_ROWS] = n, e_count, k_regions, rows
+        b = kn.I_HEAD
+        iw[b : b + k_regions] = jac_in.ia
+        iw[b + k_regions : b + 2 * k_regions] = jac_in.ib
+        iw[b + 2 * k_regions : b + 2 * k_regions + e_count] = jac_in.frame_ids
+        b += 2 * k_regions + e_count
+        self._kk, self._jj, self._flat = (
+            iw[b : b + rows],
+            iw[b + rows : b + 2 * rows],
+            iw[b + 2 * rows : b + 3 * rows],
+        )
+        self._J_world = jac_in.J_world
         self.r_eff: np.ndarray | None = None
+        self._r_buf = np.zeros((1, 1))
         self.rep = None
         self.rep_speed = 0.0
         self._k1, self._j1 = np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.int64)
         self._n1 = np.zeros((1, 3))
         self._null_weight = math.sqrt(params.qp.null_repulsion)
-        self._H_obj, self._c_obj = np.zeros((n, n)), np.zeros(n)
         # level 1 (and qp) over [q̇; s]: n+1 simple bounds, R damper rows, 3 equalities
         v, c, m = n + 1, rows + 3, n + 1 + rows + 3
-        self._qpb = np.zeros(v * v + v + c * v + 2 * m)
-        o = np.cumsum([0, v * v, v, c * v, m, m])
-        self.H = self._qpb[o[0] : o[1]].reshape(v, v)
-        self.f = self._qpb[o[1] : o[2]]
-        self.C = self._qpb[o[2] : o[3]].reshape(c, v)
-        self.bupper = self._qpb[o[3] : o[4]]
-        self.blower = self._qpb[o[4] : o[5]]
-        self.sense = np.zeros(n + 1 + rows + 3, dtype=np.intc)
-        self._H1 = np.eye(n) * (2.0 * _HQP_LEVEL1_PULL)
-        self._c1 = np.zeros(n)
-        self._zero_H, self._zero_c = np.zeros((n, n)), np.zeros(n)
-        # level 2 over q̇
-        self.H2, self.f2 = np.zeros((n, n)), np.zeros(n)
-        self.C2 = np.zeros((rows + 3, n))
-        self.bupper2, self.blower2 = np.zeros(n + rows + 3), np.zeros(n + rows + 3)
-        self.sense2 = np.zeros(n + rows + 3, dtype=np.intc)
-        self.N0, self.N = np.zeros((n, n)), np.zeros((n, n))
-        # level 3 over z (r ≤ n): rows [G_d N; N; −N]
+        self._qpb = fw[o[4] : o[5]]
+        q = np.cumsum([0, v * v, v, c * v, m, m])
+        self.H = self._qpb[q[0] : q[1]].reshape(v, v)
+        self.f = self._qpb[q[1] : q[2]]
+        self.C = self._qpb[q[2] : q[3]].reshape(c, v)
+        self.bupper = self._qpb[q[3] : q[4]]
+        self.blower = self._qpb[q[4] : q[5]]
+        m2 = n + rows + 3
         m3 = rows + 2 * n
-        self._H3f, self.f3 = np.zeros(n * n), np.zeros(n)
-        self._G3f, self.h3 = np.zeros(m3 * n), np.zeros(m3)
+        self._sense_all = np.zeros(m + m2 + m3, dtype=np.intc)
+        self.sense = self._sense_all[:m]
+        # level 2 over q̇
+        self._l2 = fw[o[22] : o[23]]
+        q = np.cumsum([0, nn, n, c * n, m2, m2])
+        self.H2 = self._l2[q[0] : q[1]].reshape(n, n)
+        self.f2 = self._l2[q[1] : q[2]]
+        self.C2 = self._l2[q[2] : q[3]].reshape(c, n)
+        self.bupper2, self.blower2 = self._l2[q[3] : q[4]], self._l2[q[4] : q[5]]
+        self.sense2 = self._sense_all[m : m + m2]
+        self.N0, self.N = fw[o[23] : o[24]].reshape(n, n), fw[o[24] : o[25]].reshape(n, n)
+        # level 3 over z (r ≤ n): rows [G_d N; N; −N]
+        self._H3f, self.f3 = fw[o[25] : o[26]], fw[o[26] : o[27]]
+        self._G3f, self.h3 = fw[o[27] : o[28]], fw[o[28] : o[29]]
+        self._dq_task = fw[o[29] : o[30]]
         self._blower3 = np.full(m3, -qp_kernels._INF)
-        self._sense3 = np.zeros(m3, dtype=np.intc)
+        self._sense3 = self._sense_all[m + m2 :]
         # daqp.solve's arguments for levels 1 and 2, per equality count (views, made once)
         self._daqp_args: tuple[dict[int, tuple], dict[int, tuple]] = ({}, {})
         for e in (0, 3):
@@ -596,8 +645,110 @@ class QpWorkspace:
                 self.H2, self.f2, self.C2[: rows + e], self.bupper2[:m], self.blower2[:m],
                 self.sense2[:m],
             )  # fmt: skip
-        self._kn = qp_kernels.kernels()
-        self._tk = task_kernels()
+        self._daqp3: dict[int, tuple] = {}
+        self._none = np.zeros(n + 1)
+        self._no_km, self._no_3km, self._no_k3 = (
+            np.zeros((1, 1)),
+            np.zeros((3, 1, 1)),
+            np.zeros((1, 3)),
+        )
+        self._warm(robot)
+
+    def _warm(self, robot: RobotModel) -> None:
+        """Compile (or load from numba's cache) the fused kernels for the tick's usual types,
+        here rather than in the first tick: the robot's own arrays, C-contiguous writable
+        vectors (a read-only posture and tool Jacobian), C-contiguous distances. Another
+        type compiles once more when it first comes (cached on disk)."""
+        n, kn = self.n, self._kn
+        ro = np.zeros((6, n))
+        ro.setflags(write=False)
+        post = np.zeros(n)
+        post.setflags(write=False)
+        v3, m33, m44 = np.zeros(3), np.eye(3), np.eye(4)
+        km, k3 = np.zeros((1, 1)), np.zeros((1, 3))
+        kn.prepare(
+            self._fw, self._iw, self._sense_all, ro, m44, v3, m33, v3, v3, np.zeros(n), post,
+            np.zeros(n), self._J_world, robot.point_jacobian_positions(), km, km,
+            np.zeros((3, 1, 1)), k3, k3, k3, k3, km, 0,
+        )  # fmt: skip
+        kn.level2_fused(self._fw, self._iw, self._sense_all, self._none)
+        kn.level3_fused(self._fw, self._iw, self._none)
+        kn.command(self._fw, self._iw, self._none, np.zeros(n))
+        self._iw[qp_kernels.I_P] = self._iw[qp_kernels.I_R0] = self._iw[qp_kernels.I_R] = 0
+        self.G[:] = 0.0
+        self.h[:] = 1.0
+
+    def _set_limits(self, limits: JointLimits) -> None:
+        self._lim[...] = (
+            limits.q_min_rad, limits.q_max_rad, limits.dq_max_rad_s, limits.ddq_max_rad_s2,
+        )  # fmt: skip
+        prm = self._prm
+        prm[qp_kernels.S_K_POS] = limits.gamma / limits.dt_s
+        prm[qp_kernels.S_DT] = float(limits.dt_s)
+        prm[qp_kernels.S_BRAKING] = 1.0 if limits.braking else 0.0
+        self._limits_key = limits
+
+    def run(self, state: TickState, limits: JointLimits, flags: int) -> int:
+        """``qp_kernels._prepare`` on the tick: every piece into the buffers (and with
+        ``FL_QP`` / ``FL_HQP`` the first QP); returns its code (0: go on), sets ``p``."""
+        if limits is not self._limits_key:
+            self._set_limits(limits)
+        kn = qp_kernels
+        robot = state.robot
+        distances, obstacles = state.distances, state.obstacles
+        if state.mode == "reduced":
+            flags |= kn.FL_REDUCED
+            self.n_eq = 3
+        else:
+            self.n_eq = 0
+        n3, seg_a, seg_ab, po = self._no_3km, self._no_k3, self._no_k3, self._no_k3
+        if distances is not None and len(obstacles) > 0:
+            dist, t = distances.dist_m, distances.t
+            vel = obstacles.velocity_m_s
+            # tasks.repulsion.influence_radius' cases, and the normals the damper reads
+            if dist.size <= _DENSE_PAIRS:
+                flags |= kn.FL_OBSTACLES | kn.FL_STORED | kn.FL_RADIUS_DENSE
+                n3 = distances._normals3()
+            elif distances.has_stored_normals():
+                flags |= kn.FL_OBSTACLES | kn.FL_STORED
+                n3 = distances._normals3()
+            else:
+                flags |= kn.FL_OBSTACLES
+                seg_a, seg_ab, po = distances._seg_a, distances._seg_ab, distances._obstacle_m
+            r = self._r_buf
+            if r.shape != dist.shape:
+                r = self._r_buf = np.zeros(dist.shape)
+            self.r_eff = r
+        else:
+            dist = t = r = self._no_km
+            vel = self._no_k3
+            self.r_eff = None
+        ref = state.reference
+        q_post = robot.q_home_rad if state.q_posture is None else state.q_posture
+        J = self.J = robot.tool_jacobian()
+        code = self._kn.prepare(
+            self._fw, self._iw, self._sense_all, J, robot.T_world_tool(), ref.p_m, ref.R,
+            ref.v_m_s, ref.w_rad_s, state.q, q_post, state.dq_prev, self._J_world,
+            robot.point_jacobian_positions(), dist, t, n3, seg_a, seg_ab, po, vel, r, flags,
+        )  # fmt: skip
+        self.p = int(self._iw[kn.I_P])
+        self.rep_speed = float(self._prm[kn.S_REP_SPEED])
+        return code
+
+    def raise_code(self, code: int, solver: str) -> None:
+        """The error of a non-zero code of the fused kernels (off the hot path)."""
+        kn = qp_kernels
+        if code == kn.CODE_NAN_STATE:
+            raise InputError("JointLimits.velocity_bounds_into: q or dq_prev holds NaN")
+        if code == kn.CODE_BAD_T:
+            raise InputError("t must be in [0, 1]")
+        if code == kn.CODE_BAD_SHAPE:
+            raise InputError(
+                f"QP law: the state does not fit {self.n} joints and "
+                f"{int(self._iw[kn.I_K])} regions"
+            )
+        self.finite = code != 1
+        self._check(code, solver)
 
     def prepare(
         self,
@@ -612,128 +763,30 @@ class QpWorkspace:
         With ``fused_qp`` (the solver's name) the qp law's QP is assembled in the same kernel
         call (as :meth:`assemble_qp`, raising its SolverError).
         """
-        robot = state.robot
-        params = self.params
-        w = params.qp
-        reduced = state.mode == "reduced"
-        self._prm[self._reduced_at] = 1.0 if reduced else 0.0
-        ref = state.reference
-        q_post = robot.q_home_rad if state.q_posture is None else state.q_posture
-        J = robot.tool_jacobian()
-        self.J = J
-        self.n_eq = 3 if reduced else 0
-        self.finite = True
-        if fused_qp:
-            # the bounds and damper rows first: the qp law's one kernel call assembles them
-            limits.velocity_bounds_into(state.q, state.dq_prev, self.lower, self.upper)
-            self._constraints(state, null_repulsion=False)
-            sw = params.qp.slack
-            code = self._kn.objective_qp(
-                J, robot.T_world_tool(), ref.p_m, ref.R, ref.v_m_s, ref.w_rad_s,
-                state.q, q_post, state.dq_prev, self._prm, self.G, self.h, self.lower,
-                self.upper, self._obj, self._qpb, self.sense, self.n_eq, 2 * sw, sw,
-                SLACK_MAX_M_S,
+        kn = qp_kernels
+        w = self.params.qp
+        flags = kn.FL_QP if fused_qp else (kn.FL_HQP if null_repulsion else 0)
+        code = self.run(state, limits, flags)
+        self.finite = code != 1
+        if not null_repulsion:
+            self.rep_speed = 0.0
+        self.rep = None
+        if w.repulsion > 0.0 and self.r_eff is not None:
+            self.rep = closest_repulsion(
+                state.distances, state.obstacles, state.robot.region_point_jacobian,
+                self.params.repulsion, r_eff_m=self.r_eff,
             )  # fmt: skip
-            if w.repulsion > 0.0 and self.rep is not None:  # H_track changes: assemble again
-                self._add_soft_repulsion()
-                self.assemble_qp(fused_qp)
-                return
-            self._check(int(code), fused_qp)
-            return
-        ok = self._kn.objective(
-            J, robot.T_world_tool(), ref.p_m, ref.R, ref.v_m_s, ref.w_rad_s,
-            state.q, q_post, state.dq_prev, self._prm,
-            self.Ht, self.ct, self.Hr, self.cr, self.A_eq, self.b_eq,
-        )  # fmt: skip
-        self.finite = bool(ok)
-        self._constraints(state, null_repulsion=null_repulsion)
-        if w.repulsion > 0.0 and self.rep is not None:
+        if code > 2 or (fused_qp and code and self.rep is None):
+            self.raise_code(code, fused_qp or "daqp")
+        if self.rep is not None:
             self._add_soft_repulsion()
-        limits.velocity_bounds_into(state.q, state.dq_prev, self.lower, self.upper)
+            if fused_qp:  # H_track changed: assemble again
+                self.assemble_qp(fused_qp)
 
     def _add_soft_repulsion(self) -> None:
         rep_obj = self.rep.objective(float(np.sqrt(self.params.qp.repulsion)))
         self.Ht += rep_obj.H
         self.ct += rep_obj.c
-
-    def _constraints(self, state: TickState, *, null_repulsion: bool) -> None:
-        """Damper rows, influence radii and the repulsion pair of the tick."""
-        params = self.params
-        w = params.qp
-        robot = state.robot
-        self.rep = None
-        self.rep_speed = 0.0
-        self.r_eff = None
-        distances, obstacles = state.distances, state.obstacles
-        if distances is not None and len(obstacles) > 0:
-            self.r_eff = r_eff = influence_radius(distances, obstacles, params.repulsion)
-            self._damper(state, r_eff)
-            if null_repulsion and w.null_repulsion > 0.0:
-                self._null_repulsion(state, r_eff)
-            if w.repulsion > 0.0:
-                self.rep = closest_repulsion(
-                    distances, obstacles, robot.region_point_jacobian, params.repulsion,
-                    r_eff_m=r_eff,
-                )  # fmt: skip
-        else:
-            self.p = 0
-            self.G[:] = 0.0
-            self.h[:] = 1.0
-
-    def _null_repulsion(self, state: TickState, r_eff: np.ndarray) -> None:
-        """hqp's null-space repulsion: :func:`tasks.repulsion.closest_repulsion`'s pair,
-        activation and Jacobian; sets ``rep_speed`` = a_v v_rep (0: no term)."""
-        distances = state.distances
-        dist = distances.dist_m
-        rp = self.params.repulsion
-        if dist.size == 0:
-            return
-        k_min, j_min = distances.closest()
-        if dist[k_min, j_min] >= rp.r_max_m:
-            return
-        best, s_best = self._tk.pick(dist, r_eff, float(rp.d_crit_m))
-        if s_best >= 1.0:
-            return
-        a_v = 1.0 if s_best <= 0.0 else 0.5 * (1.0 + math.cos(math.pi * s_best))
-        if not a_v > 0.0:
-            return
-        k, j = divmod(int(best), dist.shape[1])
-        t = float(distances.t[k, j])
-        self._k1[0], self._j1[0] = k, j
-        if distances.has_stored_normals():
-            self._tk.gather3(distances._normals3(), self._k1, self._j1, self._n1)
-            self.rep_normal = self._n1[0]
-        else:
-            self.rep_normal = distances.pair_normals(self._k1, self._j1)[0]
-        self.rep_jacobian = state.robot.region_point_jacobian(k, t)
-        self.rep_speed = a_v * rp.v_rep_m_s
-
-    def _damper(self, state: TickState, r_eff: np.ndarray) -> None:
-        """:func:`tasks.velocity_damper.velocity_damper`'s padded rows into G, h."""
-        distances = state.distances
-        dp = self.damper_params
-        kk, jj, t_rows = self._kk, self._jj, self._t_rows
-        p = self._tk.damper_select(
-            distances.dist_m, distances.t, r_eff, 0.0, True, self.rows,
-            self._flat, kk, jj, self._d_rows, self._r_rows, t_rows,
-        )  # fmt: skip
-        self.p = p
-        if p:
-            kk_p, jj_p = kk[:p], jj[:p]
-            jac = state.robot.region_point_jacobians(kk_p, t_rows[:p])
-            if distances.has_stored_normals():  # gathered into the buffer (as pair_normals)
-                normal = self._normals[:p]
-                self._tk.gather3(distances._normals3(), kk_p, jj_p, normal)
-            else:
-                normal = distances.pair_normals(kk_p, jj_p)
-            self._tk.damper_rows(
-                jac, normal, self._d_rows[:p], self._r_rows[:p], jj_p,
-                state.obstacles.velocity_m_s, float(dp.xi_m_s), float(dp.d_target_m),
-                self.G, self.h,
-            )  # fmt: skip
-        else:
-            self.G[:] = 0.0
-            self.h[:] = 1.0
 
     def _check(self, code: int, solver: str) -> None:
         if code == 0 and self.finite:
@@ -777,18 +830,11 @@ class QpWorkspace:
 
     def level3(self, r0: int, shift: float, dq_task: np.ndarray) -> tuple[int, int]:
         """:func:`hqp_level3_basis` and :func:`build_hqp_level3` into N, f3, h3 and the packed
-        H3, G3;
-        returns (r, m): the basis' columns (0: skip the level) and the rows."""
-        H_obj, c_obj = self.Hr, self.cr
-        if self.rep_speed > 0.0:
-            self._kn.add_repulsion(
-                self.Hr, self.cr, self.rep_jacobian, self.rep_normal, self.rep_speed,
-                self._null_weight, self._H_obj, self._c_obj,
-            )  # fmt: skip
-            H_obj, c_obj = self._H_obj, self._c_obj
+        H3, G3 (objective: the regularisers + the null repulsion that :meth:`prepare` put in
+        H_obj, c_obj); returns (r, m): the basis' columns (0: skip the level) and the rows."""
         r = self._kn.level3(
-            self.G, self.h, shift, dq_task, self.N0, r0, self.lower, self.upper, H_obj, c_obj,
-            _ZERO_ROW, HQP_PIN_TOL, self.N, self._H3f, self.f3, self._G3f, self.h3,
+            self.G, self.h, shift, dq_task, self.N0, r0, self.lower, self.upper, self._H_obj,
+            self._c_obj, _ZERO_ROW, HQP_PIN_TOL, self.N, self._H3f, self.f3, self._G3f, self.h3,
         )  # fmt: skip
         return int(r), self.rows + 2 * self.n
 
@@ -827,21 +873,42 @@ class QpWorkspace:
             args = self._daqp_args[level - 1][self.n_eq]
         else:
             self._sense3[:] = 0
-            args = (
-                self._H3f[: r * r].reshape(r, r), self.f3[:r],
-                self._G3f[: self.h3.shape[0] * r].reshape(-1, r), self.h3, self._blower3,
-                self._sense3,
-            )  # fmt: skip
+            args = self._daqp3.get(r)
+            if args is None:
+                args = self._daqp3[r] = (
+                    self._H3f[: r * r].reshape(r, r), self.f3[:r],
+                    self._G3f[: self.h3.shape[0] * r].reshape(-1, r), self.h3, self._blower3,
+                    self._sense3,
+                )  # fmt: skip
         x, _, exitflag, _ = daqp.solve(*args, **settings)
         if exitflag != 1:
             status, detail = exit_status(int(exitflag))
             raise SolverError(DAQPSolver.name, status, self.problem(level, r), detail)
-        if not math.isfinite(x.sum()):
+        if not math.isfinite(x.dot(x)):
             raise SolverError(
                 DAQPSolver.name, SolveStatus.NON_FINITE_RESULT, self.problem(level, r),
                 "solver reported success",
             )  # fmt: skip
         return x
+
+
+_new = object.__new__
+_set = object.__setattr__
+#: LawOutput's fields and defaults (a template: the fast paths build it without the frozen
+#: dataclass' per-field setattr).
+_OUTPUT_DEFAULTS = dict(LawOutput(np.zeros(0)).__dict__)
+
+
+def _law_output(dq: np.ndarray, slack: float, solve_time_s: float, info: dict) -> LawOutput:
+    """``LawOutput(dq, slack=..., solve_time_s=..., info=...)``, status OK (the same object)."""
+    out = _new(LawOutput)
+    d = _OUTPUT_DEFAULTS.copy()
+    d["dq"] = dq
+    d["slack"] = slack
+    d["solve_time_s"] = solve_time_s
+    d["info"] = info
+    _set(out, "__dict__", d)
+    return out
 
 
 class _QpLawBase(Law):
@@ -876,6 +943,11 @@ class _QpLawBase(Law):
         # DAQP is called directly on the buffers (no wrapper, no per-tick validation).
         self._direct = compiled and self._solver_name == DAQPSolver.name
         self._daqp_settings = self._solvers[0].settings if self._direct else {}
+        # The fused path (one kernel call per step, DAQP between): daqp with the default
+        # weights; the soft repulsion (qp.repulsion > 0) and the other backends go through
+        # QpWorkspace.prepare.
+        self._fast = self._direct and params.qp.repulsion == 0.0
+        self._kn = qp_kernels.kernels()
 
     @property
     def solver_name(self) -> str | None:
@@ -944,6 +1016,23 @@ class QpLaw(_QpLawBase):
         )
 
     def _compute_compiled(self, state: TickState) -> LawOutput:
+        ws = self._ws
+        if not self._fast:
+            return self._compute_prepared(state)
+        code = ws.run(state, self.limits(state.dt_s), qp_kernels.FL_QP)
+        start = time.perf_counter()
+        try:
+            if code:
+                ws.raise_code(code, self._solver_name)
+            x = ws.solve_daqp(1, self._daqp_settings)
+        except SolverError as exc:
+            return self._failed(exc, time.perf_counter() - start)
+        solve_time = time.perf_counter() - start
+        n = ws.n
+        s = x[n]
+        return _law_output(x[:n], s if s > 0.0 else 0.0, solve_time, {"active_damper_rows": ws.p})
+
+    def _compute_prepared(self, state: TickState) -> LawOutput:
         ws = self._ws
         start = time.perf_counter()
         try:
@@ -1026,6 +1115,45 @@ class HqpLaw(_QpLawBase):
         return sol.x, sol.solve_time_s
 
     def _compute_compiled(self, state: TickState) -> LawOutput:
+        if not self._fast:
+            return self._compute_prepared(state)
+        ws = self._ws
+        kn = self._kn
+        fw, iw = ws._fw, ws._iw
+        code = ws.run(state, self.limits(state.dt_s), qp_kernels.FL_HQP)
+        t1 = t2 = t3 = 0.0
+        start = time.perf_counter()
+        try:
+            if code:
+                ws.raise_code(code, self._solver_name)
+            x1 = ws._none
+            if ws.p > 0:
+                x1 = ws.solve_daqp(1, self._daqp_settings)
+                t1 = time.perf_counter() - start
+            code = kn.level2_fused(fw, iw, ws._sense_all, x1)
+            if code:
+                ws.raise_code(code, self._solver_name)
+            s2 = time.perf_counter()
+            x2 = ws.solve_daqp(2, self._daqp_settings)
+            s3 = time.perf_counter()
+            t2 = s3 - s2
+            z = ws._none
+            r = kn.level3_fused(fw, iw, x2)
+            if r > 0:
+                s3 = time.perf_counter()
+                z = ws.solve_daqp(3, self._daqp_settings, r)
+                t3 = time.perf_counter() - s3
+        except SolverError as exc:
+            return self._failed(exc, time.perf_counter() - start)
+        dq = np.empty(ws.n)
+        kn.command(fw, iw, z, dq)
+        slack = float(ws._prm[qp_kernels.S_SLACK])
+        return _law_output(
+            dq, slack, t1 + t2 + t3,
+            {"active_damper_rows": ws.p, "level_times_s": (t1, t2, t3)},
+        )  # fmt: skip
+
+    def _compute_prepared(self, state: TickState) -> LawOutput:
         ws = self._ws
         ws.prepare(state, self.limits(state.dt_s), null_repulsion=True)
         n = ws.n

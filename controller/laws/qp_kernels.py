@@ -757,12 +757,534 @@ def _objective_qp(J, T, p_d, R_d, v_d, w_d, q, q_post, dq_prev, prm, G_d, h_d, l
     return code if ok else 1
 
 
+# --------------------------------------------------------------------------- fused tick
+#
+# One call per law tick instead of a dozen (numba's dispatch costs per call and per argument):
+# the joint bounds, the influence radii, the damper selection, the pairs' normals and point
+# Jacobians, the damper rows, hqp's null-space repulsion, the objective and the first QP, on
+# one float64 workspace ``fw`` and one int64 workspace ``iw`` laid out by :func:`layout`. The
+# formulas and their order of operations are those of the kernels they fuse, written again
+# here (a cached numba function that calls another module's kernel is not recompiled when
+# that module changes): ``tasks.kernels._joint_bounds``, ``_radius_dense``,
+# ``_radius_sparse``, ``_radius_sparse_stored``, ``_pick``, ``_damper_select``,
+# ``_pair_geometry``, ``_damper_rows`` and ``robots.kernels._point_jacobians``; the tests hold
+# the fused path to the numpy build (1e-12) and the laws' commands to it (1e-9, closed loop).
+
+#: Slots of the scalars at the head of ``fw`` (after the objective's N_PRM parameters).
+S_XI = N_PRM  # damper gain ξ, m/s
+S_D_T = N_PRM + 1  # damper target d_s + margin, m
+S_R0 = N_PRM + 2  # influence radius of a still obstacle, m
+S_T_REACT = N_PRM + 3
+S_R_MAX = N_PRM + 4
+S_D_CRIT = N_PRM + 5
+S_V_REP = N_PRM + 6  # repulsion speed, m/s
+S_NULL_W = N_PRM + 7  # √(qp.null_repulsion)
+S_K_POS = N_PRM + 8  # γ / dt of the joint bounds
+S_DT = N_PRM + 9
+S_BRAKING = N_PRM + 10
+S_SLACK_W = N_PRM + 11  # the qp law's slack weights (2w, w) and box
+S_SLACK_L = N_PRM + 12
+S_SLACK_MAX = N_PRM + 13
+S_PULL1 = N_PRM + 14  # hqp level 1's pull
+S_RTOL = N_PRM + 15  # HQP_SLACK_RTOL
+S_DAMPING = N_PRM + 16  # qp.damping (level 2)
+S_PULL2 = N_PRM + 17  # HQP_LEVEL2_PULL
+S_ZERO_ROW = N_PRM + 18
+S_PIN_TOL = N_PRM + 19
+S_REP_SPEED = N_PRM + 20  # out: a_v v_rep of hqp's null repulsion (0: no term)
+S_SHIFT = N_PRM + 21  # out: level 2's damper relaxation s* + tol
+S_SLACK = N_PRM + 22  # out: level 1's slack s*
+S_SIZE = N_PRM + 23
+
+#: Flags of :func:`_prepare`.
+FL_OBSTACLES = 1  # distances given (K, M > 0)
+FL_STORED = 2  # normals from the stored (3, K, M) field n3, else from seg_a, seg_ab, po
+FL_RADIUS_DENSE = 4  # influence radii from n3 on every pair (else the cloud's sparse rule)
+FL_REDUCED = 8  # orientation lock
+FL_QP = 16  # assemble the qp law's QP
+FL_HQP = 32  # hqp: null repulsion, level 1 (when a damper row is real)
+
+#: Slots of the head of ``iw``.
+I_N, I_E, I_K, I_ROWS, I_P, I_CODE, I_N_EQ, I_R0, I_R = 0, 1, 2, 3, 4, 5, 6, 7, 8
+I_HEAD = 9
+
+#: Codes of the fused kernels, besides :func:`_assemble`'s 0 / 1 / 2.
+CODE_BAD_SHAPE = 3  # distances of another region count, or a vector of another length
+CODE_BAD_T = 4  # an axis parameter outside [0, 1] or NaN
+CODE_NAN_STATE = 5  # q or dq_prev holds NaN (the joint bounds)
+
+
+def layout(n, e_count, rows):
+    """Offsets into ``fw`` of each buffer, and its size: a tuple of ints (see the names in
+    ``QpWorkspace``). Shared by the kernels and the Python side."""
+    nn = n * n
+    v = n + 1
+    c = rows + 3
+    m1 = n + 1 + rows + 3
+    m2 = n + rows + 3
+    m3 = rows + 2 * n
+    sizes = (
+        S_SIZE,  # 0 scalars
+        4 * n,  # 1 limits q_min, q_max, v_max, a_max
+        e_count * n,  # 2 support
+        2 * nn + 5 * n + 3,  # 3 objective pack
+        v * v + v + c * v + 2 * m1,  # 4 qp / level 1 pack
+        rows * n,  # 5 G
+        rows,  # 6 h
+        n,  # 7 lower
+        n,  # 8 upper
+        3 * rows,  # 9 d_rows, r_rows, t_rows
+        3 * rows,  # 10 normals
+        3 * rows * n,  # 11 point Jacobians
+        3 * n,  # 12 repulsion Jacobian
+        3,  # 13 repulsion normal
+        nn,  # 14 H_obj
+        n,  # 15 c_obj
+        6 * n,  # 16 J (tool Jacobian copy)
+        n,  # 17 dq_prev copy
+        nn,  # 18 H1
+        n,  # 19 c1
+        nn,  # 20 zero H
+        n,  # 21 zero c
+        nn + n + c * n + 2 * m2,  # 22 level 2 pack
+        nn,  # 23 N0
+        nn,  # 24 N
+        nn,  # 25 H3 flat
+        n,  # 26 f3
+        m3 * n,  # 27 G3 flat
+        m3,  # 28 h3
+        n,  # 29 dq_task
+    )
+    out = np.empty(len(sizes) + 1, dtype=np.int64)
+    o = 0
+    for i in range(len(sizes)):
+        out[i] = o
+        o += sizes[i]
+    out[len(sizes)] = o
+    return out
+
+
+def _unpack_l2(pack, n, rows):
+    """Views of level 2's pack: H2 (n, n), f2, C2 (rows + 3, n), bupper2, blower2."""
+    return _unpack_qp(pack, n, rows + 3)
+
+
+def _prepare(fw, iw, sense, J, T, p_d, R_d, v_d, w_d, q, q_post, dq_prev, Jw, pos, dist, t,
+             n3, seg_a, seg_ab, po, vel, r_eff, flags):  # fmt: skip
+    """Every piece of a QP law's tick into ``fw`` (see :func:`layout`), and with ``FL_QP`` the
+    qp law's QP, with ``FL_HQP`` hqp's null repulsion and (a damper row being real) level 1.
+
+    Args:
+        fw, iw: the workspaces (``iw``: head, then ia (K), ib (K), frame ids (E), kk, jj,
+            flat (rows each)); sense: (≥ n+1+R+3 + n+R+3 + R+2n,) intc, the levels' senses.
+        J, T: (6, n) tool Jacobian, (4, 4) tool pose; p_d, R_d, v_d, w_d: the reference.
+        q, q_post, dq_prev: (n,). Jw: (6, n) ``data.J``; pos: (F, 3) frame positions.
+        dist, t: (K, M); n3: (3, K, M) stored normals (``FL_STORED``); seg_a, seg_ab: (K, 3),
+            po: (M, 3) the geometry (else); vel: (M, 3) obstacle velocities; r_eff: (K, M)
+            out, the influence radii.
+
+    Returns:
+        0, or :func:`_assemble`'s 1 / 2, or ``CODE_*``; also in ``iw[I_CODE]``. ``iw[I_P]``:
+        the damper rows in use.
+    """
+    n = iw[I_N]
+    e_count = iw[I_E]
+    k_regions = iw[I_K]
+    rows = iw[I_ROWS]
+    o = layout(n, e_count, rows)
+    prm = fw[o[0] : o[1]]
+    lim = fw[o[1] : o[2]].reshape((4, n))
+    support = fw[o[2] : o[3]].reshape((e_count, n))
+    Ht, ct, Hr, cr, A_eq, b_eq = _unpack_obj(fw[o[3] : o[4]], n)
+    G = fw[o[5] : o[6]].reshape((rows, n))
+    h = fw[o[6] : o[7]]
+    lower = fw[o[7] : o[8]]
+    upper = fw[o[8] : o[9]]
+    d_rows = fw[o[9] : o[9] + rows]
+    r_rows = fw[o[9] + rows : o[9] + 2 * rows]
+    t_rows = fw[o[9] + 2 * rows : o[10]]
+    normals = fw[o[10] : o[11]].reshape((rows, 3))
+    jac = fw[o[11] : o[12]].reshape((rows, 3, n))
+    rep_J = fw[o[12] : o[13]].reshape((3, n))
+    rep_n = fw[o[13] : o[14]]
+    H_obj = fw[o[14] : o[15]].reshape((n, n))
+    c_obj = fw[o[15] : o[16]]
+    Jc = fw[o[16] : o[17]].reshape((6, n))
+    dqp = fw[o[17] : o[18]]
+    ia = iw[I_HEAD : I_HEAD + k_regions]
+    ib = iw[I_HEAD + k_regions : I_HEAD + 2 * k_regions]
+    fids = iw[I_HEAD + 2 * k_regions : I_HEAD + 2 * k_regions + e_count]
+    b = I_HEAD + 2 * k_regions + e_count
+    kk = iw[b : b + rows]
+    jj = iw[b + rows : b + 2 * rows]
+    flat = iw[b + 2 * rows : b + 3 * rows]
+    iw[I_P] = 0
+    prm[S_REP_SPEED] = 0.0
+    if q.shape[0] != n or dq_prev.shape[0] != n or q_post.shape[0] != n or J.shape[1] != n:
+        iw[I_CODE] = CODE_BAD_SHAPE
+        return CODE_BAD_SHAPE
+    reduced = (flags & FL_REDUCED) != 0
+    n_eq = 3 if reduced else 0
+    iw[I_N_EQ] = n_eq
+    prm[4] = 1.0 if reduced else 0.0
+    for i in range(6):
+        for c in range(n):
+            Jc[i, c] = J[i, c]
+    # ---- joint bounds (tasks.kernels._joint_bounds)
+    k_pos = prm[S_K_POS]
+    dt = prm[S_DT]
+    braking = prm[S_BRAKING] != 0.0
+    for i in range(n):
+        qi = q[i]
+        prev = dq_prev[i]
+        dqp[i] = prev
+        if qi != qi or prev != prev:
+            iw[I_CODE] = CODE_NAN_STATE
+            return CODE_NAN_STATE
+        a_max = lim[3, i]
+        hi = max(lim[1, i] - qi, 0.0)
+        lo = max(qi - lim[0, i], 0.0)
+        reach_hi = hi * k_pos
+        reach_lo = lo * k_pos
+        if braking:
+            a_dt = a_max * dt
+            reach_hi = min(reach_hi, math.sqrt(a_dt * a_dt + 2.0 * a_max * hi) - a_dt)
+            reach_lo = min(reach_lo, math.sqrt(a_dt * a_dt + 2.0 * a_max * lo) - a_dt)
+        up = min(reach_hi, lim[2, i])
+        down = min(reach_lo, lim[2, i])
+        a_dt = a_max * dt
+        upper[i] = min(up, max(prev + a_dt, -down))
+        lower[i] = max(-down, min(prev - a_dt, up))
+    # ---- damper rows
+    p = 0
+    if flags & FL_OBSTACLES:
+        k_count = dist.shape[0]
+        m_count = dist.shape[1]
+        if k_count != k_regions or t.shape[0] != k_count or t.shape[1] != m_count:
+            iw[I_CODE] = CODE_BAD_SHAPE
+            return CODE_BAD_SHAPE
+        r0 = prm[S_R0]
+        t_react = prm[S_T_REACT]
+        r_max = prm[S_R_MAX]
+        stored = (flags & FL_STORED) != 0
+        if flags & FL_RADIUS_DENSE:  # tasks.kernels._radius_dense
+            for k in range(k_count):
+                for j in range(m_count):
+                    s = n3[0, k, j] * vel[j, 0] + n3[1, k, j] * vel[j, 1] + n3[2, k, j] * vel[j, 2]
+                    s = max(s, 0.0) * t_react + r0
+                    r_eff[k, j] = min(s, r_max)
+        else:  # _radius_sparse_stored / _radius_sparse
+            reach = np.empty(m_count)
+            for j in range(m_count):
+                v = math.sqrt(vel[j, 0] * vel[j, 0] + vel[j, 1] * vel[j, 1] + vel[j, 2] * vel[j, 2])
+                reach[j] = min(v * t_react + r0, r_max)
+            for k in range(k_count):
+                for j in range(m_count):
+                    rj = reach[j]
+                    if rj > r0 and dist[k, j] < rj:
+                        if stored:
+                            nx, ny, nz = n3[0, k, j], n3[1, k, j], n3[2, k, j]
+                        else:
+                            nx, ny, nz = _pair_normal(t, seg_a, seg_ab, po, k, j)
+                        s = nx * vel[j, 0] + ny * vel[j, 1] + nz * vel[j, 2]
+                        s = max(s, 0.0) * t_react + r0
+                        r_eff[k, j] = min(s, r_max)
+                    else:
+                        r_eff[k, j] = r0
+        # tasks.kernels._damper_select with per-pair radii and the cap ``rows``
+        cap = rows
+        for k in range(k_count):
+            for j in range(m_count):
+                r = r_eff[k, j]
+                d = dist[k, j]
+                if d < r and (p < cap or d < d_rows[p - 1]):
+                    i = p if p < cap else cap - 1
+                    while i > 0 and d_rows[i - 1] > d:
+                        d_rows[i] = d_rows[i - 1]
+                        flat[i] = flat[i - 1]
+                        i -= 1
+                    d_rows[i] = d
+                    flat[i] = k * m_count + j
+                    if p < cap:
+                        p += 1
+        flat[:p] = np.sort(flat[:p])
+        for i in range(p):
+            f = flat[i]
+            k = f // m_count
+            j = f % m_count
+            kk[i] = k
+            jj[i] = j
+            d_rows[i] = dist[k, j]
+            r_rows[i] = r_eff[k, j]
+            t_rows[i] = t[k, j]
+            if not (t_rows[i] >= 0.0 and t_rows[i] <= 1.0):
+                iw[I_CODE] = CODE_BAD_T
+                return CODE_BAD_T
+        # normals (stored: RegionDistances._normals3; else tasks.kernels._pair_geometry)
+        for i in range(p):
+            k = kk[i]
+            j = jj[i]
+            if stored:
+                normals[i, 0] = n3[0, k, j]
+                normals[i, 1] = n3[1, k, j]
+                normals[i, 2] = n3[2, k, j]
+            else:
+                nx, ny, nz = _pair_normal(t, seg_a, seg_ab, po, k, j)
+                normals[i, 0] = nx
+                normals[i, 1] = ny
+                normals[i, 2] = nz
+        # point Jacobians (robots.kernels._point_jacobians, batched), then the rows
+        for i in range(p):
+            _region_jacobian(Jw, pos, fids, support, ia, ib, kk[i], t_rows[i], True, jac[i])
+        xi = prm[S_XI]
+        d_t = prm[S_D_T]
+        for i in range(p):
+            n0, n1, n2 = normals[i, 0], normals[i, 1], normals[i, 2]
+            for c in range(n):
+                G[i, c] = -(n0 * jac[i, 0, c] + n1 * jac[i, 1, c] + n2 * jac[i, 2, c])
+            j = jj[i]
+            v = n0 * vel[j, 0] + n1 * vel[j, 1] + n2 * vel[j, 2]
+            h[i] = (d_rows[i] - d_t) * (xi / (r_rows[i] - d_t)) - v
+        # hqp's null-space repulsion (QpWorkspace._null_repulsion)
+        if (flags & FL_HQP) and prm[S_NULL_W] > 0.0 and k_count * m_count > 0:
+            best_d = np.inf
+            for k in range(k_count):
+                for j in range(m_count):
+                    if dist[k, j] < best_d:
+                        best_d = dist[k, j]
+            if best_d < r_max:
+                d_crit = prm[S_D_CRIT]
+                best = 0
+                s_best = np.inf
+                for k in range(k_count):
+                    for j in range(m_count):
+                        d = dist[k, j]
+                        r = r_eff[k, j]
+                        if d < r:
+                            s = (d - d_crit) / (r - d_crit)
+                            if s < s_best:
+                                s_best = s
+                                best = k * m_count + j
+                if s_best <= 0.0:
+                    bd = np.inf
+                    for k in range(k_count):
+                        for j in range(m_count):
+                            if dist[k, j] < bd:
+                                bd = dist[k, j]
+                                best = k * m_count + j
+                if s_best < 1.0:
+                    a_v = 1.0 if s_best <= 0.0 else 0.5 * (1.0 + math.cos(math.pi * s_best))
+                    if a_v > 0.0:
+                        k = best // m_count
+                        j = best % m_count
+                        tb = t[k, j]
+                        if not (tb >= 0.0 and tb <= 1.0):
+                            iw[I_CODE] = CODE_BAD_T
+                            return CODE_BAD_T
+                        if stored:
+                            rep_n[0], rep_n[1], rep_n[2] = n3[0, k, j], n3[1, k, j], n3[2, k, j]
+                        else:
+                            rep_n[0], rep_n[1], rep_n[2] = _pair_normal(t, seg_a, seg_ab, po, k, j)
+                        _region_jacobian(Jw, pos, fids, support, ia, ib, k, tb, False, rep_J)
+                        prm[S_REP_SPEED] = a_v * prm[S_V_REP]
+    for i in range(p, rows):
+        for c in range(n):
+            G[i, c] = 0.0
+        h[i] = 1.0
+    iw[I_P] = p
+    # ---- objective, then the first QP
+    ok = _objective_h(J, T, p_d, R_d, v_d, w_d, q, q_post, dq_prev, prm, Ht, ct, Hr, cr,
+                      A_eq, b_eq)  # fmt: skip
+    code = 0
+    speed = prm[S_REP_SPEED]
+    if speed > 0.0:
+        _add_repulsion_h(Hr, cr, rep_J, rep_n, speed, prm[S_NULL_W], H_obj, c_obj)
+    else:
+        for i in range(n):
+            c_obj[i] = cr[i]
+            for c in range(n):
+                H_obj[i, c] = Hr[i, c]
+    if flags & FL_HQP:
+        if p > 0:
+            pull = prm[S_PULL1]
+            H1 = fw[o[18] : o[19]].reshape((n, n))
+            c1 = fw[o[19] : o[20]]
+            Z = fw[o[20] : o[21]].reshape((n, n))
+            z = fw[o[21] : o[22]]
+            for i in range(n):
+                c1[i] = dq_prev[i] * (-2.0 * pull)
+            H, f, C, bupper, blower = _unpack_qp(fw[o[4] : o[5]], n + 1, rows + 3)
+            code = _assemble_h(H1, c1, Z, z, G, h, lower, upper, A_eq, b_eq, n_eq, 2.0, 1.0,
+                               prm[S_SLACK_MAX], H, f, C, bupper, blower, sense)  # fmt: skip
+    elif flags & FL_QP:
+        H, f, C, bupper, blower = _unpack_qp(fw[o[4] : o[5]], n + 1, rows + 3)
+        code = _assemble_h(Ht, ct, Hr, cr, G, h, lower, upper, A_eq, b_eq, n_eq,
+                           prm[S_SLACK_W], prm[S_SLACK_L], prm[S_SLACK_MAX], H, f, C, bupper,
+                           blower, sense)  # fmt: skip
+    if not ok:
+        code = 1
+    iw[I_CODE] = code
+    return code
+
+
+def _pair_normal(t, a, ab, po, k, j):
+    """The unit normal of pair (k, j) from its axis parameter (tasks.kernels._pair_geometry)."""
+    tk = t[k, j]
+    px = a[k, 0] + ab[k, 0] * tk
+    py = a[k, 1] + ab[k, 1] * tk
+    pz = a[k, 2] + ab[k, 2] * tk
+    dx, dy, dz = px - po[j, 0], py - po[j, 1], pz - po[j, 2]
+    cd = math.sqrt(dx * dx + dy * dy + dz * dz)
+    if cd <= _MIN_CENTRE_DIST_M:
+        return _perpendicular(ab[k, 0], ab[k, 1], ab[k, 2])
+    return dx / cd, dy / cd, dz / cd
+
+
+def _perpendicular(abx, aby, abz):
+    """tasks.kernels._perpendicular: unit vector ⟂ ``ab`` (+z for a zero ``ab``)."""
+    norm = math.sqrt(abx * abx + aby * aby + abz * abz)
+    if not norm > 0.0:
+        return 0.0, 0.0, 1.0
+    ux, uy, uz = abx / norm, aby / norm, abz / norm
+    ax, ay, az = abs(ux), abs(uy), abs(uz)
+    if ax <= ay and ax <= az:
+        px, py, pz = 0.0, uz, -uy
+    elif ay <= az:
+        px, py, pz = -uz, 0.0, ux
+    else:
+        px, py, pz = uy, -ux, 0.0
+    pn = math.sqrt(px * px + py * py + pz * pz)
+    return px / pn, py / pn, pz / pn
+
+
+def _region_jacobian(Jw, pos, fids, support, ia, ib, k, ti, batched, out):
+    """robots.kernels._point_jacobians for one point into out (3, n)."""
+    n = Jw.shape[1]
+    ea = ia[k]
+    eb = ib[k]
+    fa = fids[ea]
+    fb = fids[eb]
+    for c in range(n):
+        wx, wy, wz = Jw[3, c], Jw[4, c], Jw[5, c]
+        px, py, pz = pos[fa, 0], pos[fa, 1], pos[fa, 2]
+        s = support[ea, c]
+        ax = (Jw[0, c] + (wy * pz - wz * py)) * s
+        ay = (Jw[1, c] + (wz * px - wx * pz)) * s
+        az = (Jw[2, c] + (wx * py - wy * px)) * s
+        if ea == eb:
+            out[0, c] = ax
+            out[1, c] = ay
+            out[2, c] = az
+            continue
+        px, py, pz = pos[fb, 0], pos[fb, 1], pos[fb, 2]
+        s = support[eb, c]
+        bx = (Jw[0, c] + (wy * pz - wz * py)) * s
+        by = (Jw[1, c] + (wz * px - wx * pz)) * s
+        bz = (Jw[2, c] + (wx * py - wy * px)) * s
+        if batched:
+            out[0, c] = (bx - ax) * ti + ax
+            out[1, c] = (by - ay) * ti + ay
+            out[2, c] = (bz - az) * ti + az
+        else:
+            u = 1.0 - ti
+            out[0, c] = u * ax + ti * bx
+            out[1, c] = u * ay + ti * by
+            out[2, c] = u * az + ti * bz
+
+
+def _level2_fused(fw, iw, sense, x1):
+    """hqp after level 1: s* = max(x1[n], 0) (0 without a real damper row, x1 unread), the
+    relaxation ``s* + RTOL (s* + ξ)``, the null basis of J into N0 and level 2 into its pack
+    (``hqp_slack_tolerance``, ``hqp_null_basis``, ``build_hqp_level2``). Returns as
+    :func:`_assemble`; ``iw[I_R0]``: the basis' columns."""
+    n = iw[I_N]
+    rows = iw[I_ROWS]
+    o = layout(n, iw[I_E], rows)
+    prm = fw[o[0] : o[1]]
+    slack = 0.0
+    if iw[I_P] > 0:
+        slack = max(x1[n], 0.0)
+    tol = prm[S_RTOL] * (slack + prm[S_XI])
+    shift = slack + tol
+    prm[S_SLACK] = slack
+    prm[S_SHIFT] = shift
+    Ht, ct, _, _, A_eq, b_eq = _unpack_obj(fw[o[3] : o[4]], n)
+    Jc = fw[o[16] : o[17]].reshape((6, n))
+    N0 = fw[o[23] : o[24]].reshape((n, n))
+    r0 = _hqp_null_h(Jc, N0)
+    iw[I_R0] = r0
+    G = fw[o[5] : o[6]].reshape((rows, n))
+    h = fw[o[6] : o[7]]
+    lower = fw[o[7] : o[8]]
+    upper = fw[o[8] : o[9]]
+    dqp = fw[o[17] : o[18]]
+    H2, f2, C2, bu2, bl2 = _unpack_l2(fw[o[22] : o[23]], n, rows)
+    s2 = sense[n + 1 + rows + 3 : n + 1 + rows + 3 + n + rows + 3]
+    return _assemble_level2_h(Ht, ct, N0, r0, prm[S_DAMPING], prm[S_PULL2], dqp, G, h, shift,
+                              lower, upper, A_eq, b_eq, iw[I_N_EQ], H2, f2, C2, bu2, bl2,
+                              s2)  # fmt: skip
+
+
+def _level3_fused(fw, iw, x2):
+    """hqp after level 2: q̇_task = x2[:n] and level 3 (``hqp_level3_basis`` +
+    ``build_hqp_level3``) into its buffers; returns r (0: skip the level), also in
+    ``iw[I_R]``."""
+    n = iw[I_N]
+    rows = iw[I_ROWS]
+    o = layout(n, iw[I_E], rows)
+    prm = fw[o[0] : o[1]]
+    dq = fw[o[29] : o[30]]
+    for i in range(n):
+        dq[i] = x2[i]
+    r0 = iw[I_R0]
+    iw[I_R] = 0
+    if r0 == 0:
+        return 0
+    G = fw[o[5] : o[6]].reshape((rows, n))
+    h = fw[o[6] : o[7]]
+    lower = fw[o[7] : o[8]]
+    upper = fw[o[8] : o[9]]
+    H_obj = fw[o[14] : o[15]].reshape((n, n))
+    c_obj = fw[o[15] : o[16]]
+    N0 = fw[o[23] : o[24]].reshape((n, n))
+    N = fw[o[24] : o[25]].reshape((n, n))
+    r = _level3_h(G, h, prm[S_SHIFT], dq, N0, r0, lower, upper, H_obj, c_obj, prm[S_ZERO_ROW],
+                  prm[S_PIN_TOL], N, fw[o[25] : o[26]], fw[o[26] : o[27]], fw[o[27] : o[28]],
+                  fw[o[28] : o[29]])  # fmt: skip
+    iw[I_R] = r
+    return r
+
+
+def _command(fw, iw, z, out):
+    """out (n,) = q̇_task + N[:, :r] z (z unread when r = 0)."""
+    n = iw[I_N]
+    o = layout(n, iw[I_E], iw[I_ROWS])
+    dq = fw[o[29] : o[30]]
+    N = fw[o[24] : o[25]].reshape((n, n))
+    r = iw[I_R]
+    for i in range(n):
+        s = 0.0
+        for k in range(r):
+            s += N[i, k] * z[k]
+        out[i] = dq[i] + s if r else dq[i]
+
+
+_add_repulsion_h = _add_repulsion
+_hqp_null_h = _hqp_null
+_assemble_level2_h = _assemble_level2
+_level3_h = _level3
+_MIN_CENTRE_DIST_M = 1e-12
+
+
 # --------------------------------------------------------------------------- compilation
 
 _HELPERS = ("_log3", "_rot_error", "_cholesky", "_jacobi_min_eig", "_task_damping_sq",
-            "_level3_rows", "_unpack_obj", "_unpack_qp")  # fmt: skip
+            "_level3_rows", "_unpack_obj", "_unpack_qp", "_unpack_l2", "layout", "_pair_normal",
+            "_perpendicular", "_region_jacobian")  # fmt: skip
 #: Kernels also called from other kernels, compiled as helpers too under ``<name>_h``.
-_SHARED = ("_objective", "_assemble")
+_SHARED = ("_objective", "_assemble", "_add_repulsion", "_hqp_null", "_assemble_level2", "_level3")
+#: Fused kernels, compiled lazily for the types of their warm-up calls (QpWorkspace).
+_FUSED = ("prepare", "level2_fused", "level3_fused", "command")
 _compiled: SimpleNamespace | None = None
 
 
@@ -822,6 +1344,8 @@ def kernels() -> SimpleNamespace:
         for name in _SHARED:
             space[name + "_h"] = numba.njit(**options)(space[name])
         compiled = {}
+        for name in _FUSED:
+            compiled[name] = numba.njit(**options)(space["_" + name])
         for name, sig in _signatures(numba).items():
             fn = numba.njit(sig, **options)(space["_" + name])
             fn.disable_compile()
