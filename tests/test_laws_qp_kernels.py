@@ -404,3 +404,129 @@ def test_level3_with_two_redundant_directions_and_a_pinned_joint(robot_factory, 
     z, _, exitflag, _ = daqp.solve(H, f[:r].copy(), G, h, np.full(m, -1e30), np.zeros(m, np.intc))
     assert exitflag == 1
     np.testing.assert_allclose(Nr @ z, basis @ z_ref, rtol=0, atol=1e-9)
+
+
+# --------------------------------------------------------------------------- the fused steps
+
+
+def _cloud(robot, rng, count: int, *, moving: bool) -> ObstacleSet:
+    """``count`` points around the arm's regions (a depth camera's cloud: radius 0), some
+    inside the influence radius; moving ones exercise the sparse radius rule's reach test."""
+    a, b = robot.region_segments()
+    k = rng.integers(0, a.shape[0], size=count)
+    s = rng.uniform(0.0, 1.0, size=(count, 1))
+    centres = a[k] + s * (b[k] - a[k]) + rng.normal(scale=0.12, size=(count, 3))
+    velocity = rng.normal(scale=0.2, size=(count, 3)) if moving else None
+    return ObstacleSet.from_points(centres, velocity, 0.0)
+
+
+@pytest.mark.parametrize("robot_name", ROBOTS)
+@pytest.mark.parametrize("moving", [False, True])
+def test_fused_pieces_on_a_point_cloud(robot_factory, robot_name, moving):
+    """A cloud (more pairs than the dense radius rule, normals computed per pair in the
+    kernel): the fused kernel's pieces equal build_pieces'."""
+    robot = robot_factory(robot_name, None)
+    params = ControlParams()
+    rng = np.random.default_rng(17)
+    saw_rows = False
+    for law_cls in (QpLaw, HqpLaw):
+        law = law_cls(robot, params, solver="daqp")
+        for _ in range(4):
+            state = _state(robot, rng, obstacles=_cloud(robot, rng, 400, moving=moving))
+            assert state.distances.dist_m.size > 1024
+            _, ws = _compare_pieces(law, state)
+            saw_rows |= ws.p > 0
+    assert saw_rows
+
+
+@pytest.mark.parametrize("robot_name", ROBOTS)
+def test_fused_null_repulsion_equals_closest_repulsion(robot_factory, robot_name):
+    """hqp's null-space repulsion in the fused kernel: the pair, normal, Jacobian and speed of
+    tasks.repulsion.closest_repulsion (the numpy build's), and no term when it has none."""
+    from tasks.repulsion import closest_repulsion
+
+    robot = robot_factory(robot_name, None)
+    params = ControlParams()
+    rng = np.random.default_rng(5)
+    law = HqpLaw(robot, params, solver="daqp")
+    active = 0
+    for i in range(12):
+        obstacles = _near_tool_obstacles(robot, rng, 1 + i % 4, radius=0.01 + 0.01 * (i % 3))
+        state = _state(robot, rng, obstacles=obstacles)
+        ws = law._ws
+        ws.prepare(state, law.limits(state.dt_s), null_repulsion=True)
+        rep = closest_repulsion(
+            state.distances, state.obstacles, robot.region_point_jacobian, params.repulsion,
+            r_eff_m=ws.r_eff,
+        )  # fmt: skip
+        if rep is None or not rep.activation > 0.0:
+            assert ws.rep_speed == 0.0
+            continue
+        active += 1
+        assert ws.rep_speed == pytest.approx(rep.activation * params.repulsion.v_rep_m_s, abs=TOL)
+        np.testing.assert_allclose(ws.rep_normal, rep.normal, rtol=0, atol=TOL)
+        np.testing.assert_allclose(ws.rep_jacobian, rep.jacobian, rtol=0, atol=TOL)
+    assert active > 0
+
+
+@pytest.mark.parametrize("robot_name", ROBOTS)
+@pytest.mark.parametrize("mode", ["full", "reduced"])
+def test_fused_tick_equals_the_prepared_path(robot_factory, robot_name, mode):
+    """The laws' fused tick (kernel → daqp → ...) against the same law through
+    QpWorkspace.prepare and the per-level methods: the same command to 1e-12, the same
+    slack, rows and skipped levels."""
+    robot = robot_factory(robot_name, None)
+    params = ControlParams()
+    rng = np.random.default_rng(11)
+    for law_cls in (QpLaw, HqpLaw):
+        law = law_cls(robot, params, solver="daqp")
+        assert law._fast
+        rows = ok = 0
+        for i in range(16):
+            obstacles = _near_tool_obstacles(robot, rng, 1 + i % 4, radius=0.06) if i % 8 else None
+            state = _state(robot, rng, mode=mode, obstacles=obstacles)
+            fast = law.compute(state)
+            slow = law._compute_prepared(state)
+            assert fast.status is slow.status
+            if slow.status is not LawStatus.OK:
+                continue
+            ok += 1
+            np.testing.assert_allclose(fast.dq, slow.dq, rtol=0, atol=TOL)
+            assert fast.slack == pytest.approx(slow.slack, abs=TOL)
+            assert fast.info["active_damper_rows"] == slow.info["active_damper_rows"]
+            if "level_times_s" in slow.info:
+                skipped = [t == 0.0 for t in slow.info["level_times_s"]]
+                assert [t == 0.0 for t in fast.info["level_times_s"]] == skipped
+            rows = max(rows, fast.info["active_damper_rows"])
+        # (random Reduced-mode states mostly fail: the lock and the box conflict; the statuses
+        # agree, and the closed-loop test covers Reduced mode's commands)
+        assert (ok >= 8 and rows > 0) or mode == "reduced"
+
+
+def test_fused_tick_rejects_bad_states(robot_factory):
+    """NaN joints and distances of another robot raise InputError, as the numpy path."""
+    from robots.errors import InputError
+
+    robot = robot_factory("iiwa14", None)
+    params = ControlParams()
+    rng = np.random.default_rng(3)
+    for law_cls in (QpLaw, HqpLaw):
+        law = law_cls(robot, params, solver="daqp")
+        state = _state(robot, rng, obstacles=_near_tool_obstacles(robot, rng, 2))
+        bad_q = TickState(
+            state.t_s, state.dt_s, np.full(robot.nq, np.nan), state.dq_prev, robot,
+            state.reference, state.obstacles, state.distances, state.mode,
+        )  # fmt: skip
+        with pytest.raises(InputError):
+            law.compute(bad_q)
+        with pytest.raises(InputError):
+            law.pieces(bad_q)
+        cut = region_distances(
+            *(x[:-1] for x in robot.region_segments()), robot.region_radius_m[:-1], state.obstacles
+        )
+        bad_d = TickState(
+            state.t_s, state.dt_s, state.q, state.dq_prev, robot, state.reference,
+            state.obstacles, cut, state.mode,
+        )  # fmt: skip
+        with pytest.raises(InputError):
+            law.compute(bad_d)
