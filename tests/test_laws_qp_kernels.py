@@ -473,8 +473,9 @@ def test_fused_null_repulsion_equals_closest_repulsion(robot_factory, robot_name
 @pytest.mark.parametrize("mode", ["full", "reduced"])
 def test_fused_tick_equals_the_prepared_path(robot_factory, robot_name, mode):
     """The laws' fused tick (kernel → daqp → ...) against the same law through
-    QpWorkspace.prepare and the per-level methods: the same command to 1e-12, the same
-    slack, rows and skipped levels."""
+    QpWorkspace.prepare and the per-level methods: the same command to 1e-10 (the fused
+    path's DAQP is warm-started, the other's cold: the same optimum to the solver's
+    round-off), the same slack, rows and skipped levels."""
     robot = robot_factory(robot_name, None)
     params = ControlParams()
     rng = np.random.default_rng(11)
@@ -491,8 +492,8 @@ def test_fused_tick_equals_the_prepared_path(robot_factory, robot_name, mode):
             if slow.status is not LawStatus.OK:
                 continue
             ok += 1
-            np.testing.assert_allclose(fast.dq, slow.dq, rtol=0, atol=TOL)
-            assert fast.slack == pytest.approx(slow.slack, abs=TOL)
+            np.testing.assert_allclose(fast.dq, slow.dq, rtol=0, atol=1e-10)
+            assert fast.slack == pytest.approx(slow.slack, abs=1e-10)
             assert fast.info["active_damper_rows"] == slow.info["active_damper_rows"]
             if "level_times_s" in slow.info:
                 skipped = [t == 0.0 for t in slow.info["level_times_s"]]

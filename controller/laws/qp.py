@@ -646,6 +646,8 @@ class QpWorkspace:
                 self.sense2[:m],
             )  # fmt: skip
         self._daqp3: dict[int, tuple] = {}
+        self._models: dict[int, daqp.Model] = {}
+        self.finite = True
         self._none = np.zeros(n + 1)
         self._no_km, self._no_3km, self._no_k3 = (
             np.zeros((1, 1)),
@@ -863,6 +865,38 @@ class QpWorkspace:
             self.h3[:m],
         )  # fmt: skip
 
+    def solve_warm(self, level: int, settings: dict[str, Any]) -> np.ndarray:
+        """Levels 1 (qp) and 2 on a ``daqp.Model`` kept per level and equality count: its
+        workspace is reused and its working set warm-starts the solve (as the daqp backend
+        does); the optimum is the same, the update a microsecond cheaper than ``daqp.solve``'s
+        setup. Returns x.
+
+        Raises:
+            SolverError: DAQP did not return EXIT_OPTIMAL with a finite x.
+        """
+        key = 2 * self.n_eq + level
+        model = self._models.get(key)
+        H, f, C, bupper, blower, sense = self._daqp_args[level - 1][self.n_eq]
+        if model is None:
+            model = daqp.Model()
+            model.settings = settings
+            exitflag, _ = model.setup(H, f, C, bupper, blower, sense.copy())
+            self._models[key] = model
+        else:
+            exitflag = model.update(H=H, f=f, A=C, bupper=bupper, blower=blower)
+        if exitflag >= 0:
+            x, _, exitflag, _ = model.solve()
+        if exitflag != 1:
+            del self._models[key]  # set up afresh on the next tick
+            status, detail = exit_status(int(exitflag))
+            raise SolverError(DAQPSolver.name, status, self.problem(level), detail)
+        if not math.isfinite(x.dot(x)):
+            raise SolverError(
+                DAQPSolver.name, SolveStatus.NON_FINITE_RESULT, self.problem(level),
+                "solver reported success",
+            )  # fmt: skip
+        return x
+
     def solve_daqp(self, level: int, settings: dict[str, Any], r: int = 0) -> np.ndarray:
         """``daqp.solve`` on the buffers of ``level``; returns x.
 
@@ -956,6 +990,8 @@ class _QpLawBase(Law):
     def reset(self) -> None:
         for s in self._solvers:
             s.reset()
+        if self._ws is not None:
+            self._ws._models.clear()
 
     def _solver(self, level: int) -> QPSolver:
         while len(self._solvers) <= level:
@@ -1024,7 +1060,7 @@ class QpLaw(_QpLawBase):
         try:
             if code:
                 ws.raise_code(code, self._solver_name)
-            x = ws.solve_daqp(1, self._daqp_settings)
+            x = ws.solve_warm(1, self._daqp_settings)
         except SolverError as exc:
             return self._failed(exc, time.perf_counter() - start)
         solve_time = time.perf_counter() - start
@@ -1128,13 +1164,13 @@ class HqpLaw(_QpLawBase):
                 ws.raise_code(code, self._solver_name)
             x1 = ws._none
             if ws.p > 0:
-                x1 = ws.solve_daqp(1, self._daqp_settings)
+                x1 = ws.solve_warm(1, self._daqp_settings)
                 t1 = time.perf_counter() - start
             code = kn.level2_fused(fw, iw, ws._sense_all, x1)
             if code:
                 ws.raise_code(code, self._solver_name)
             s2 = time.perf_counter()
-            x2 = ws.solve_daqp(2, self._daqp_settings)
+            x2 = ws.solve_warm(2, self._daqp_settings)
             s3 = time.perf_counter()
             t2 = s3 - s2
             z = ws._none
