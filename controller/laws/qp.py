@@ -65,6 +65,10 @@ _HQP_LEVEL1_PULL = 1e-2
 _ZERO_ROW = 1e-10
 #: Backends fed from the compiled path (:class:`QpWorkspace`); the others from the numpy build.
 _COMPILED_BACKENDS = frozenset({"daqp", "proxqp"})
+_FL_REDUCED = qp_kernels.FL_REDUCED
+_FL_DENSE = qp_kernels.FL_OBSTACLES | qp_kernels.FL_STORED | qp_kernels.FL_RADIUS_DENSE
+_FL_STORED = qp_kernels.FL_OBSTACLES | qp_kernels.FL_STORED
+_FL_CLOUD = qp_kernels.FL_OBSTACLES
 #: Margin the QP laws' velocity damper keeps outside d_s, m (see :func:`damper_params_of`).
 QP_DAMPER_MARGIN_M = 1e-3
 
@@ -527,6 +531,7 @@ class QpWorkspace:
         k_regions = int(jac_in.ia.shape[0])
         self._kn = kn.kernels()
         self._tk = task_kernels()
+        self._prepare = self._kn.prepare
         # One float64 workspace (qp_kernels.layout) holds every buffer, one int64 workspace
         # the indices and one intc array the levels' senses: the fused kernels take three
         # arguments where the buffers were dozens; the attributes below are views of them.
@@ -695,47 +700,50 @@ class QpWorkspace:
         ``FL_QP`` / ``FL_HQP`` the first QP); returns its code (0: go on), sets ``p``."""
         if limits is not self._limits_key:
             self._set_limits(limits)
-        kn = qp_kernels
         robot = state.robot
-        distances, obstacles = state.distances, state.obstacles
+        distances = state.distances
+        ref = state.reference
         if state.mode == "reduced":
-            flags |= kn.FL_REDUCED
+            flags |= _FL_REDUCED
             self.n_eq = 3
         else:
             self.n_eq = 0
-        n3, seg_a, seg_ab, po = self._no_3km, self._no_k3, self._no_k3, self._no_k3
-        if distances is not None and len(obstacles) > 0:
-            dist, t = distances.dist_m, distances.t
-            vel = obstacles.velocity_m_s
+        if distances is not None:
+            dist = distances.dist_m
+            n3, seg_a, seg_ab, po = self._no_3km, self._no_k3, self._no_k3, self._no_k3
             # tasks.repulsion.influence_radius' cases, and the normals the damper reads
             if dist.size <= _DENSE_PAIRS:
-                flags |= kn.FL_OBSTACLES | kn.FL_STORED | kn.FL_RADIUS_DENSE
+                flags |= _FL_DENSE
                 n3 = distances._normals3()
             elif distances.has_stored_normals():
-                flags |= kn.FL_OBSTACLES | kn.FL_STORED
+                flags |= _FL_STORED
                 n3 = distances._normals3()
             else:
-                flags |= kn.FL_OBSTACLES
+                flags |= _FL_CLOUD
                 seg_a, seg_ab, po = distances._seg_a, distances._seg_ab, distances._obstacle_m
             r = self._r_buf
             if r.shape != dist.shape:
                 r = self._r_buf = np.zeros(dist.shape)
             self.r_eff = r
+            ret = self._prepare(
+                self._fw, self._iw, self._sense_all, robot.tool_jacobian(),
+                robot.T_world_tool(), ref.p_m, ref.R, ref.v_m_s, ref.w_rad_s, state.q,
+                robot.q_home_rad if state.q_posture is None else state.q_posture,
+                state.dq_prev, self._J_world, robot.point_jacobian_positions(), dist,
+                distances.t, n3, seg_a, seg_ab, po, state.obstacles.velocity_m_s, r, flags,
+            )  # fmt: skip
         else:
-            dist = t = r = self._no_km
-            vel = self._no_k3
             self.r_eff = None
-        ref = state.reference
-        q_post = robot.q_home_rad if state.q_posture is None else state.q_posture
-        J = self.J = robot.tool_jacobian()
-        code = self._kn.prepare(
-            self._fw, self._iw, self._sense_all, J, robot.T_world_tool(), ref.p_m, ref.R,
-            ref.v_m_s, ref.w_rad_s, state.q, q_post, state.dq_prev, self._J_world,
-            robot.point_jacobian_positions(), dist, t, n3, seg_a, seg_ab, po, vel, r, flags,
-        )  # fmt: skip
-        self.p = int(self._iw[kn.I_P])
-        self.rep_speed = float(self._prm[kn.S_REP_SPEED])
-        return code
+            km, k3 = self._no_km, self._no_k3
+            ret = self._prepare(
+                self._fw, self._iw, self._sense_all, robot.tool_jacobian(),
+                robot.T_world_tool(), ref.p_m, ref.R, ref.v_m_s, ref.w_rad_s, state.q,
+                robot.q_home_rad if state.q_posture is None else state.q_posture,
+                state.dq_prev, self._J_world, robot.point_jacobian_positions(), km, km,
+                self._no_3km, k3, k3, k3, k3, km, flags,
+            )  # fmt: skip
+        self.p = ret >> 4
+        return ret & 15
 
     def raise_code(self, code: int, solver: str) -> None:
         """The error of a non-zero code of the fused kernels (off the hot path)."""
@@ -769,6 +777,8 @@ class QpWorkspace:
         w = self.params.qp
         flags = kn.FL_QP if fused_qp else (kn.FL_HQP if null_repulsion else 0)
         code = self.run(state, limits, flags)
+        self.J = state.robot.tool_jacobian()
+        self.rep_speed = float(self._prm[kn.S_REP_SPEED])
         self.finite = code != 1
         if not null_repulsion:
             self.rep_speed = 0.0
@@ -982,6 +992,10 @@ class _QpLawBase(Law):
         # QpWorkspace.prepare.
         self._fast = self._direct and params.qp.repulsion == 0.0
         self._kn = qp_kernels.kernels()
+        if self._fast:  # a one-dimensional level 3 is solved in the kernel, as DAQP would
+            self._ws._prm[qp_kernels.S_PRIMAL_TOL] = float(
+                self._daqp_settings.get("primal_tol", daqp.Model().settings["primal_tol"])
+            )
 
     @property
     def solver_name(self) -> str | None:
@@ -1178,6 +1192,8 @@ class HqpLaw(_QpLawBase):
             if r > 0:
                 s3 = time.perf_counter()
                 z = ws.solve_daqp(3, self._daqp_settings, r)
+                t3 = time.perf_counter() - s3
+            elif r < 0:  # solved in the kernel (one redundant direction): its share of time
                 t3 = time.perf_counter() - s3
         except SolverError as exc:
             return self._failed(exc, time.perf_counter() - start)

@@ -794,7 +794,9 @@ S_PIN_TOL = N_PRM + 19
 S_REP_SPEED = N_PRM + 20  # out: a_v v_rep of hqp's null repulsion (0: no term)
 S_SHIFT = N_PRM + 21  # out: level 2's damper relaxation s* + tol
 S_SLACK = N_PRM + 22  # out: level 1's slack s*
-S_SIZE = N_PRM + 23
+S_PRIMAL_TOL = N_PRM + 23  # DAQP's primal tolerance (0: level 3 always to DAQP)
+S_Z = N_PRM + 24  # out: level 3's z when solved in the kernel
+S_SIZE = N_PRM + 25
 
 #: Flags of :func:`_prepare`.
 FL_OBSTACLES = 1  # distances given (K, M > 0)
@@ -884,8 +886,9 @@ def _prepare(fw, iw, sense, J, T, p_d, R_d, v_d, w_d, q, q_post, dq_prev, Jw, po
             out, the influence radii.
 
     Returns:
-        0, or :func:`_assemble`'s 1 / 2, or ``CODE_*``; also in ``iw[I_CODE]``. ``iw[I_P]``:
-        the damper rows in use.
+        ``code + 16 p``: code 0, or :func:`_assemble`'s 1 / 2, or ``CODE_*`` (also in
+        ``iw[I_CODE]``; p = 0 with an error code), p the damper rows in use (also
+        ``iw[I_P]``).
     """
     n = iw[I_N]
     e_count = iw[I_E]
@@ -960,13 +963,21 @@ def _prepare(fw, iw, sense, J, T, p_d, R_d, v_d, w_d, q, q_post, dq_prev, Jw, po
     if flags & FL_OBSTACLES:
         k_count = dist.shape[0]
         m_count = dist.shape[1]
-        if k_count != k_regions or t.shape[0] != k_count or t.shape[1] != m_count:
+        stored = (flags & FL_STORED) != 0
+        bad = k_count != k_regions or t.shape[0] != k_count or t.shape[1] != m_count
+        bad = bad or vel.shape[0] != m_count or r_eff.shape[0] != k_count
+        bad = bad or r_eff.shape[1] != m_count
+        if stored:
+            bad = bad or n3.shape[1] != k_count or n3.shape[2] != m_count
+        else:
+            bad = bad or seg_a.shape[0] != k_count or seg_ab.shape[0] != k_count
+            bad = bad or po.shape[0] != m_count
+        if bad:
             iw[I_CODE] = CODE_BAD_SHAPE
             return CODE_BAD_SHAPE
         r0 = prm[S_R0]
         t_react = prm[S_T_REACT]
         r_max = prm[S_R_MAX]
-        stored = (flags & FL_STORED) != 0
         if flags & FL_RADIUS_DENSE:  # tasks.kernels._radius_dense
             for k in range(k_count):
                 for j in range(m_count):
@@ -1124,7 +1135,7 @@ def _prepare(fw, iw, sense, J, T, p_d, R_d, v_d, w_d, q, q_post, dq_prev, Jw, po
     if not ok:
         code = 1
     iw[I_CODE] = code
-    return code
+    return code + 16 * p
 
 
 def _pair_normal(t, a, ab, po, k, j):
@@ -1228,7 +1239,8 @@ def _level2_fused(fw, iw, sense, x1):
 def _level3_fused(fw, iw, x2):
     """hqp after level 2: q̇_task = x2[:n] and level 3 (``hqp_level3_basis`` +
     ``build_hqp_level3``) into its buffers; returns r (0: skip the level), also in
-    ``iw[I_R]``."""
+    ``iw[I_R]``, or -1 when a one-dimensional level 3 was solved here (with
+    ``prm[S_PRIMAL_TOL]`` > 0): q̇_task then holds the command, z is ``prm[S_Z]``."""
     n = iw[I_N]
     rows = iw[I_ROWS]
     o = layout(n, iw[I_E], rows)
@@ -1252,6 +1264,37 @@ def _level3_fused(fw, iw, x2):
                   prm[S_PIN_TOL], N, fw[o[25] : o[26]], fw[o[26] : o[27]], fw[o[27] : o[28]],
                   fw[o[28] : o[29]])  # fmt: skip
     iw[I_R] = r
+    if r == 1 and prm[S_PRIMAL_TOL] > 0.0:
+        # One redundant direction (the iiwa): min ½ H z² + f z, G z ≤ h over a line, whose
+        # answer DAQP's active set reaches in one step: the unconstrained z when no row is
+        # violated by more than its primal tolerance, else the tightest bound on the
+        # violated side (z = 0 is feasible: every h ≥ 0).
+        m = rows + 2 * n
+        Gz = fw[o[27] : o[27] + m]
+        hz = fw[o[28] : o[28] + m]
+        z = -fw[o[26]] / fw[o[25]]
+        tol = prm[S_PRIMAL_TOL]
+        worst = 0.0
+        for i in range(m):
+            worst = max(worst, Gz[i] * z - hz[i])
+        if worst > tol:
+            lo = -np.inf
+            hi = np.inf
+            for i in range(m):
+                g = Gz[i]
+                if g > 0.0:
+                    hi = min(hi, hz[i] / g)
+                elif g < 0.0:
+                    lo = max(lo, hz[i] / g)
+            if not lo <= hi:
+                return r  # crossed (round-off): left to DAQP
+            z = min(max(z, lo), hi)
+        N = fw[o[24] : o[25]].reshape((n, n))
+        for i in range(n):
+            dq[i] = dq[i] + N[i, 0] * z
+        prm[S_Z] = z
+        iw[I_R] = 0
+        return -1
     return r
 
 
