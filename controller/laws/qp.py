@@ -653,6 +653,8 @@ class QpWorkspace:
         self._daqp3: dict[int, tuple] = {}
         self._models: dict[int, daqp.Model] = {}
         self.finite = True
+        self.need_level1 = False
+        self._zero_x = np.zeros(n + 1)  # level 1's answer when solved in the kernel (s* = 0)
         self._none = np.zeros(n + 1)
         self._no_km, self._no_3km, self._no_k3 = (
             np.zeros((1, 1)),
@@ -743,7 +745,8 @@ class QpWorkspace:
                 self._no_3km, k3, k3, k3, k3, km, flags,
             )  # fmt: skip
         self.p = ret >> 4
-        return ret & 15
+        self.need_level1 = (ret & 8) != 0
+        return ret & 7
 
     def raise_code(self, code: int, solver: str) -> None:
         """The error of a non-zero code of the fused kernels (off the hot path)."""
@@ -992,6 +995,8 @@ class _QpLawBase(Law):
         # QpWorkspace.prepare.
         self._fast = self._direct and params.qp.repulsion == 0.0
         self._kn = qp_kernels.kernels()
+        if self._fast and self._null_repulsion:  # hqp: level 1's interior optimum in closed form
+            self._ws._prm[qp_kernels.S_L1_SHORTCUT] = 1.0
         if self._fast:  # a one-dimensional level 3 is solved in the kernel, as DAQP would
             self._ws._prm[qp_kernels.S_PRIMAL_TOL] = float(
                 self._daqp_settings.get("primal_tol", daqp.Model().settings["primal_tol"])
@@ -1177,8 +1182,11 @@ class HqpLaw(_QpLawBase):
             if code:
                 ws.raise_code(code, self._solver_name)
             x1 = ws._none
-            if ws.p > 0:
+            if ws.need_level1:
                 x1 = ws.solve_warm(1, self._daqp_settings)
+                t1 = time.perf_counter() - start
+            elif ws.p > 0:  # level 1 solved in the kernel (s* = 0): its share of time
+                x1 = ws._zero_x
                 t1 = time.perf_counter() - start
             code = kn.level2_fused(fw, iw, ws._sense_all, x1)
             if code:

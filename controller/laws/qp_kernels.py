@@ -796,7 +796,8 @@ S_SHIFT = N_PRM + 21  # out: level 2's damper relaxation s* + tol
 S_SLACK = N_PRM + 22  # out: level 1's slack s*
 S_PRIMAL_TOL = N_PRM + 23  # DAQP's primal tolerance (0: level 3 always to DAQP)
 S_Z = N_PRM + 24  # out: level 3's z when solved in the kernel
-S_SIZE = N_PRM + 25
+S_L1_SHORTCUT = N_PRM + 25  # 1: hqp's level 1 in closed form when its optimum is interior
+S_SIZE = N_PRM + 26
 
 #: Flags of :func:`_prepare`.
 FL_OBSTACLES = 1  # distances given (K, M > 0)
@@ -886,8 +887,10 @@ def _prepare(fw, iw, sense, J, T, p_d, R_d, v_d, w_d, q, q_post, dq_prev, Jw, po
             out, the influence radii.
 
     Returns:
-        ``code + 16 p``: code 0, or :func:`_assemble`'s 1 / 2, or ``CODE_*`` (also in
-        ``iw[I_CODE]``; p = 0 with an error code), p the damper rows in use (also
+        ``code + 8 need1 + 16 p``: code 0, or :func:`_assemble`'s 1 / 2, or ``CODE_*`` (also
+        in ``iw[I_CODE]``; p = 0 with an error code); need1 = 1 when hqp's level 1 was
+        assembled and must be solved (with ``prm[S_L1_SHORTCUT]`` only when its optimum is
+        not the closed-form one, else whenever p > 0); p the damper rows in use (also
         ``iw[I_P]``).
     """
     n = iw[I_N]
@@ -978,46 +981,63 @@ def _prepare(fw, iw, sense, J, T, p_d, R_d, v_d, w_d, q, q_post, dq_prev, Jw, po
         r0 = prm[S_R0]
         t_react = prm[S_T_REACT]
         r_max = prm[S_R_MAX]
-        if flags & FL_RADIUS_DENSE:  # tasks.kernels._radius_dense
-            for k in range(k_count):
-                for j in range(m_count):
-                    s = n3[0, k, j] * vel[j, 0] + n3[1, k, j] * vel[j, 1] + n3[2, k, j] * vel[j, 2]
-                    s = max(s, 0.0) * t_react + r0
-                    r_eff[k, j] = min(s, r_max)
-        else:  # _radius_sparse_stored / _radius_sparse
-            reach = np.empty(m_count)
+        dense = (flags & FL_RADIUS_DENSE) != 0
+        want_pick = (flags & FL_HQP) != 0
+        d_crit = prm[S_D_CRIT]
+        reach = np.empty(m_count)
+        if not dense:
             for j in range(m_count):
                 v = math.sqrt(vel[j, 0] * vel[j, 0] + vel[j, 1] * vel[j, 1] + vel[j, 2] * vel[j, 2])
                 reach[j] = min(v * t_react + r0, r_max)
-            for k in range(k_count):
-                for j in range(m_count):
+        # One pass over the pairs: each pair's radius (_radius_dense, or _radius_sparse(_stored)
+        # for a cloud), the closest pair (first least d, as np.argmin), the most activated pair
+        # (_pick's first least s) and _damper_select's capped insertion, in flat order.
+        best_d = np.inf
+        best_d_at = 0
+        s_best = np.inf
+        best = 0
+        cap = rows
+        for k in range(k_count):
+            for j in range(m_count):
+                d = dist[k, j]
+                if dense:
+                    s = n3[0, k, j] * vel[j, 0] + n3[1, k, j] * vel[j, 1] + n3[2, k, j] * vel[j, 2]
+                    s = max(s, 0.0) * t_react + r0
+                    r = min(s, r_max)
+                else:
                     rj = reach[j]
-                    if rj > r0 and dist[k, j] < rj:
+                    if rj > r0 and d < rj:
                         if stored:
                             nx, ny, nz = n3[0, k, j], n3[1, k, j], n3[2, k, j]
                         else:
                             nx, ny, nz = _pair_normal(t, seg_a, seg_ab, po, k, j)
                         s = nx * vel[j, 0] + ny * vel[j, 1] + nz * vel[j, 2]
                         s = max(s, 0.0) * t_react + r0
-                        r_eff[k, j] = min(s, r_max)
+                        r = min(s, r_max)
                     else:
-                        r_eff[k, j] = r0
-        # tasks.kernels._damper_select with per-pair radii and the cap ``rows``
-        cap = rows
-        for k in range(k_count):
-            for j in range(m_count):
-                r = r_eff[k, j]
-                d = dist[k, j]
-                if d < r and (p < cap or d < d_rows[p - 1]):
-                    i = p if p < cap else cap - 1
-                    while i > 0 and d_rows[i - 1] > d:
-                        d_rows[i] = d_rows[i - 1]
-                        flat[i] = flat[i - 1]
-                        i -= 1
-                    d_rows[i] = d
-                    flat[i] = k * m_count + j
-                    if p < cap:
-                        p += 1
+                        r = r0
+                r_eff[k, j] = r
+                if d < best_d:
+                    best_d = d
+                    best_d_at = k * m_count + j
+                if d < r:
+                    if want_pick:
+                        s = (d - d_crit) / (r - d_crit)
+                        if s < s_best:
+                            s_best = s
+                            best = k * m_count + j
+                    if p < cap or d < d_rows[p - 1]:
+                        i = p if p < cap else cap - 1
+                        while i > 0 and d_rows[i - 1] > d:
+                            d_rows[i] = d_rows[i - 1]
+                            flat[i] = flat[i - 1]
+                            i -= 1
+                        d_rows[i] = d
+                        flat[i] = k * m_count + j
+                        if p < cap:
+                            p += 1
+        if s_best <= 0.0:
+            best = best_d_at
         flat[:p] = np.sort(flat[:p])
         for i in range(p):
             f = flat[i]
@@ -1056,48 +1076,23 @@ def _prepare(fw, iw, sense, J, T, p_d, R_d, v_d, w_d, q, q_post, dq_prev, Jw, po
             j = jj[i]
             v = n0 * vel[j, 0] + n1 * vel[j, 1] + n2 * vel[j, 2]
             h[i] = (d_rows[i] - d_t) * (xi / (r_rows[i] - d_t)) - v
-        # hqp's null-space repulsion (QpWorkspace._null_repulsion)
-        if (flags & FL_HQP) and prm[S_NULL_W] > 0.0 and k_count * m_count > 0:
-            best_d = np.inf
-            for k in range(k_count):
-                for j in range(m_count):
-                    if dist[k, j] < best_d:
-                        best_d = dist[k, j]
-            if best_d < r_max:
-                d_crit = prm[S_D_CRIT]
-                best = 0
-                s_best = np.inf
-                for k in range(k_count):
-                    for j in range(m_count):
-                        d = dist[k, j]
-                        r = r_eff[k, j]
-                        if d < r:
-                            s = (d - d_crit) / (r - d_crit)
-                            if s < s_best:
-                                s_best = s
-                                best = k * m_count + j
-                if s_best <= 0.0:
-                    bd = np.inf
-                    for k in range(k_count):
-                        for j in range(m_count):
-                            if dist[k, j] < bd:
-                                bd = dist[k, j]
-                                best = k * m_count + j
-                if s_best < 1.0:
-                    a_v = 1.0 if s_best <= 0.0 else 0.5 * (1.0 + math.cos(math.pi * s_best))
-                    if a_v > 0.0:
-                        k = best // m_count
-                        j = best % m_count
-                        tb = t[k, j]
-                        if not (tb >= 0.0 and tb <= 1.0):
-                            iw[I_CODE] = CODE_BAD_T
-                            return CODE_BAD_T
-                        if stored:
-                            rep_n[0], rep_n[1], rep_n[2] = n3[0, k, j], n3[1, k, j], n3[2, k, j]
-                        else:
-                            rep_n[0], rep_n[1], rep_n[2] = _pair_normal(t, seg_a, seg_ab, po, k, j)
-                        _region_jacobian(Jw, pos, fids, support, ia, ib, k, tb, False, rep_J)
-                        prm[S_REP_SPEED] = a_v * prm[S_V_REP]
+        # hqp's null-space repulsion (QpWorkspace._null_repulsion), its pair picked above
+        if want_pick and prm[S_NULL_W] > 0.0 and k_count * m_count > 0:
+            if best_d < r_max and s_best < 1.0:
+                a_v = 1.0 if s_best <= 0.0 else 0.5 * (1.0 + math.cos(math.pi * s_best))
+                if a_v > 0.0:
+                    k = best // m_count
+                    j = best % m_count
+                    tb = t[k, j]
+                    if not (tb >= 0.0 and tb <= 1.0):
+                        iw[I_CODE] = CODE_BAD_T
+                        return CODE_BAD_T
+                    if stored:
+                        rep_n[0], rep_n[1], rep_n[2] = n3[0, k, j], n3[1, k, j], n3[2, k, j]
+                    else:
+                        rep_n[0], rep_n[1], rep_n[2] = _pair_normal(t, seg_a, seg_ab, po, k, j)
+                    _region_jacobian(Jw, pos, fids, support, ia, ib, k, tb, False, rep_J)
+                    prm[S_REP_SPEED] = a_v * prm[S_V_REP]
     for i in range(p, rows):
         for c in range(n):
             G[i, c] = 0.0
@@ -1115,8 +1110,28 @@ def _prepare(fw, iw, sense, J, T, p_d, R_d, v_d, w_d, q, q_post, dq_prev, Jw, po
             c_obj[i] = cr[i]
             for c in range(n):
                 H_obj[i, c] = Hr[i, c]
+    need1 = 0
     if flags & FL_HQP:
-        if p > 0:
+        if p > 0 and n_eq == 0 and prm[S_L1_SHORTCUT] != 0.0:
+            # Level 1's optimum in closed form when it is the unconstrained one: its objective
+            # s² + s + pull ‖q̇ − q̇_prev‖² is least, over the box and s ≥ 0, at s = 0 and
+            # q̇ = clip(q̇_prev); if that point meets every damper row it is the optimum, and
+            # s* = 0 exactly (DAQP's answer: the bound s ≥ 0 active).
+            need1 = 0
+            for i in range(n):
+                if not lower[i] <= upper[i]:
+                    need1 = 1
+            if need1 == 0:
+                for i in range(p):
+                    acc = 0.0
+                    for c in range(n):
+                        acc += G[i, c] * min(max(dq_prev[c], lower[c]), upper[c])
+                    if not acc <= h[i]:
+                        need1 = 1
+                        break
+        elif p > 0:
+            need1 = 1
+        if need1:
             pull = prm[S_PULL1]
             H1 = fw[o[18] : o[19]].reshape((n, n))
             c1 = fw[o[19] : o[20]]
@@ -1135,7 +1150,7 @@ def _prepare(fw, iw, sense, J, T, p_d, R_d, v_d, w_d, q, q_post, dq_prev, Jw, po
     if not ok:
         code = 1
     iw[I_CODE] = code
-    return code + 16 * p
+    return code + 8 * need1 + 16 * p
 
 
 def _pair_normal(t, a, ab, po, k, j):
