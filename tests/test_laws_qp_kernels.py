@@ -469,6 +469,20 @@ def test_fused_null_repulsion_equals_closest_repulsion(robot_factory, robot_name
     assert active > 0
 
 
+def _outside_obstacles(robot, rng, count: int) -> ObstacleSet:
+    """``count`` still points 4-8 cm outside the surface of random regions: inside the
+    influence radius, rarely binding."""
+    a, b = robot.region_segments()
+    centres = []
+    for _ in range(count):
+        k = int(rng.integers(0, a.shape[0]))
+        u = rng.normal(size=3)
+        u /= np.linalg.norm(u)
+        gap = robot.region_radius_m[k] + rng.uniform(0.04, 0.08)
+        centres.append(0.5 * (a[k] + b[k]) + gap * u)
+    return ObstacleSet.from_points(np.array(centres), None, 0.0)
+
+
 @pytest.mark.parametrize("robot_name", ROBOTS)
 @pytest.mark.parametrize("mode", ["full", "reduced"])
 def test_fused_tick_equals_the_prepared_path(robot_factory, robot_name, mode):
@@ -482,11 +496,19 @@ def test_fused_tick_equals_the_prepared_path(robot_factory, robot_name, mode):
     for law_cls in (QpLaw, HqpLaw):
         law = law_cls(robot, params, solver="daqp")
         assert law._fast
-        rows = ok = 0
-        for i in range(16):
-            obstacles = _near_tool_obstacles(robot, rng, 1 + i % 4, radius=0.06) if i % 8 else None
+        rows = ok = closed1 = closed3 = 0
+        for i in range(24):
+            if i % 8 == 0:
+                obstacles = None
+            elif i % 2:
+                obstacles = _near_tool_obstacles(robot, rng, 1 + i % 4, radius=0.06)
+            else:  # still and a few cm out: damper rows that q̇_prev meets
+                obstacles = _outside_obstacles(robot, rng, 1 + i % 4)
             state = _state(robot, rng, mode=mode, obstacles=obstacles)
             fast = law.compute(state)
+            ws = law._ws
+            closed1 += ws.p > 0 and not ws.need_level1  # level 1 in closed form
+            closed3 += "level_times_s" in fast.info and ws._iw[qp_kernels.I_R] == 0 < ws.p
             slow = law._compute_prepared(state)
             assert fast.status is slow.status
             if slow.status is not LawStatus.OK:
@@ -502,6 +524,8 @@ def test_fused_tick_equals_the_prepared_path(robot_factory, robot_name, mode):
         # (random Reduced-mode states mostly fail: the lock and the box conflict; the statuses
         # agree, and the closed-loop test covers Reduced mode's commands)
         assert (ok >= 8 and rows > 0) or mode == "reduced"
+        if law_cls is HqpLaw and mode == "full":
+            assert closed1 > 0  # the closed-form level 1 was checked against DAQP's
 
 
 def test_fused_tick_rejects_bad_states(robot_factory):
