@@ -984,14 +984,38 @@ def _prepare(fw, iw, sense, J, T, p_d, R_d, v_d, w_d, q, q_post, dq_prev, Jw, po
         dense = (flags & FL_RADIUS_DENSE) != 0
         want_pick = (flags & FL_HQP) != 0
         d_crit = prm[S_D_CRIT]
-        reach = np.empty(m_count)
-        if not dense:
+        if dense:  # tasks.kernels._radius_dense
+            for k in range(k_count):
+                for j in range(m_count):
+                    s = n3[0, k, j] * vel[j, 0] + n3[1, k, j] * vel[j, 1] + n3[2, k, j] * vel[j, 2]
+                    s = max(s, 0.0) * t_react + r0
+                    r_eff[k, j] = min(s, r_max)
+        else:  # _radius_sparse_stored / _radius_sparse
+            reach = np.empty(m_count)
+            moving = False
             for j in range(m_count):
                 v = math.sqrt(vel[j, 0] * vel[j, 0] + vel[j, 1] * vel[j, 1] + vel[j, 2] * vel[j, 2])
                 reach[j] = min(v * t_react + r0, r_max)
-        # One pass over the pairs: each pair's radius (_radius_dense, or _radius_sparse(_stored)
-        # for a cloud), the closest pair (first least d, as np.argmin), the most activated pair
-        # (_pick's first least s) and _damper_select's capped insertion, in flat order.
+                moving = moving or reach[j] > r0
+            if not moving:  # a still cloud: r0 everywhere
+                r_eff[:, :] = r0
+            else:
+                for k in range(k_count):
+                    for j in range(m_count):
+                        rj = reach[j]
+                        if rj > r0 and dist[k, j] < rj:
+                            if stored:
+                                nx, ny, nz = n3[0, k, j], n3[1, k, j], n3[2, k, j]
+                            else:
+                                nx, ny, nz = _pair_normal(t, seg_a, seg_ab, po, k, j)
+                            s = nx * vel[j, 0] + ny * vel[j, 1] + nz * vel[j, 2]
+                            s = max(s, 0.0) * t_react + r0
+                            r_eff[k, j] = min(s, r_max)
+                        else:
+                            r_eff[k, j] = r0
+        # One pass over the pairs inside their radius: _damper_select's capped insertion,
+        # the most activated pair (_pick's first least s) and the first closest of them (the
+        # pair of least d overall whenever some s <= 0: d <= d_crit < r), in flat order.
         best_d = np.inf
         best_d_at = 0
         s_best = np.inf
@@ -1000,28 +1024,12 @@ def _prepare(fw, iw, sense, J, T, p_d, R_d, v_d, w_d, q, q_post, dq_prev, Jw, po
         for k in range(k_count):
             for j in range(m_count):
                 d = dist[k, j]
-                if dense:
-                    s = n3[0, k, j] * vel[j, 0] + n3[1, k, j] * vel[j, 1] + n3[2, k, j] * vel[j, 2]
-                    s = max(s, 0.0) * t_react + r0
-                    r = min(s, r_max)
-                else:
-                    rj = reach[j]
-                    if rj > r0 and d < rj:
-                        if stored:
-                            nx, ny, nz = n3[0, k, j], n3[1, k, j], n3[2, k, j]
-                        else:
-                            nx, ny, nz = _pair_normal(t, seg_a, seg_ab, po, k, j)
-                        s = nx * vel[j, 0] + ny * vel[j, 1] + nz * vel[j, 2]
-                        s = max(s, 0.0) * t_react + r0
-                        r = min(s, r_max)
-                    else:
-                        r = r0
-                r_eff[k, j] = r
-                if d < best_d:
-                    best_d = d
-                    best_d_at = k * m_count + j
+                r = r_eff[k, j]
                 if d < r:
                     if want_pick:
+                        if d < best_d:
+                            best_d = d
+                            best_d_at = k * m_count + j
                         s = (d - d_crit) / (r - d_crit)
                         if s < s_best:
                             s_best = s
@@ -1078,7 +1086,7 @@ def _prepare(fw, iw, sense, J, T, p_d, R_d, v_d, w_d, q, q_post, dq_prev, Jw, po
             h[i] = (d_rows[i] - d_t) * (xi / (r_rows[i] - d_t)) - v
         # hqp's null-space repulsion (QpWorkspace._null_repulsion), its pair picked above
         if want_pick and prm[S_NULL_W] > 0.0 and k_count * m_count > 0:
-            if best_d < r_max and s_best < 1.0:
+            if s_best < 1.0:  # (no pair inside its radius when min d >= r_max >= r)
                 a_v = 1.0 if s_best <= 0.0 else 0.5 * (1.0 + math.cos(math.pi * s_best))
                 if a_v > 0.0:
                     k = best // m_count
