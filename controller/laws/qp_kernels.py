@@ -15,7 +15,11 @@ those of the numpy path (1e-9, closed loop).
 - :func:`_hqp_null`: an orthonormal basis of ``null(J_stack)`` (``hqp_null_basis``, by a
   pivoted QR instead of an SVD);
 - :func:`_add_repulsion`: hqp's null-space repulsion term (``Repulsion.objective``);
-- :func:`_assemble_level2`, :func:`_level3`: hqp's levels 2 and 3.
+- :func:`_assemble_level2`, :func:`_level3`: hqp's levels 2 and 3;
+- the fused tick (what the laws run with DAQP): :func:`_prepare` (bounds, radii, damper rows
+  with their point Jacobians, hqp's null repulsion, objective and the first QP in one call),
+  :func:`_level2_fused`, :func:`_level3_fused` (a one-dimensional level 3 solved in place)
+  and :func:`_command`, on the workspaces laid out by :func:`layout`.
 
 The damper rows and the joint bounds reuse :mod:`tasks.kernels` (``damper_select``,
 ``damper_rows``, ``joint_bounds``) on the workspace's buffers.
