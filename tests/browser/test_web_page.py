@@ -420,7 +420,9 @@ def test_with_a_token_the_controls_appear_only_after_unlocking(
             # viser 1.1.1's text input label points at an id the input does not carry: find
             # it by its class instead (the only text input on the locked page).
             token = page.locator(".mantine-TextInput-input:visible")
-            assert token.count() == 1
+            # The first render can show a transient second input for a frame: wait for the
+            # locked page to settle on its one token field.
+            wait_until(lambda: token.count() == 1, 5.0, "one token input on the locked page")
             token.fill("wrong-token")
             token.press("Enter")
             page.get_by_role("button", name="Unlock").click()
