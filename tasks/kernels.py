@@ -522,7 +522,13 @@ def kernels() -> SimpleNamespace:
             if fn is None:
                 fn = compiled[name] = numba.njit(**options)(space["_" + name])
             fn(*args)  # general types: any layout, read-only inputs
-            fn(*_contiguous(args))  # exact match for C-contiguous writable arrays (fast path)
+            fast = _contiguous(args)
+            fn(*fast)  # exact match for C-contiguous writable arrays (fast path)
+            if name == "frame_distances":
+                # The tick's call: the robot's frame view is strided, everything else
+                # C-contiguous; without its own signature the call would take the general
+                # one, whose (K, M) rows are strided and whose inner loop does not vectorise.
+                fn(_general(np.asarray(args[0]), True), *fast[1:])
         for name, fn in compiled.items():
             fn.disable_compile()
             space["_" + name] = fn
