@@ -172,3 +172,26 @@ def test_constant_pose_and_validation():
         LinearReference(np.zeros(3), np.ones(3), 0.25, 0.5, -np.eye(3))
     with pytest.raises(ConfigError, match="v_max_m_s"):
         LinearReference(np.zeros(3), np.ones(3), 0.0, 0.5, np.eye(3))
+
+
+def test_the_compiled_sample_is_the_numpy_sample(fig4_plan):
+    """PathReference.sample's one kernel call (param_at_arc_length, eval, unit_tangent)
+    against the curve's numpy methods: the plan's piecewise curve, a tight bend, a
+    straight line and a curve with a cusp (where the tangent vanishes)."""
+    rng = np.random.default_rng(3)
+    cusp = np.array([[0.0, 0, 0], [0.2, 0, 0], [0.2, 0, 0], [0.2, 0.2, 0]])
+    refs = [fig4_plan.reference, PathReference(CubicBezier(cusp), 0.2, 1.0, np.eye(3))]
+    refs.append(LinearReference(np.zeros(3), np.array([0.3, 0.1, 0.0]), 0.1, 0.5, np.eye(3)))
+    for ref in refs:
+        curve = ref.curve
+        times = [*rng.uniform(0.0, ref.duration_s, 200), 0.0, ref.duration_s * 0.5]
+        for t in times:
+            sigma, rate, _ = ref.time_law(float(t))
+            got = ref.sample(t)
+            if sigma >= 1.0:
+                continue
+            u = curve.param_at_arc_length(sigma * ref.length_m)
+            assert abs(ref._sample_out[0] - u) <= 1e-12
+            np.testing.assert_allclose(got.p_m, curve.eval(u), rtol=0, atol=1e-12)
+            want_v = curve.unit_tangent(u) * (ref.length_m * rate)
+            np.testing.assert_allclose(got.v_m_s, want_v, rtol=0, atol=1e-12)

@@ -17,7 +17,15 @@ import pinocchio as pin
 
 from controller.errors import ConfigError
 from controller.planning.apf import ApfParams, StaticObstacle, plan_apf
-from controller.planning.bezier import CubicBezier, PiecewiseBezier, smooth_path
+from controller.planning.bezier import (
+    _ARC_INTERVALS_PER_PIECE,
+    _GL_W,
+    _GL_X,
+    CubicBezier,
+    PiecewiseBezier,
+    smooth_path,
+)
+from controller.planning.kernels import kernels as _path_kernels
 from tasks.reference_sample import ReferenceSample
 
 
@@ -167,6 +175,8 @@ class PathReference:
             accel = min(accel, self.dw_max_rad_s2 / self.angle_rad)
         self.time_law = TimeLaw.fit(rate, accel)
         self.duration_s = self.time_law.duration_s
+        self._sample_out = np.zeros(7)  # [u, p (3), unit tangent (3)] of the last sample
+        self._tiny_m = 1e-12 * max(1.0, curve.length_m)  # unit_tangent's threshold
         self.p_start_m = curve.pieces[0].start_m.copy()
         self.p_goal_m = curve.pieces[-1].end_m.copy()
 
@@ -177,9 +187,17 @@ class PathReference:
             return ReferenceSample(
                 self.p_goal_m.copy(), self.R_goal.copy(), np.zeros(3), np.zeros(3)
             )
-        u = self.curve.param_at_arc_length(sigma * self.length_m)
-        p = self.curve.eval(u)
-        v = self.curve.unit_tangent(u) * (self.length_m * rate)
+        curve = self.curve
+        out = self._sample_out
+        # One compiled call for param_at_arc_length, eval and unit_tangent (the same
+        # arithmetic; controller.planning.kernels); the numpy methods where it declines.
+        smooth = _path_kernels().path_sample(
+            curve._s_knots, curve._pcoef, curve._cp, _GL_X, _GL_W, _ARC_INTERVALS_PER_PIECE,
+            sigma * self.length_m, self.length_m, self._tiny_m, out,
+        )  # fmt: skip
+        p = out[1:4].copy()
+        tangent = out[4:7].copy() if smooth else curve.unit_tangent(float(out[0]))
+        v = tangent * (self.length_m * rate)
         R = self.R_start @ pin.exp3(sigma * self._phi_body)
         w = self._w_unit_world * rate
         return ReferenceSample(p, R, v, w)
