@@ -54,6 +54,7 @@ import numpy as np
 import pinocchio as pin
 
 from controller.errors import ConfigError, PlanningError, VeerError
+from controller.laws import warm_laws
 from controller.params import check_mode
 from controller.planning.apf import ApfParams, StaticObstacle
 from controller.planning.reference import ConstantPoseReference, Plan, plan
@@ -416,6 +417,8 @@ class ControlService:
         config = ControllerConfig(
             mode=check_mode(mode or sc.mode), law=law_name, solver=solver_name, params=sc.params
         )
+        # Every law's kernels compiled before the first tick, not on a later law switch.
+        warm_laws(self.robot, sc.params)
         # Each tick's law has half the control period; past it the DLS law's command is
         # used for that tick (a counted fallback), never a late one.
         self.controller = Controller(

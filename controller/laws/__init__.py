@@ -120,6 +120,18 @@ def make_law(
     return cls(robot, params)
 
 
+def warm_laws(robot: RobotModel, params: ControlParams) -> None:
+    """Build every closed-form and QP law once for ``robot`` and drop them, so that their
+    compiled kernels (some compile for the robot's own array types when a law is first
+    built) are compiled, or loaded from numba's cache, now: a later law switch then never
+    waits for a compiler (on a fresh machine that can take a minute). The mink peer is left
+    out: it compiles no kernel, and its MuJoCo model is built when it is chosen.
+    """
+    for name, info in LAWS.items():
+        if name != "mink":
+            make_law(name, robot, params, solver=info.default_solver)
+
+
 __all__ = [
     "LAWS",
     "LAW_NAMES",
@@ -131,4 +143,5 @@ __all__ = [
     "law_info",
     "make_law",
     "resolve_solver",
+    "warm_laws",
 ]
