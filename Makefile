@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run test lint format bench clean chromium mutation
+.PHONY: run test lint format bench clean chromium kernels mutation
 
 $(STAMP): pyproject.toml constraints.txt
 	$(PYTHON) -m venv $(VENV)
@@ -12,7 +12,12 @@ $(STAMP): pyproject.toml constraints.txt
 	$(BIN)/python -m pip install -q -c constraints.txt -e '.[test]'
 	touch $(STAMP)
 
-run: $(STAMP)
+# numba compiles the tick's kernels into its on-disk cache once per machine (a minute or
+# two); doing it here keeps the first service start, and the tests' start-up waits, short.
+kernels: $(STAMP)
+	$(BIN)/python -m controller.warmup
+
+run: $(STAMP) kernels
 	$(BIN)/veer run
 
 lint: $(STAMP)
@@ -29,7 +34,7 @@ chromium:
 			"(or set VEER_SKIP_BROWSER=1 to skip them)."; exit 1; \
 	fi
 
-test: lint chromium
+test: lint chromium kernels
 	$(BIN)/python -m pytest -q
 
 format: $(STAMP)
