@@ -40,6 +40,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from robots.kernels import register_warmup
+from tasks.kernels import _perpendicular  # shared helper, compiled into these kernels too
 
 __all__ = [
     "CODE_BAD_RADIUS",
@@ -142,23 +143,6 @@ def _sumsq(x):
         s0 += x[i] * x[i]
         i += 1
     return (s0 + s1) + (s2 + s3)
-
-
-def _perpendicular(abx, aby, abz):
-    """Unit vector perpendicular to ``ab`` (+z for a zero ``ab``): tasks.kernels'."""
-    norm = math.sqrt(abx * abx + aby * aby + abz * abz)
-    if not norm > 0.0:
-        return 0.0, 0.0, 1.0
-    ux, uy, uz = abx / norm, aby / norm, abz / norm
-    ax, ay, az = abs(ux), abs(uy), abs(uz)
-    if ax <= ay and ax <= az:
-        px, py, pz = 0.0, uz, -uy
-    elif ay <= az:
-        px, py, pz = -uz, 0.0, ux
-    else:
-        px, py, pz = uy, -ux, 0.0
-    pn = math.sqrt(px * px + py * py + pz * pz)
-    return px / pn, py / pn, pz / pn
 
 
 def _unit_normal(dx, dy, dz, abx, aby, abz):
@@ -1003,7 +987,8 @@ def kernels() -> SimpleNamespace:
         options = {"cache": True, "nogil": True, "error_model": "numpy"}
         space.update(_pointer_helpers(numba))
         for name in _HELPERS:
-            space[name] = numba.njit(**options)(space[name])
+            fn = space[name]  # a shared helper may already be compiled elsewhere
+            space[name] = numba.njit(**options)(getattr(fn, "py_func", fn))
         compiled = {}
         for name, args in _warm_calls():
             fn = compiled.get(name)

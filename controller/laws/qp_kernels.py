@@ -39,6 +39,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from robots.kernels import register_warmup
+from tasks.kernels import _perpendicular  # shared helper, compiled into these kernels too
 
 __all__ = ["N_PRM", "PRM", "kernels", "warmup"]
 
@@ -1178,23 +1179,6 @@ def _pair_normal(t, a, ab, po, k, j):
     return dx / cd, dy / cd, dz / cd
 
 
-def _perpendicular(abx, aby, abz):
-    """tasks.kernels._perpendicular: unit vector ⟂ ``ab`` (+z for a zero ``ab``)."""
-    norm = math.sqrt(abx * abx + aby * aby + abz * abz)
-    if not norm > 0.0:
-        return 0.0, 0.0, 1.0
-    ux, uy, uz = abx / norm, aby / norm, abz / norm
-    ax, ay, az = abs(ux), abs(uy), abs(uz)
-    if ax <= ay and ax <= az:
-        px, py, pz = 0.0, uz, -uy
-    elif ay <= az:
-        px, py, pz = -uz, 0.0, ux
-    else:
-        px, py, pz = uy, -ux, 0.0
-    pn = math.sqrt(px * px + py * py + pz * pz)
-    return px / pn, py / pn, pz / pn
-
-
 def _region_jacobian(Jw, pos, fids, support, ia, ib, k, ti, batched, out):
     """robots.kernels._point_jacobians for one point into out (3, n)."""
     n = Jw.shape[1]
@@ -1410,7 +1394,8 @@ def kernels() -> SimpleNamespace:
         space = globals()
         options = {"cache": True, "nogil": True, "error_model": "numpy"}
         for name in _HELPERS:
-            space[name] = numba.njit(**options)(space[name])
+            fn = space[name]  # a shared helper may already be compiled elsewhere
+            space[name] = numba.njit(**options)(getattr(fn, "py_func", fn))
         for name in _SHARED:
             space[name + "_h"] = numba.njit(**options)(space[name])
         compiled = {}
