@@ -40,7 +40,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from robots.kernels import register_warmup
-from tasks.kernels import _perpendicular  # shared helper, compiled into these kernels too
+from tasks.kernels import CLOUD_BLOCK, _perpendicular  # shared helper, compiled in here too
 
 __all__ = [
     "CODE_BAD_RADIUS",
@@ -81,7 +81,7 @@ _IP_HEAD = 4
 
 # The still-cloud scan's block of pairs, and the |d − r| below which a squared gap cannot
 # overflow a sum over any cloud (1e200 × 1e100 pairs is still finite).
-_BLOCK = 64
+_BLOCK = CLOUD_BLOCK  # the pairs of a cloud summary's block
 _HUGE = 1e100
 
 # Same threshold as tasks.geometry / tasks.kernels: below it a pair is coincident.
@@ -312,7 +312,7 @@ def _row_passes(dq, C, bupper, blower, p, e, tol):
 
 def _fill_views(
     dq_law, q, dq_prev, dt, lim, fp, ip, support, J, pos,
-    dist, t, r_mat, flags, n3, seg_a, seg_ab, po, vel,
+    dist, t, r_mat, flags, n3, seg_a, seg_ab, po, vel, near,
     C, bupper, blower, dterm, iwork, fwork, tsup, Jt, H, fvec,
 ):  # fmt: skip
     """One tick's joint box, damper rows, slack column and cap (and pass-through check, and
@@ -330,6 +330,9 @@ def _fill_views(
         n3: (3, K, M) stored normals (FLAG_STORED_NORMALS, RADIUS_DENSE, _SPARSE_STORED).
         seg_a, seg_ab: (K, 3) axis starts and ``b − a``; po: (M, 3) obstacle centres.
         vel: (M, 3) obstacle velocities, m/s.
+        near: a point cloud's block summary taken with this filter's gains
+            (``RegionDistances.near_blocks``; radius modes RADIUS_SPARSE and _SPARSE_STORED
+            only), or (K, 0): the scans then skip the blocks it does not count.
         C: (max_rows + 3, n + 1) out rows [G | slack column]. bupper, blower: (n + 1 + rows,)
             out: the joint box in [:n], the slack box in [n], the rows' h in [n + 1:].
         dterm: (max_rows + 3,) out: each row's ξ (d − d_m)/(r − d_m).
@@ -418,6 +421,11 @@ def _fill_views(
         elif one:
             for j in range(m_count):
                 reach[j] = r_one
+        # a cloud's block summary (taken with these gains: the caller checks): a block it
+        # does not count has every d >= its obstacles' reach >= their radii, all finite
+        summary = sparse and near.shape[1] > 0
+        if summary and (near.shape[0] != k_count or near.shape[1] * _BLOCK < m_count):
+            return CODE_BAD_SHAPE
         s0 = s1 = s2 = s3 = 0.0
         count = 0
         if uniform:
@@ -433,6 +441,8 @@ def _fill_views(
                 row = dist[k]
                 n_blocks = m_count // _BLOCK
                 for b in range(n_blocks):
+                    if summary and near[k, b] == 0:
+                        continue  # no pair inside any radius, all finite (the summary)
                     o = b * _BLOCK
                     inside = 0
                     for i in range(_BLOCK):
@@ -448,6 +458,8 @@ def _fill_views(
                                 cand_r[count] = r_one
                                 count += 1
                 for jj in range(n_blocks * _BLOCK, m_count):
+                    if summary and near[k, n_blocks] == 0:
+                        break
                     d = row[jj]
                     g = d - r_one
                     huge += 0 if abs(g) < _HUGE else 1
@@ -466,56 +478,60 @@ def _fill_views(
             # pairs it lets through get their radius as influence_radius computes it.
             for k in range(k_count):
                 base = k * m_count
-                j = 0
-                while j < m_count:
-                    if j + 4 <= m_count:
-                        g0 = dist[k, j] - reach[j]
-                        g1 = dist[k, j + 1] - reach[j + 1]
-                        g2 = dist[k, j + 2] - reach[j + 2]
-                        g3 = dist[k, j + 3] - reach[j + 3]
-                        s0 += g0 * g0
-                        s1 += g1 * g1
-                        s2 += g2 * g2
-                        s3 += g3 * g3
-                        width = 4
-                        hit = g0 < 0.0 or g1 < 0.0 or g2 < 0.0 or g3 < 0.0
-                    else:
-                        g0 = dist[k, j] - reach[j]
-                        s0 += g0 * g0
-                        width = 1
-                        hit = g0 < 0.0
-                    if hit:
-                        for jj in range(j, j + width):
-                            d = dist[k, jj]
-                            rj = reach[jj]
-                            if not d - rj < 0.0:
-                                continue
-                            if not sparse:
-                                r = rj
-                            elif rj > r0 and d < rj:
-                                if rmode == RADIUS_SPARSE:
-                                    tk = t[k, jj]
-                                    abx, aby, abz = seg_ab[k, 0], seg_ab[k, 1], seg_ab[k, 2]
-                                    nx, ny, nz = _unit_normal(
-                                        seg_a[k, 0] + abx * tk - po[jj, 0],
-                                        seg_a[k, 1] + aby * tk - po[jj, 1],
-                                        seg_a[k, 2] + abz * tk - po[jj, 2],
-                                        abx, aby, abz,
-                                    )  # fmt: skip
+                for bi in range(near.shape[1] if summary else 1):
+                    if summary and near[k, bi] == 0:
+                        continue  # no pair inside its reach, all finite (the summary)
+                    j = bi * _BLOCK if summary else 0
+                    j_end = min(j + _BLOCK, m_count) if summary else m_count
+                    while j < j_end:
+                        if j + 4 <= j_end:
+                            g0 = dist[k, j] - reach[j]
+                            g1 = dist[k, j + 1] - reach[j + 1]
+                            g2 = dist[k, j + 2] - reach[j + 2]
+                            g3 = dist[k, j + 3] - reach[j + 3]
+                            s0 += g0 * g0
+                            s1 += g1 * g1
+                            s2 += g2 * g2
+                            s3 += g3 * g3
+                            width = 4
+                            hit = g0 < 0.0 or g1 < 0.0 or g2 < 0.0 or g3 < 0.0
+                        else:
+                            g0 = dist[k, j] - reach[j]
+                            s0 += g0 * g0
+                            width = 1
+                            hit = g0 < 0.0
+                        if hit:
+                            for jj in range(j, j + width):
+                                d = dist[k, jj]
+                                rj = reach[jj]
+                                if not d - rj < 0.0:
+                                    continue
+                                if not sparse:
+                                    r = rj
+                                elif rj > r0 and d < rj:
+                                    if rmode == RADIUS_SPARSE:
+                                        tk = t[k, jj]
+                                        abx, aby, abz = seg_ab[k, 0], seg_ab[k, 1], seg_ab[k, 2]
+                                        nx, ny, nz = _unit_normal(
+                                            seg_a[k, 0] + abx * tk - po[jj, 0],
+                                            seg_a[k, 1] + aby * tk - po[jj, 1],
+                                            seg_a[k, 2] + abz * tk - po[jj, 2],
+                                            abx, aby, abz,
+                                        )  # fmt: skip
+                                    else:
+                                        nx, ny, nz = n3[0, k, jj], n3[1, k, jj], n3[2, k, jj]
+                                    s = nx * vel[jj, 0] + ny * vel[jj, 1] + nz * vel[jj, 2]
+                                    r = _speed_radius(s, r0, t_react, r_max)
                                 else:
-                                    nx, ny, nz = n3[0, k, jj], n3[1, k, jj], n3[2, k, jj]
-                                s = nx * vel[jj, 0] + ny * vel[jj, 1] + nz * vel[jj, 2]
-                                r = _speed_radius(s, r0, t_react, r_max)
-                            else:
-                                r = r0
-                            g = d - r
-                            s1 += g * g
-                            if g < 0.0:
-                                cand_f[count] = base + jj
-                                cand_d[count] = d
-                                cand_r[count] = r
-                                count += 1
-                    j += width
+                                    r = r0
+                                g = d - r
+                                s1 += g * g
+                                if g < 0.0:
+                                    cand_f[count] = base + jj
+                                    cand_d[count] = d
+                                    cand_r[count] = r
+                                    count += 1
+                        j += width
         else:
             for k in range(k_count):
                 base = k * m_count
@@ -674,18 +690,18 @@ def _layout(n, e_count, rows):
 
 def _fill(
     dq_law, q, dq_prev, dt, ws, ip, J, pos, dist, t, r_mat, flags, n3, seg_a, seg_ab, po,
-    vel, iwork, fwork,
+    vel, iwork, fwork, near,
 ):  # fmt: skip
     """:func:`_fill_ws` (the kernel callable from Python)."""
     return _fill_ws(
         dq_law, q, dq_prev, dt, ws, ip, J, pos, dist, t, r_mat, flags, n3, seg_a, seg_ab, po,
-        vel, iwork, fwork,
+        vel, iwork, fwork, near,
     )  # fmt: skip
 
 
 def _fill_ws(
     dq_law, q, dq_prev, dt, ws, ip, J, pos, dist, t, r_mat, flags, n3, seg_a, seg_ab, po,
-    vel, iwork, fwork,
+    vel, iwork, fwork, near,
 ):  # fmt: skip
     """:func:`_fill_views` on the filter's one workspace ``ws`` (float64, laid out by
     :func:`_layout` from n, ``ip[1]`` = E and ``ip[2]`` = rows): seven arrays passed as one,
@@ -702,7 +718,7 @@ def _fill_ws(
     return _fill_views(
         dq_law, q, dq_prev, dt, ws[:o_fp].reshape((4, n)), ws[o_fp:o_sup], ip,
         ws[o_sup:o_c].reshape((e_count, n)), J, pos, dist, t, r_mat, flags, n3, seg_a, seg_ab,
-        po, vel, ws[o_c:o_bu].reshape((rows, n + 1)), ws[o_bu : o_bu + m],
+        po, vel, near, ws[o_c:o_bu].reshape((rows, n + 1)), ws[o_bu : o_bu + m],
         ws[o_bl : o_bl + m], ws[o_dt : o_dt + rows], iwork, fwork, ws[o_ts:o_jt],
         ws[o_jt:o_h].reshape((6, n)), ws[o_h:o_f].reshape((n + 1, n + 1)), ws[o_f : o_f + n + 1],
     )  # fmt: skip
@@ -717,7 +733,9 @@ X_SIZE = 12
 _carray_f64 = _carray_i64 = _farray_f64 = _carray2_f64 = None
 
 
-def _fill_fixed(dq_law, q, dq_prev, dt, fx, dist, t, r_mat, flags, n3, seg_a, seg_ab, po, vel):
+def _fill_fixed(
+    dq_law, q, dq_prev, dt, fx, dist, t, r_mat, flags, n3, seg_a, seg_ab, po, vel, near
+):  # fmt: skip
     """:func:`_fill` with the fixed arrays (workspace, ``ip``, ``data.J`` (6, n) Fortran
     order, the frame positions (rows of ``fx[X_POS_STRIDE]`` float64, the position in the
     first three), ``iwork``, ``fwork``) given by address in ``fx``: numba's call costs per
@@ -731,7 +749,7 @@ def _fill_fixed(dq_law, q, dq_prev, dt, fx, dist, t, r_mat, flags, n3, seg_a, se
     fwork = _carray_f64(fx[X_FWORK], fx[X_FWORK_SIZE])
     return _fill_ws(
         dq_law, q, dq_prev, dt, ws, ip, J, pos, dist, t, r_mat, flags, n3, seg_a, seg_ab, po,
-        vel, iwork, fwork,
+        vel, iwork, fwork, near,
     )  # fmt: skip
 
 
@@ -927,6 +945,7 @@ def _fill_args(layout: str) -> tuple:
         "seg_ab": np.zeros((k, 3)),
         "po": np.array([[0.1, 0.0, 0.0]]),
         "vel": np.zeros((m, 3)),
+        "near": np.ones((k, 1), dtype=np.int64),
     }
     outs = {
         "ws": ws,
@@ -943,7 +962,7 @@ def _fill_args(layout: str) -> tuple:
     return (
         i["dq_law"], i["q"], i["dq_prev"], 0.002, o["ws"], i["ip"], i["J"], i["pos"],
         i["dist"], i["t"], i["r_mat"], FLAG_ROWS | FLAG_CHECK | FLAG_OBJECTIVE, i["n3"], i["seg_a"],
-        i["seg_ab"], i["po"], i["vel"], o["iwork"], o["fwork"],
+        i["seg_ab"], i["po"], i["vel"], o["iwork"], o["fwork"], i["near"],
     )  # fmt: skip
 
 
@@ -958,7 +977,7 @@ def _warm_calls() -> list[tuple[str, tuple]]:
     ws, ip, J, iwork, fwork = args[4], args[5], args[6], args[17], args[18]
     fx = fixed_addresses(ws, ip, J, pos, iwork, fwork)
     keep = (ws, ip, J, pos, iwork, fwork)  # alive until the call: fx holds their addresses
-    calls.append(("fill_fixed", (*args[:4], fx, *args[8:17], keep)))
+    calls.append(("fill_fixed", (*args[:4], fx, *args[8:17], args[19], keep)))
     n = 2
     for general in (True, False):
         ro = (lambda x: _general(x, False)) if general else (lambda x: x)

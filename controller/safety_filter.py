@@ -350,6 +350,7 @@ class SafetyFilter:
         self._no_km = np.zeros((1, 1))
         self._no_3km = np.zeros((3, 1, 1))
         self._no_k3 = np.zeros((1, 3))
+        self._no_near = np.zeros((1, 0), dtype=np.int64)  # no cloud summary
 
     def _set_fixed(self) -> None:
         """``_fx``: the addresses of the kernel's fixed arrays (after any is reallocated), or
@@ -430,6 +431,7 @@ class SafetyFilter:
         no_km, no_k3 = self._no_km, self._no_k3
         dist = t = r_mat = no_km
         n3, seg_a, seg_ab, po, vel = self._no_3km, no_k3, no_k3, no_k3, no_k3
+        near = self._no_near
         if distances is not None and obstacles is not None and len(obstacles):
             dist = distances.dist_m
             if r_eff_m is not None:
@@ -481,22 +483,29 @@ class SafetyFilter:
             flags |= fk.FLAG_ROWS | (rmode << fk._RADIUS_SHIFT)
             t = distances.t
             vel = obstacles.velocity_m_s
+            if rmode == fk.RADIUS_SPARSE or rmode == fk.RADIUS_SPARSE_STORED:
+                fp = self._fp
+                summary = distances.near_blocks(fp[fk.F_R0], fp[fk.F_T_REACT], fp[fk.F_R_MAX])
+                if summary is not None:
+                    near = summary
         fx = self._fx
         try:
             if fx is not None:
                 code = self._fill_fixed(
-                    dq_law, q, dq_prev, dt_s, fx, dist, t, r_mat, flags, n3, seg_a, seg_ab, po, vel
-                )
+                    dq_law, q, dq_prev, dt_s, fx, dist, t, r_mat, flags, n3, seg_a, seg_ab, po,
+                    vel, near,
+                )  # fmt: skip
             else:
                 code = self._fill_kernel(
                     dq_law, q, dq_prev, dt_s, self._ws, self._ip, self._J_world,
                     self.robot.point_jacobian_positions(), dist, t, r_mat, flags, n3, seg_a,
-                    seg_ab, po, vel, self._iwork, self._fwork,
+                    seg_ab, po, vel, self._iwork, self._fwork, near,
                 )  # fmt: skip
         except TypeError:  # no compiled signature: another dtype or rank
             code = self._call(
-                dq_law, q, dq_prev, dt_s, flags, dist, t, r_mat, n3, seg_a, seg_ab, po, vel
-            )
+                dq_law, q, dq_prev, dt_s, flags, dist, t, r_mat, n3, seg_a, seg_ab, po, vel,
+                near,
+            )  # fmt: skip
         if code >= fk.CODE_NON_FINITE_BOX:
             return code
         return self._raise(code, dq_law, q, dq_prev, distances, obstacles, r_eff_m)
@@ -527,15 +536,20 @@ class SafetyFilter:
             f"SafetyFilter.apply: shapes do not fit {self.n} joints and the distances: {shapes}"
         )
 
-    def _call(self, dq_law, q, dq_prev, dt_s, flags, dist, t, r_mat, n3, seg_a, seg_ab, po, vel):
+    def _call(
+        self, dq_law, q, dq_prev, dt_s, flags, dist, t, r_mat, n3, seg_a, seg_ab, po, vel,
+        near=None,
+    ):  # fmt: skip
         """``filter_kernels.fill`` on the buffers (inputs converted once when their dtype or
         rank is not the kernel's)."""
         robot = self.robot
+        if near is None:
+            near = self._no_near
         try:
             return self._fill_kernel(
                 dq_law, q, dq_prev, dt_s, self._ws, self._ip, self._J_world,
                 robot.point_jacobian_positions(), dist, t, r_mat, flags, n3, seg_a, seg_ab, po, vel,
-                self._iwork, self._fwork,
+                self._iwork, self._fwork, near,
             )  # fmt: skip
         except TypeError:  # no compiled signature: another dtype or rank
             n = self.n
@@ -544,7 +558,7 @@ class SafetyFilter:
                 float(dt_s), self._ws, self._ip, self._J_world, robot.point_jacobian_positions(),
                 np.asarray(dist, dtype=np.float64), np.asarray(t, dtype=np.float64), r_mat,
                 flags, n3, seg_a, seg_ab, po, np.asarray(vel, dtype=np.float64), self._iwork,
-                self._fwork,
+                self._fwork, near,
             )  # fmt: skip
 
     def _lock(self, p: int, reference: ReferenceSample | None) -> int:

@@ -266,6 +266,7 @@ class Controller:
         self._fallback = prepared.fallback
         self._reference = reference
         self._distance_inputs = robot.region_distance_inputs()
+        self._influence: tuple = (0.0, 0.0, 0.0, None)  # gains of the cloud summary, params
         self._dq_prev = np.zeros(robot.nq)
         self._lock = threading.Lock()
         self._pending_config: PreparedConfig | None = None
@@ -389,12 +390,21 @@ class Controller:
         closest = -1
         if len(obstacles):
             frames = self._distance_inputs
+            # A point cloud's block summary for the influence radii: the laws and the
+            # filter then scan only the blocks with a pair one can activate.
+            influence = self._influence
+            if influence[3] is not config.params.repulsion:
+                rp = config.params.repulsion
+                influence = self._influence = (rp.r0_m, rp.t_react_s, rp.r_max_m, rp)
             if frames is not None:
-                distances = frame_region_distances(*frames, obstacles)
+                distances = frame_region_distances(*frames, obstacles, influence[:3])
             else:
                 a, b = robot.region_segments()
-                distances = region_distances(a, b, robot.region_radius_m, obstacles)
-            # One pass over (K, M): argmin finds a NaN first, as min() would return it.
+                distances = region_distances(
+                    a, b, robot.region_radius_m, obstacles, influence=influence[:3]
+                )
+            # The closest pair (argmin finds a NaN first, as min() would return it); a
+            # cloud's summary usually found it already.
             closest, j = distances.closest()
             min_dist = float(distances.dist_m[closest, j])
         t3 = time.perf_counter_ns()

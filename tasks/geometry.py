@@ -17,7 +17,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from robots.errors import InputError
-from tasks.kernels import kernels
+from tasks.kernels import CLOUD_BLOCK, kernels
 from tasks.obstacles import ObstacleSet
 
 __all__ = [
@@ -58,6 +58,8 @@ class RegionDistances:
     __slots__ = (
         "_argmin",
         "_n3",
+        "_near",
+        "_near_m",
         "_normal",
         "_obstacle_m",
         "_p3",
@@ -107,6 +109,8 @@ class RegionDistances:
         self._obstacle_m = obstacle_m
         self._p3 = self._n3 = None
         self._argmin = -1
+        self._near = None
+        self._near_m = None
 
     @classmethod
     def _from_kernel(
@@ -119,10 +123,14 @@ class RegionDistances:
         ab: np.ndarray,
         po: np.ndarray,
         argmin: int,
+        near: np.ndarray | None = None,
+        influence: tuple[float, float, float] | None = None,
     ) -> RegionDistances:
         """Trusted constructor of :func:`region_distances` (shapes are right by construction).
 
-        p3, n3: (3, K, M) component-major closest points and normals, or None (a cloud).
+        p3, n3: (3, K, M) component-major closest points and normals, or None (a cloud);
+        near, influence: a cloud's block summary (``tasks.kernels._cloud_core``) and the
+        gains it was taken with, or None.
         """
         self = cls.__new__(cls)
         self.dist_m = dist
@@ -135,6 +143,8 @@ class RegionDistances:
         self._seg_ab = ab
         self._obstacle_m = po
         self._argmin = argmin
+        self._near = near
+        self._near_m = influence
         return self
 
     @property
@@ -165,6 +175,21 @@ class RegionDistances:
         if self._n3 is None:
             self._n3 = np.ascontiguousarray(self.normal.transpose(2, 0, 1))
         return self._n3
+
+    def near_blocks(self, r0_m: float, t_react_s: float, r_max_m: float) -> np.ndarray | None:
+        """A point cloud's block summary for influence radii of these gains, or None.
+
+        (K, ceil(M / tasks.kernels.CLOUD_BLOCK)) int64: per block of a row's pairs, how many
+        are closer than their obstacle's reach ``min(r0 + T |v_j|, r_max)`` (the largest
+        influence radius its speed can give, ``tasks.repulsion.influence_radius``), plus how
+        many distances are NaN or absurd. A block of count 0 has no pair inside its
+        influence radius and only finite distances, so a scan for the pairs inside their
+        radius may skip it. None when the distances have no summary (dense, or computed
+        without ``influence``) or one taken with other gains. Treat as read-only.
+        """
+        if self._near is None or self._near_m != (r0_m, t_react_s, r_max_m):
+            return None
+        return self._near
 
     def has_stored_normals(self) -> bool:
         """True when every pair's normal is already computed (not a lazily filled cloud)."""
@@ -255,6 +280,8 @@ def region_distances(
     seg_b_m: ArrayLike,
     region_radius_m: ArrayLike,
     obstacles: ObstacleSet,
+    *,
+    influence: tuple[float, float, float] | None = None,
 ) -> RegionDistances:
     """Surface distance, closest point and normal of every (region, obstacle) pair.
 
@@ -266,6 +293,10 @@ def region_distances(
             returns for an all-sphere robot).
         region_radius_m: (K,) or scalar region radii, metres.
         obstacles: M sphere obstacles, world.
+        influence: For a point cloud (more than :data:`CLOUD_PAIRS` pairs), also summarise
+            which blocks of pairs an influence radius of these gains ``(r0_m, t_react_s,
+            r_max_m)`` (``RepulsionParams``) can activate: see
+            :meth:`RegionDistances.near_blocks`. None: no summary.
 
     Returns:
         RegionDistances with (K, M) arrays; M == 0 gives empty (K, 0) arrays.
@@ -300,8 +331,13 @@ def region_distances(
     dist = np.empty((k_count, m_count))
     t = np.empty((k_count, m_count))
     if k_count * m_count > CLOUD_PAIRS:
-        kn.cloud_distances(a, b, radius, po, pr, spheres, ab, dist, t)
-        return RegionDistances._from_kernel(dist, t, None, None, a, ab, po, -1)
+        near, gains = _summary(k_count, m_count, influence)
+        best = kn.cloud_distances(
+            a, b, radius, po, pr, spheres, ab, dist, t, obstacles.velocity_m_s, *gains, near
+        )
+        return RegionDistances._from_kernel(
+            dist, t, None, None, a, ab, po, best, near if influence else None, gains
+        )
     # Component-major (3, K, M) work arrays; the (K, M, 3) results are transposed views.
     p3 = np.empty((3, k_count, m_count))
     n3 = np.empty((3, k_count, m_count))
@@ -316,6 +352,7 @@ def frame_region_distances(
     region_radius_m: np.ndarray,
     spheres: bool,
     obstacles: ObstacleSet,
+    influence: tuple[float, float, float] | None = None,
 ) -> RegionDistances:
     """:func:`region_distances` with the axis endpoints read from frame positions.
 
@@ -330,6 +367,7 @@ def frame_region_distances(
         region_radius_m: (K,) region radii, m, writable and C-contiguous.
         spheres: Every region is a sphere (``ids_a == ids_b``).
         obstacles: M sphere obstacles, world.
+        influence: A point cloud's block summary gains, as in :func:`region_distances`.
     """
     k_count = ids_a.shape[0]
     po = obstacles.position_m
@@ -341,17 +379,35 @@ def frame_region_distances(
     cloud = k_count * m_count > CLOUD_PAIRS
     if cloud:
         p3 = n3 = _NO_3KM
+        near, gains = _summary(k_count, m_count, influence)
     else:
         p3 = np.empty((3, k_count, m_count))
         n3 = np.empty((3, k_count, m_count))
+        near, gains = _NO_NEAR, _NO_GAINS
     best = kernels().frame_distances(
         frames_m, ids_a, ids_b, region_radius_m, po, obstacles.radius_m, spheres, cloud,
-        a, ab, dist, t, p3, n3,
+        a, ab, dist, t, p3, n3, obstacles.velocity_m_s, *gains, near,
     )  # fmt: skip
     if cloud:
-        return RegionDistances._from_kernel(dist, t, None, None, a, ab, po, -1)
+        return RegionDistances._from_kernel(
+            dist, t, None, None, a, ab, po, best, near if influence else None, gains
+        )
     return RegionDistances._from_kernel(dist, t, p3, n3, a, ab, po, best)
 
 
-# Stand-in for the (3, K, M) outputs a cloud does not write.
+def _summary(
+    k_count: int, m_count: int, influence: tuple[float, float, float] | None
+) -> tuple[np.ndarray, tuple[float, float, float]]:
+    """The cloud summary's out array and gains (a (K, 0) array: none)."""
+    if influence is None:
+        return np.empty((k_count, 0), dtype=np.int64), _NO_GAINS
+    r0, t_react, r_max = influence
+    gains = (float(r0), float(t_react), float(r_max))
+    return np.empty((k_count, -(-m_count // CLOUD_BLOCK)), dtype=np.int64), gains
+
+
+# Stand-ins for the (3, K, M) outputs a cloud does not write, and the summary a dense
+# case does not write.
 _NO_3KM = np.zeros((3, 1, 1))
+_NO_NEAR = np.zeros((1, 0), dtype=np.int64)
+_NO_GAINS = (0.0, 0.0, 0.0)

@@ -116,13 +116,35 @@ def _dense_core(a, b, radius, po, pr, spheres, ab, dist, t, p3, n3):
     return best
 
 
-def _cloud_core(a, b, radius, po, pr, spheres, ab, dist, t):
-    """Every (k, j): dist and t only (a point cloud; branch-free inner loop, no argmin).
+#: Pairs per block of a point cloud's summary (:func:`_cloud_core`'s ``near`` counts).
+CLOUD_BLOCK = 64
+#: A distance at or above this (or not a number) counts in a block's summary, so that a
+#: consumer scans that block with its own finite checks.
+CLOUD_FAR_LIMIT_M = 1e99
+
+
+def _cloud_core(a, b, radius, po, pr, spheres, ab, dist, t, vel, r0, t_react, r_max, near):
+    """Every (k, j): dist and t only (a point cloud; branch-free inner loop); with a
+    summary of the cloud per block of :data:`CLOUD_BLOCK` pairs when ``near`` has columns.
 
     The centre distance is taken from ``P_r - P_o`` itself, as in the dense case. The
     obstacle centres are first copied component-major (3, M), so that the inner loop over
     obstacles reads contiguous memory and vectorises (about 8x faster than reading the
     (M, 3) rows); the clamps are selects that keep a NaN, as ``min(max(t, 0), 1)`` does.
+
+    ``near`` (K, ceil(M / CLOUD_BLOCK)) int64 out, or (K, 0) for none: per block of a row,
+    how many of its pairs are closer than their obstacle's reach, the largest influence
+    radius its speed can give (:func:`_reach`: ``min(r0 + T |v_j|, r_max)``), plus how many
+    distances are NaN or absurd (>= :data:`CLOUD_FAR_LIMIT_M`). A block of count 0 holds
+    no pair any influence radius of these gains can activate, and only finite distances:
+    a scan for the pairs inside their radius may skip it. The counts are taken over the
+    row just written, while it is in cache (a count vectorises; a float minimum does not
+    without fast-math).
+
+    Returns:
+        The flat argmin of dist when the summary gives it (the least counted distance is
+        below ``min(r0, r_max)``, which every uncounted pair is at or above, and no distance
+        is NaN or absurd; the first of least d in flat order, as ``np.argmin``), else -1.
     """
     k_count = a.shape[0]
     m_count = po.shape[0]
@@ -135,6 +157,15 @@ def _cloud_core(a, b, radius, po, pr, spheres, ab, dist, t):
         soa[1, j] = po[j, 1]
         soa[2, j] = po[j, 2]
     ox, oy, oz = soa[0], soa[1], soa[2]
+    n_blocks = near.shape[1]
+    far = CLOUD_FAR_LIMIT_M
+    near_total = 0
+    bad_total = 0
+    reach = np.empty(m_count if n_blocks else 0)
+    if n_blocks:
+        for j in range(m_count):
+            vx, vy, vz = vel[j, 0], vel[j, 1], vel[j, 2]
+            reach[j] = min(math.sqrt(vx * vx + vy * vy + vz * vz) * t_react + r0, r_max)
     for k in range(k_count):
         ax, ay, az = a[k, 0], a[k, 1], a[k, 2]
         abx, aby, abz = ab[k, 0], ab[k, 1], ab[k, 2]
@@ -158,6 +189,37 @@ def _cloud_core(a, b, radius, po, pr, spheres, ab, dist, t):
                 dz = abz * tk + az - oz[j]
                 dist_k[j] = math.sqrt(dx * dx + dy * dy + dz * dz) - rk - pr[j]
                 t_k[j] = tk
+        for blk_i in range(n_blocks):
+            # slices indexed from 0: numba's index is then provably >= 0 (no wraparound
+            # test), and the count vectorises
+            o = blk_i * CLOUD_BLOCK
+            e = min(o + CLOUD_BLOCK, m_count)
+            blk = dist_k[o:e]
+            blk_reach = reach[o:e]
+            c = 0
+            bad = 0
+            for j in range(blk.shape[0]):
+                d = blk[j]
+                c += 1 if d < blk_reach[j] else 0
+                bad += 0 if d < far else 1  # NaN or absurd
+            near[k, blk_i] = c + bad
+            near_total += c
+            bad_total += bad
+    if n_blocks == 0 or near_total == 0 or bad_total > 0:
+        return -1
+    best = -1
+    best_d = np.inf
+    for k in range(k_count):
+        for blk_i in range(n_blocks):
+            if near[k, blk_i] == 0:
+                continue
+            o = blk_i * CLOUD_BLOCK
+            blk = dist[k, o : min(o + CLOUD_BLOCK, m_count)]
+            for j in range(blk.shape[0]):
+                if blk[j] < best_d:
+                    best_d = blk[j]
+                    best = k * m_count + o + j
+    return best if best_d < min(r0, r_max) else -1
 
 
 def _dense_distances(a, b, radius, po, pr, spheres, ab, dist, t, p3, n3):
@@ -165,18 +227,39 @@ def _dense_distances(a, b, radius, po, pr, spheres, ab, dist, t, p3, n3):
     return _dense_core(a, b, radius, po, pr, spheres, ab, dist, t, p3, n3)
 
 
-def _cloud_distances(a, b, radius, po, pr, spheres, ab, dist, t):
-    """:func:`_cloud_core` on given axis endpoints a, b (K, 3)."""
-    _cloud_core(a, b, radius, po, pr, spheres, ab, dist, t)
+def _cloud_distances(a, b, radius, po, pr, spheres, ab, dist, t, vel, r0, t_react, r_max, near):
+    """:func:`_cloud_core` on given axis endpoints a, b (K, 3); returns its argmin or -1."""
+    return _cloud_core(a, b, radius, po, pr, spheres, ab, dist, t, vel, r0, t_react, r_max, near)
 
 
-def _frame_distances(frames, ida, idb, radius, po, pr, spheres, cloud, a, ab, dist, t, p3, n3):
+def _frame_distances(
+    frames,
+    ida,
+    idb,
+    radius,
+    po,
+    pr,
+    spheres,
+    cloud,
+    a,
+    ab,
+    dist,
+    t,
+    p3,
+    n3,
+    vel,
+    r0,
+    t_react,
+    r_max,
+    near,
+):
     """The distances with the axis endpoints gathered from frame positions in the kernel.
 
     ``a[k] = frames[ida[k]]`` and ``b[k] = frames[idb[k]]`` (frames (F, 3), any strides: the
     robot's live view of its frame placements); ``a`` (K, 3) is written out. ``cloud``
-    selects :func:`_cloud_core` (p3, n3 unused) over :func:`_dense_core`; returns the flat
-    argmin of dist for the dense case, -1 for a cloud.
+    selects :func:`_cloud_core` (p3, n3 unused; vel, the gains and ``near`` its summary) over
+    :func:`_dense_core`; returns the flat argmin of dist (dense), or the cloud's (-1 when
+    not computed).
     """
     k_count = ida.shape[0]
     b = np.empty((k_count, 3))
@@ -185,8 +268,9 @@ def _frame_distances(frames, ida, idb, radius, po, pr, spheres, cloud, a, ab, di
             a[k, c] = frames[ida[k], c]
             b[k, c] = frames[idb[k], c]
     if cloud:
-        _cloud_core(a, b, radius, po, pr, spheres, ab, dist, t)
-        return -1
+        return _cloud_core(
+            a, b, radius, po, pr, spheres, ab, dist, t, vel, r0, t_react, r_max, near
+        )
     return _dense_core(a, b, radius, po, pr, spheres, ab, dist, t, p3, n3)
 
 
@@ -319,6 +403,79 @@ def _pick(dist, r_eff, d_crit):
     return best, s_best
 
 
+def _cloud_pair_radius(d, k, j, t, a, ab, po, vel, r0, t_react, r_max):
+    """One pair's radius by :func:`_radius_sparse`'s rule (its reach, then its normal)."""
+    vx, vy, vz = vel[j, 0], vel[j, 1], vel[j, 2]
+    rj = min(math.sqrt(vx * vx + vy * vy + vz * vz) * t_react + r0, r_max)
+    if not (rj > r0 and d < rj):
+        return r0
+    tk = t[k, j]
+    dx = a[k, 0] + ab[k, 0] * tk - po[j, 0]
+    dy = a[k, 1] + ab[k, 1] * tk - po[j, 1]
+    dz = a[k, 2] + ab[k, 2] * tk - po[j, 2]
+    cd = math.sqrt(dx * dx + dy * dy + dz * dz)
+    if cd <= MIN_CENTRE_DIST_M:
+        nx, ny, nz = _perpendicular(ab[k, 0], ab[k, 1], ab[k, 2])
+    else:
+        nx, ny, nz = dx / cd, dy / cd, dz / cd
+    s = nx * vx + ny * vy + nz * vz
+    s = max(s, 0.0) * t_react + r0
+    return min(s, r_max)
+
+
+def _cloud_pick(dist, near, t, a, ab, po, vel, r0, t_react, r_max, d_crit):
+    """:func:`_radius_sparse` then :func:`_pick` on a cloud, visiting only the blocks its
+    summary counts (``near`` of :func:`_cloud_core`, taken with ``near_m >= r_max``: a
+    block of count 0 has every d >= r_max >= its radius, inactive, and is finite).
+
+    Returns:
+        (flat index, s, r_eff of that pair), the same as ``_pick(dist, r_eff, d_crit)``
+        with ``r_eff`` from ``_radius_sparse``; s = inf when no pair is active.
+    """
+    m_count = dist.shape[1]
+    n_blocks = near.shape[1]
+    best = 0
+    s_best = np.inf
+    r_best = r0
+    for k in range(dist.shape[0]):
+        for blk_i in range(n_blocks):
+            if near[k, blk_i] == 0:
+                continue
+            o = blk_i * CLOUD_BLOCK
+            row = dist[k, o : min(o + CLOUD_BLOCK, m_count)]
+            for jj in range(row.shape[0]):
+                d = row[jj]
+                if not d < r_max:  # r <= r_max: inactive (or NaN)
+                    continue
+                j = o + jj
+                if vel[j, 0] == 0.0 and vel[j, 1] == 0.0 and vel[j, 2] == 0.0:
+                    r = r0  # a still obstacle's radius
+                else:
+                    r = _cloud_pair_radius(d, k, j, t, a, ab, po, vel, r0, t_react, r_max)
+                if d < r:
+                    s = (d - d_crit) / (r - d_crit)
+                    if s < s_best:
+                        s_best = s
+                        best = k * m_count + j
+                        r_best = r
+    if s_best <= 0.0:
+        # the first pair of least d: some d <= d_crit < r_max, so it is in a counted block
+        best_d = np.inf
+        for k in range(dist.shape[0]):
+            for blk_i in range(n_blocks):
+                if near[k, blk_i] == 0:
+                    continue
+                o = blk_i * CLOUD_BLOCK
+                for j in range(o, min(o + CLOUD_BLOCK, m_count)):
+                    if dist[k, j] < best_d:
+                        best_d = dist[k, j]
+                        best = k * m_count + j
+        k = best // m_count
+        j = best % m_count
+        r_best = _cloud_pair_radius(best_d, k, j, t, a, ab, po, vel, r0, t_react, r_max)
+    return best, s_best, r_best
+
+
 # --------------------------------------------------------------------------- damper
 
 
@@ -428,7 +585,15 @@ def _joint_bounds(q, dq_prev, q_min, q_max, v_max, a_max, k, dt, braking, lower,
 
 # --------------------------------------------------------------------------- compilation
 
-_HELPERS = ("_perpendicular", "_segment_terms", "_dense_core", "_cloud_core", "_reach", "_braking")
+_HELPERS = (
+    "_perpendicular",
+    "_segment_terms",
+    "_dense_core",
+    "_cloud_core",
+    "_reach",
+    "_braking",
+    "_cloud_pair_radius",
+)
 _compiled: SimpleNamespace | None = None
 
 
@@ -459,10 +624,11 @@ def _warm_calls() -> list[tuple[str, tuple]]:
         out = (rw(np.zeros((2, 3))), rw(np.zeros((2, 1))), rw(np.zeros((2, 1))))
         dense_out = (rw(np.zeros((3, 2, 1))), rw(np.zeros((3, 2, 1))))
         calls.append(("dense_distances", (a, b, radius, po, pr, spheres, *out, *dense_out)))
-        calls.append(("cloud_distances", (a, b, radius, po, pr, spheres, *out)))
+        summary = (vel, 0.15, 0.3, 0.3, rw(np.zeros((2, 1), dtype=i64)))
+        calls.append(("cloud_distances", (a, b, radius, po, pr, spheres, *out, *summary)))
         for cloud in (False, True):
             ids = ro(np.array([0, 1], dtype=i64))
-            frame_out = (rw(np.zeros((2, 3))), *out, *dense_out)
+            frame_out = (rw(np.zeros((2, 3))), *out, *dense_out, *summary)
             calls.append(
                 ("frame_distances", (a, ids, ids, radius, po, pr, spheres, cloud, *frame_out))
             )
@@ -475,6 +641,8 @@ def _warm_calls() -> list[tuple[str, tuple]]:
     calls.append(("radius_sparse", (*cloud_in, *gains, rw(np.zeros((2, 1))))))
     calls.append(("radius_sparse_stored", (dist_ro, n3_ro, vel, *gains, rw(np.zeros((2, 1))))))
     calls.append(("pick", (dist_ro, r_ro, 0.06)))
+    near_ro = ro(np.ones((2, 1), dtype=i64))
+    calls.append(("cloud_pick", (dist_ro, near_ro, *cloud_in[1:], *gains, 0.06)))
     for per_pair in (False, True):
         for cap in (-1, 1):
             ints = tuple(rw(np.zeros(2, dtype=i64)) for _ in range(3))

@@ -250,17 +250,27 @@ def closest_repulsion(
     # the overall closest pair.
     # Whole arrays (a cloud's radii are cheap: influence_radius only works on the pairs of
     # moving obstacles that could become active).
-    r_c = influence_radius(distances, obstacles, params) if r_eff_m is None else r_eff_m
-    if r_c.shape != dist.shape:
-        raise InputError(
-            f"closest_repulsion: r_eff_m must have shape {dist.shape}, got {r_c.shape}"
-        )
-    best, s_best = kernels().pick(dist, r_c, float(params.d_crit_m))
+    near = None
+    if r_eff_m is None:
+        near = distances.near_blocks(params.r0_m, params.t_react_s, params.r_max_m)
+    if near is not None and not distances.has_stored_normals():
+        # a point cloud with its block summary: radii and pick over the counted blocks only
+        best, s_best, r_best = kernels().cloud_pick(
+            dist, near, distances.t, distances._seg_a, distances._seg_ab,
+            distances._obstacle_m, obstacles.velocity_m_s, float(params.r0_m),
+            float(params.t_react_s), float(params.r_max_m), float(params.d_crit_m),
+        )  # fmt: skip
+    else:
+        r_c = influence_radius(distances, obstacles, params) if r_eff_m is None else r_eff_m
+        if r_c.shape != dist.shape:
+            raise InputError(
+                f"closest_repulsion: r_eff_m must have shape {dist.shape}, got {r_c.shape}"
+            )
+        best, s_best = kernels().pick(dist, r_c, float(params.d_crit_m))
+        r_best = float(r_c.ravel()[best])
     if s_best >= 1.0:
         return None
     a_v = 1.0 if s_best <= 0.0 else 0.5 * (1.0 + math.cos(math.pi * s_best))
-    r_c = r_c.ravel()
-    r_best = float(r_c[best])
     k, j = divmod(best, m_count)
     t = float(distances.t[k, j])
     kj = (np.array([k], dtype=np.int64), np.array([j], dtype=np.int64))

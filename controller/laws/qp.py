@@ -515,7 +515,9 @@ class QpWorkspace:
     Attributes (after :meth:`prepare`): ``Ht, ct`` tracking (n, n), (n,); ``Hr, cr``
     regularisers + posture; ``A_eq, b_eq`` the lock (3, n), (3,), ``n_eq`` 3 in Reduced mode
     else 0; ``G, h`` damper rows (R, n), (R,) padded; ``p`` real rows; ``lower, upper`` (n,)
-    bounds; ``r_eff`` (K, M) influence radii or None; ``rep`` the closest repulsion or None.
+    bounds; ``r_eff`` (K, M) influence radii or None (no obstacles, or a point cloud with its
+    block summary: its radii are then written for the summary's counted blocks only);
+    ``rep`` the closest repulsion or None.
     """
 
     def __init__(self, robot: RobotModel, params: ControlParams, damper: DamperParams) -> None:
@@ -661,6 +663,7 @@ class QpWorkspace:
             np.zeros((3, 1, 1)),
             np.zeros((1, 3)),
         )
+        self._no_near = np.zeros((1, 0), dtype=np.int64)  # no cloud summary
         self._warm(robot)
 
     def _warm(self, robot: RobotModel) -> None:
@@ -678,7 +681,7 @@ class QpWorkspace:
         kn.prepare(
             self._fw, self._iw, self._sense_all, ro, m44, v3, m33, v3, v3, np.zeros(n), post,
             np.zeros(n), self._J_world, robot.point_jacobian_positions(), km, km,
-            np.zeros((3, 1, 1)), k3, k3, k3, k3, km, 0,
+            np.zeros((3, 1, 1)), k3, k3, k3, k3, km, self._no_near, 0,
         )  # fmt: skip
         kn.level2_fused(self._fw, self._iw, self._sense_all, self._none)
         kn.level3_fused(self._fw, self._iw, self._none)
@@ -723,16 +726,23 @@ class QpWorkspace:
             else:
                 flags |= _FL_CLOUD
                 seg_a, seg_ab, po = distances._seg_a, distances._seg_ab, distances._obstacle_m
+            prm = self._prm
+            near = distances.near_blocks(
+                prm[qp_kernels.S_R0], prm[qp_kernels.S_T_REACT], prm[qp_kernels.S_R_MAX]
+            )
             r = self._r_buf
             if r.shape != dist.shape:
                 r = self._r_buf = np.zeros(dist.shape)
-            self.r_eff = r
+            # a summarised cloud's radii are written for its counted blocks only
+            self.r_eff = r if near is None else None
+            if near is None:
+                near = self._no_near
             ret = self._prepare(
                 self._fw, self._iw, self._sense_all, robot.tool_jacobian(),
                 robot.T_world_tool(), ref.p_m, ref.R, ref.v_m_s, ref.w_rad_s, state.q,
                 robot.q_home_rad if state.q_posture is None else state.q_posture,
                 state.dq_prev, self._J_world, robot.point_jacobian_positions(), dist,
-                distances.t, n3, seg_a, seg_ab, po, state.obstacles.velocity_m_s, r, flags,
+                distances.t, n3, seg_a, seg_ab, po, state.obstacles.velocity_m_s, r, near, flags,
             )  # fmt: skip
         else:
             self.r_eff = None
@@ -742,7 +752,7 @@ class QpWorkspace:
                 robot.T_world_tool(), ref.p_m, ref.R, ref.v_m_s, ref.w_rad_s, state.q,
                 robot.q_home_rad if state.q_posture is None else state.q_posture,
                 state.dq_prev, self._J_world, robot.point_jacobian_positions(), km, km,
-                self._no_3km, k3, k3, k3, k3, km, flags,
+                self._no_3km, k3, k3, k3, k3, km, self._no_near, flags,
             )  # fmt: skip
         self.p = ret >> 4
         self.need_level1 = (ret & 8) != 0
@@ -786,7 +796,7 @@ class QpWorkspace:
         if not null_repulsion:
             self.rep_speed = 0.0
         self.rep = None
-        if w.repulsion > 0.0 and self.r_eff is not None:
+        if w.repulsion > 0.0 and state.distances is not None:
             self.rep = closest_repulsion(
                 state.distances, state.obstacles, state.robot.region_point_jacobian,
                 self.params.repulsion, r_eff_m=self.r_eff,

@@ -39,7 +39,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from robots.kernels import register_warmup
-from tasks.kernels import _perpendicular  # shared helper, compiled into these kernels too
+from tasks.kernels import CLOUD_BLOCK, _perpendicular  # shared helper, compiled in here too
 
 __all__ = ["N_PRM", "PRM", "kernels", "warmup"]
 
@@ -878,7 +878,7 @@ def _unpack_l2(pack, n, rows):
 
 
 def _prepare(fw, iw, sense, J, T, p_d, R_d, v_d, w_d, q, q_post, dq_prev, Jw, pos, dist, t,
-             n3, seg_a, seg_ab, po, vel, r_eff, flags):  # fmt: skip
+             n3, seg_a, seg_ab, po, vel, r_eff, near, flags):  # fmt: skip
     """Every piece of a QP law's tick into ``fw`` (see :func:`layout`), and with ``FL_QP`` the
     qp law's QP, with ``FL_HQP`` hqp's null repulsion and (a damper row being real) level 1.
 
@@ -889,7 +889,9 @@ def _prepare(fw, iw, sense, J, T, p_d, R_d, v_d, w_d, q, q_post, dq_prev, Jw, po
         q, q_post, dq_prev: (n,). Jw: (6, n) ``data.J``; pos: (F, 3) frame positions.
         dist, t: (K, M); n3: (3, K, M) stored normals (``FL_STORED``); seg_a, seg_ab: (K, 3),
             po: (M, 3) the geometry (else); vel: (M, 3) obstacle velocities; r_eff: (K, M)
-            out, the influence radii.
+            out, the influence radii. near: a cloud's block summary
+            (``RegionDistances.near_blocks(r_max)``, (K, ceil(M / CLOUD_BLOCK)) int64), or
+            (K, 0): the sparse rule's scans then visit only its counted blocks.
 
     Returns:
         ``code + 8 need1 + 16 p``: code 0, or :func:`_assemble`'s 1 / 2, or ``CODE_*`` (also
@@ -996,28 +998,37 @@ def _prepare(fw, iw, sense, J, T, p_d, R_d, v_d, w_d, q, q_post, dq_prev, Jw, po
                     s = max(s, 0.0) * t_react + r0
                     r_eff[k, j] = min(s, r_max)
         else:  # _radius_sparse_stored / _radius_sparse
+            # With the cloud's summary a block of count 0 has every d >= r_max >= its reach:
+            # r0 (the fill) is its radius and it holds no row, so both scans skip it.
+            n_blocks = near.shape[1]
+            summary = n_blocks > 0
+            if summary and (near.shape[0] != k_count or n_blocks * CLOUD_BLOCK < m_count):
+                iw[I_CODE] = CODE_BAD_SHAPE
+                return CODE_BAD_SHAPE
             reach = np.empty(m_count)
             moving = False
             for j in range(m_count):
                 v = math.sqrt(vel[j, 0] * vel[j, 0] + vel[j, 1] * vel[j, 1] + vel[j, 2] * vel[j, 2])
                 reach[j] = min(v * t_react + r0, r_max)
                 moving = moving or reach[j] > r0
-            if not moving:  # a still cloud: r0 everywhere
-                r_eff[:, :] = r0
-            else:
-                for k in range(k_count):
-                    for j in range(m_count):
-                        rj = reach[j]
-                        if rj > r0 and dist[k, j] < rj:
-                            if stored:
-                                nx, ny, nz = n3[0, k, j], n3[1, k, j], n3[2, k, j]
-                            else:
-                                nx, ny, nz = _pair_normal(t, seg_a, seg_ab, po, k, j)
-                            s = nx * vel[j, 0] + ny * vel[j, 1] + nz * vel[j, 2]
-                            s = max(s, 0.0) * t_react + r0
-                            r_eff[k, j] = min(s, r_max)
-                        else:
-                            r_eff[k, j] = r0
+            for k in range(k_count):
+                for bi in range(n_blocks if summary else 1):
+                    if summary and near[k, bi] == 0:
+                        continue  # r_eff not written: a summarised cloud's is not kept
+                    j0 = bi * CLOUD_BLOCK if summary else 0
+                    j1 = min(j0 + CLOUD_BLOCK, m_count) if summary else m_count
+                    r_eff[k, j0:j1] = r0
+                    if moving:
+                        for j in range(j0, j1):
+                            rj = reach[j]
+                            if rj > r0 and dist[k, j] < rj:
+                                if stored:
+                                    nx, ny, nz = n3[0, k, j], n3[1, k, j], n3[2, k, j]
+                                else:
+                                    nx, ny, nz = _pair_normal(t, seg_a, seg_ab, po, k, j)
+                                s = nx * vel[j, 0] + ny * vel[j, 1] + nz * vel[j, 2]
+                                s = max(s, 0.0) * t_react + r0
+                                r_eff[k, j] = min(s, r_max)
         # One pass over the pairs inside their radius: _damper_select's capped insertion,
         # the most activated pair (_pick's first least s) and the first closest of them (the
         # pair of least d overall whenever some s <= 0: d <= d_crit < r), in flat order.
@@ -1026,11 +1037,18 @@ def _prepare(fw, iw, sense, J, T, p_d, R_d, v_d, w_d, q, q_post, dq_prev, Jw, po
         s_best = np.inf
         best = 0
         cap = rows
+        blocked = not dense and near.shape[1] > 0
         for k in range(k_count):
-            for j in range(m_count):
-                d = dist[k, j]
-                r = r_eff[k, j]
-                if d < r:
+            for bi in range(near.shape[1] if blocked else 1):
+                if blocked and near[k, bi] == 0:
+                    continue
+                j0 = bi * CLOUD_BLOCK if blocked else 0
+                j1 = min(j0 + CLOUD_BLOCK, m_count) if blocked else m_count
+                for j in range(j0, j1):
+                    d = dist[k, j]
+                    r = r_eff[k, j]
+                    if not d < r:
+                        continue
                     if want_pick:
                         if d < best_d:
                             best_d = d
