@@ -188,6 +188,13 @@ def tick_like_sequence(rng: np.random.Generator, steps: int) -> list[qpsolvers.P
     return problems
 
 
+def slow_problem(rng: np.random.Generator, n: int = 150, m: int = 1200) -> qpsolvers.Problem:
+    """Strictly convex (P = I), feasible at 0, with a large active set: an unconstrained
+    optimum -q far outside m random half-spaces that all contain the origin."""
+    G = rng.standard_normal((m, n)) / np.sqrt(n)
+    return qpsolvers.Problem(np.eye(n), -10.0 * rng.standard_normal(n), G, rng.uniform(0.1, 1, m))
+
+
 @pytest.fixture(params=SOLVERS)
 def solver(request: pytest.FixtureRequest) -> QPSolver:
     return make_solver(request.param)
@@ -462,6 +469,17 @@ def test_reset_forces_a_cold_start(solver: QPSolver) -> None:
     solution = solver.solve(problem)
     assert not solution.warm_started
     assert_optimal(problem, solution.x, solver.name)
+
+
+def test_a_warm_start_whose_active_rows_all_turned_slack_is_exact(solver: QPSolver) -> None:
+    """Only h changes, so the previous x still has zero residuals; its multipliers do not fit
+    (ProxQP's residual test alone returned that x unchanged, 16 off the optimum)."""
+    tight = slow_problem(np.random.default_rng(53), n=8, m=30)
+    solver.solve(tight)
+    slack = qpsolvers.Problem(tight.P, tight.q, tight.G, np.full(tight.h.shape, 1e3))
+    solution = solver.solve(slack)
+    assert solution.warm_started
+    np.testing.assert_allclose(solution.x, -tight.q, atol=X_TOL)  # P = I
 
 
 def test_malformed_problems_raise_value_error_naming_the_field(solver: QPSolver) -> None:

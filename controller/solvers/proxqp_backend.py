@@ -54,6 +54,13 @@ class ProxQPSolver(QPSolver):
     - ``eps_primal_inf = 1e-6``: with the default 1e-4 a solve warm-started from a very
       different previous problem of the same shape was declared primal infeasible although it
       is feasible.
+    - ``check_duality_gap = True``: ProxQP's stopping test (primal and dual residuals) does
+      not look at complementarity. Warm-started after a solve whose active rows then all
+      turned slack (only ``h`` grew), it returned the previous x as "solved" after 0
+      iterations, 16-25 off the optimum (measured with 8 variables and 30 rows as with 150
+      and 1200; tests/test_solvers_contract.py). The duality gap, at ProxQP's default
+      tolerance 1e-4, catches it in 2-3 iterations; on the contract tests' tick-like
+      sequence it costs nothing (13.9 iterations per solve with or without it).
     - ``max_iter = 1000``: a well-posed tick converges in a handful of iterations; an infeasible
       one should fail fast rather than spin ProxQP's default 10 000.
     - ``max_iter_in = 100`` (ProxQP's default 1500 inner steps per outer one): measured in
@@ -68,6 +75,7 @@ class ProxQPSolver(QPSolver):
         "eps_abs": 1e-9,
         "eps_rel": 0.0,
         "eps_primal_inf": 1e-6,
+        "check_duality_gap": True,
         "max_iter": 1000,
         "max_iter_in": 100,
         "verbose": False,
