@@ -433,6 +433,63 @@ def test_non_finite_input_raises_before_solving(
     np.testing.assert_allclose(again.x, first.x, atol=X_TOL)
 
 
+# ----------------------------------------------------------------------------- time limits
+
+#: A time limit far below what :func:`slow_problem` takes any backend here (DAQP, the
+#: fastest: ~18 ms, 381 active-set iterations; OSQP's setup alone ~10 ms; ProxQP ~110 ms),
+#: and far above what validating it takes (~0.3 ms).
+SLOW_LIMIT_S = 3e-3
+#: How each backend with a native limit says it stopped there (its own status).
+NATIVE_STOP = {"daqp": "EXIT_TIMELIMIT", "osqp": "run time limit reached"}
+
+
+def test_a_solve_past_its_time_limit_raises_and_the_workspace_stays_usable(
+    solver: QPSolver,
+) -> None:
+    """A backend with a native limit stops there; ProxQP (none) finishes and is refused.
+    Either way no vector comes back, and the next solve of the same shape is exact."""
+    hard = slow_problem(np.random.default_rng(41))
+    with pytest.raises(SolverError) as caught:
+        solver.solve(hard, time_limit_s=SLOW_LIMIT_S)
+    error = caught.value
+    assert error.status == SolveStatus.TIME_LIMIT_REACHED
+    assert error.problem is hard
+    if solver.native_time_limit:
+        assert NATIVE_STOP[solver.name] in error.detail  # stopped by the backend itself
+    else:
+        assert "past its limit" in error.detail  # solved, but too late to be used
+    # Same shape, every constraint slack: the optimum is -q (P = I).
+    easy = qpsolvers.Problem(hard.P, hard.q, hard.G, np.full(hard.h.shape, 1e3))
+    np.testing.assert_allclose(solver.solve(easy).x, -hard.q, atol=X_TOL)
+
+
+def test_no_time_left_raises_before_solving(solver: QPSolver) -> None:
+    problem = random_problem(np.random.default_rng(43))
+    first = solver.solve(problem)
+    for left in (0.0, -1e-3):
+        with pytest.raises(SolverError) as caught:
+            solver.solve(problem, time_limit_s=left)
+        assert caught.value.status == SolveStatus.TIME_LIMIT_REACHED
+        assert caught.value.detail == "no time left to start"
+    again = solver.solve(problem)  # the native solver was never reached: still warm
+    assert again.warm_started
+    np.testing.assert_allclose(again.x, first.x, atol=X_TOL)
+
+
+@pytest.mark.parametrize("name", SOLVERS)
+def test_a_limit_that_is_not_reached_changes_nothing(name: str) -> None:
+    """The same sequence with and without a generous limit: bit-identical solutions where the
+    native solver gets the limit (ProxQP ignores it, and two of its instances round alike
+    only to ~1e-16)."""
+    problems = tick_like_sequence(np.random.default_rng(47), steps=20)
+    free, limited = make_solver(name), make_solver(name)
+    atol = 0.0 if free.native_time_limit else 1e-12
+    for problem in problems:
+        np.testing.assert_allclose(
+            limited.solve(problem, time_limit_s=10.0).x, free.solve(problem).x, atol=atol, rtol=0
+        )
+
+
 def test_read_only_input_arrays_are_accepted(solver: QPSolver) -> None:
     """Frozen dataclasses hand out read-only arrays; a backend must not need to write."""
     for n_eq in (0, 2):

@@ -13,6 +13,14 @@ failed solve) it re-initialises from scratch.
 Failures never return a vector: an infeasible, unbounded, iteration-limited or otherwise failed
 solve, non-finite data, or a non-finite result raises
 :class:`~controller.solvers.errors.SolverError`.
+
+Time limits. ``solve(problem, time_limit_s=...)`` bounds one solve's wall time (the control
+tick hands each solve what is left of its budget, docs/architecture.md §2). A backend with a
+native limit (:attr:`QPSolver.native_time_limit`: OSQP's ``time_limit``, DAQP's
+``time_limit``) gets what remains of it when the native call starts and stops there; ProxQP
+has none (proxsuite 0.8) and is bounded by its iteration caps. Whatever the backend, a solve
+stopped by its limit, or one that finished after it, raises ``SolverError`` with status
+``time_limit_reached``: it never returns a vector.
 Malformed problems (wrong shapes) raise ``ValueError`` naming the field. An asymmetric ``P`` is
 read as its symmetric part ½(P + Pᵀ), which is what ½ xᵀPx means, by every backend alike.
 """
@@ -183,6 +191,8 @@ class QPSolver(ABC):
 
     name: ClassVar[str]
     DEFAULT_SETTINGS: ClassVar[Mapping[str, Any]]
+    #: The native solver stops itself at a time limit (else only a late result is refused).
+    native_time_limit: ClassVar[bool] = False
 
     def __init__(self, *, warm_start: bool = True, **settings: Any) -> None:
         unknown = sorted(set(settings) - set(self.valid_settings()))
@@ -204,41 +214,66 @@ class QPSolver(ABC):
     def valid_settings(cls) -> frozenset[str]:
         """Names of the native settings this backend accepts."""
 
-    def solve(self, problem: qpsolvers.Problem) -> QPSolution:
+    def solve(self, problem: qpsolvers.Problem, time_limit_s: float | None = None) -> QPSolution:
         """Solve ``problem``, reusing and warm-starting the native workspace when possible.
 
         Args:
             problem: Dense problem; ``P`` (n, n) positive definite (its symmetric part), ``q`` (n,),
                 optional ``G`` (n_in, n) / ``h`` (n_in,), ``A`` (n_eq, n) / ``b`` (n_eq,),
                 ``lb`` / ``ub`` (n,).
+            time_limit_s: Wall time this call may take, s; None (the default) for no limit.
+                Not > 0: nothing is solved. Backends with a native limit get what is left
+                of it when their native call starts.
 
         Returns:
             The solution; ``x`` is finite.
 
         Raises:
-            SolverError: The solve failed or the data is non-finite (see :class:`SolveStatus`).
+            SolverError: The solve failed or the data is non-finite (see :class:`SolveStatus`);
+                status ``time_limit_reached`` when ``time_limit_s`` ran out (no time left to
+                start, the backend stopped at its limit, or it finished after it).
                 A warm-started solve declared infeasible is retried once from a fresh
-                workspace before this is raised; after a failure the workspace is discarded,
-                so the next solve starts cold.
+                workspace before this is raised (when time is left); after a failure the
+                workspace is discarded, so the next solve starts cold, except after a
+                time-limit stop: the workspace holds this tick's data and the last
+                solution's warm start, both still valid.
             InputError: The problem is malformed (shapes).
         """
         start = time.perf_counter()
         qp = DenseQP.from_problem(problem, self.name)
-        result = self._solve_dense(qp)
+        left = _time_left(time_limit_s, start)
+        if left is not None and not left > 0.0:
+            raise SolverError(
+                self.name, SolveStatus.TIME_LIMIT_REACHED, problem, "no time left to start"
+            )
+        result = self._solve_dense(qp, left)
         if result.status in _RETRY_COLD and result.warm_started:
             # A warm start from a very different previous problem can mislead an infeasibility
             # test (ProxQP, at its default tolerance, declared such a feasible problem primal
             # infeasible): that verdict is only believed once a cold start confirms it.
             self.reset()
-            result = self._solve_dense(qp)
+            left = _time_left(time_limit_s, start)
+            if left is not None and not left > 0.0:
+                detail = f"{result.status} from a warm start, no time left to confirm it cold"
+                raise SolverError(self.name, SolveStatus.TIME_LIMIT_REACHED, problem, detail)
+            result = self._solve_dense(qp, left)
         if result.status is not SolveStatus.SOLVED:
-            self.reset()
+            if result.status is not SolveStatus.TIME_LIMIT_REACHED:
+                self.reset()
             raise SolverError(self.name, result.status, problem, result.detail)
         if result.x is None or not math.isfinite(result.x.sum()):
             self.reset()
             raise SolverError(
                 self.name, SolveStatus.NON_FINITE_RESULT, problem, "solver reported success"
             )
+        elapsed = time.perf_counter() - start
+        if time_limit_s is not None and elapsed > time_limit_s:
+            # Solved, but late (ProxQP has no native limit; OSQP's polishing runs past its
+            # own): a late answer is not used either. The workspace stays warm.
+            detail = (
+                f"solved in {elapsed * 1e6:.0f} µs, past its limit of {time_limit_s * 1e6:.0f} µs"
+            )
+            raise SolverError(self.name, SolveStatus.TIME_LIMIT_REACHED, problem, detail)
         x = np.array(result.x, dtype=np.float64)  # copy: native buffers are reused
         x.flags.writeable = False
         # Computed here, not taken from the backend: DAQP's fval includes its proximal
@@ -248,7 +283,7 @@ class QPSolver(ABC):
             x=x,
             status=SolveStatus.SOLVED,
             iterations=result.iterations,
-            solve_time_s=time.perf_counter() - start,
+            solve_time_s=elapsed,
             warm_started=result.warm_started,
             objective=objective,
         )
@@ -258,12 +293,20 @@ class QPSolver(ABC):
         self._discard_workspace()
 
     @abstractmethod
-    def _solve_dense(self, qp: DenseQP) -> BackendResult:
-        """Update (or create) the native workspace with ``qp`` and solve it."""
+    def _solve_dense(self, qp: DenseQP, time_limit_s: float | None) -> BackendResult:
+        """Update (or create) the native workspace with ``qp`` and solve it, within
+        ``time_limit_s`` (> 0, s) when the backend has a native limit (None: no limit)."""
 
     @abstractmethod
     def _discard_workspace(self) -> None:
         """Forget the native workspace and any warm-start state."""
+
+
+def _time_left(time_limit_s: float | None, start: float) -> float | None:
+    """What is left of ``time_limit_s`` since ``start`` (perf_counter s), or None."""
+    if time_limit_s is None:
+        return None
+    return time_limit_s - (time.perf_counter() - start)
 
 
 def _raise_non_finite(

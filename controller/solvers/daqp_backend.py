@@ -18,6 +18,11 @@ scratch (measured: tests/test_solvers_contract.py, benchmarks/solver_latency.py)
 ``warm_started`` reports for this backend. With ``warm_start=False`` the sense flags are
 re-sent on every update, which resets the working set. The bound and stacking buffers are
 allocated once per shape and refilled in place.
+
+Time limit: DAQP's ``time_limit`` setting (seconds, 0 = none; DAQP >= 0.8, wall clock from
+the start of ``solve``, checked every 32 active-set iterations, exit flag -7) is set to what is
+left of the solve's limit before each solve. A tick-sized problem needs a few iterations, so
+the limit binds only on a cycling or pathological solve.
 """
 
 from __future__ import annotations
@@ -42,6 +47,7 @@ _DAQP_STATUS: dict[int, SolveStatus] = {
     -3: SolveStatus.DUAL_INFEASIBLE,  # EXIT_UNBOUNDED
     -4: SolveStatus.MAX_ITER_REACHED,  # EXIT_ITERLIMIT
     -5: SolveStatus.NON_CONVEX,  # EXIT_NONCONVEX
+    -7: SolveStatus.TIME_LIMIT_REACHED,  # EXIT_TIMELIMIT
 }
 _DAQP_EXIT_NAMES: dict[int, str] = {
     2: "EXIT_SOFT_OPTIMAL",
@@ -52,6 +58,7 @@ _DAQP_EXIT_NAMES: dict[int, str] = {
     -4: "EXIT_ITERLIMIT",
     -5: "EXIT_NONCONVEX",
     -6: "EXIT_OVERDETERMINED_INITIAL",
+    -7: "EXIT_TIMELIMIT",
 }
 
 _DAQP_SETTING_NAMES = frozenset(daqp.Model().settings)
@@ -83,10 +90,13 @@ class DAQPSolver(QPSolver):
     """
 
     name: ClassVar[str] = "daqp"
+    native_time_limit: ClassVar[bool] = True
     DEFAULT_SETTINGS: ClassVar[dict[str, Any]] = {"iter_limit": 1000}
 
     def __init__(self, *, warm_start: bool = True, **settings: Any) -> None:
         super().__init__(warm_start=warm_start, **settings)
+        #: ``time_limit`` of a solve given no limit: the configured one, else 0 (none).
+        self._no_time_limit = float(self._settings.get("time_limit", 0.0))
         self._discard_workspace()
 
     @classmethod
@@ -97,6 +107,7 @@ class DAQPSolver(QPSolver):
         self._model: daqp.Model | None = None
         self._shape: QPShape | None = None
         self._solved_once = False
+        self._time_limit = self._no_time_limit  # the model's time_limit setting
 
     def _fill_bounds(self, qp: DenseQP) -> None:
         # Validation guarantees lb < +inf, ub > -inf, h > -inf: one-sided clipping suffices.
@@ -143,6 +154,7 @@ class DAQPSolver(QPSolver):
         self._model = model
         self._shape = shape
         self._solved_once = False
+        self._time_limit = self._no_time_limit
         return int(exitflag)
 
     def _update(self, qp: DenseQP) -> int:
@@ -164,12 +176,16 @@ class DAQPSolver(QPSolver):
             )
         )
 
-    def _solve_dense(self, qp: DenseQP) -> BackendResult:
+    def _solve_dense(self, qp: DenseQP, time_limit_s: float | None) -> BackendResult:
         reuse = self._model is not None and self._shape == qp.shape
         exitflag = self._update(qp) if reuse else self._setup(qp)
         warm = reuse and self.warm_start and self._solved_once
         if exitflag < 0:
             return _exit_result(exitflag, None, warm)
+        time_limit = self._no_time_limit if time_limit_s is None else time_limit_s
+        if time_limit != self._time_limit:
+            self._model.settings = {"time_limit": time_limit}  # the other settings stay
+            self._time_limit = time_limit
         x, _, exitflag, info = self._model.solve()
         iterations = int(info["iterations"])
         if exitflag != 1:

@@ -11,6 +11,12 @@ upper triangle and of ``[G; A]`` is stored, zeros included, so that a later ``up
 zero becomes nonzero. The workspace is set up again only when the :class:`QPShape` changes or
 after a failed solve. Matrix updates are skipped when ``P`` or ``[G; A]`` are bit-for-bit equal
 to the previous tick's, since each one costs a KKT refactorisation.
+
+Time limit: OSQP's ``time_limit`` (seconds, checked after every ADMM iteration against the
+setup time on a first solve, else the update time, plus the iterations so far; OSQP 1.x source,
+``osqp_solve``) is set to what is left of the solve's limit before the setup or update, and
+back to the configured value (OSQP's "off", 1e10 s, by default) for a solve without one.
+Polishing, which runs after the iterations, is not bounded by it.
 """
 
 from __future__ import annotations
@@ -41,6 +47,14 @@ def _osqp_setting_names() -> frozenset[str]:
     return frozenset(k for k in dir(ext.OSQPSettings) if not k.startswith("_"))
 
 
+def _osqp_default_time_limit() -> float:
+    """OSQP's own ``time_limit`` default (1e10 s in OSQP 1.x: no limit)."""
+    ext = osqp.OSQP().ext
+    settings = ext.OSQPSettings()
+    ext.osqp_set_default_settings(settings)
+    return float(settings.time_limit)
+
+
 class OSQPSolver(QPSolver):
     """Persistent OSQP (ADMM) backend.
 
@@ -60,12 +74,14 @@ class OSQPSolver(QPSolver):
       stalled for 1000-1700 iterations on a nearly unchanged problem.
     - ``max_iter = 10000`` (default 4000): some ill-conditioned ticks (rank-deficient JᵀJ next
       to a 1e3 slack weight) need more than 4000 ADMM iterations even from a cold start. That
-      is ~10 ms, beyond a 2 ms tick: set OSQP's ``time_limit`` (seconds) to bound it and let
-      the failure be handled as one. ADMM needs 100-300 iterations per tick at this accuracy
-      even warm-started (linear convergence), which is why OSQP is not the default backend.
+      is ~10 ms, beyond a 2 ms tick: ``solve(..., time_limit_s=...)`` sets OSQP's
+      ``time_limit`` to bound it, and the stop is a failure like any other. ADMM needs
+      100-300 iterations per tick at this accuracy even warm-started (linear convergence),
+      which is why OSQP is not the default backend.
     """
 
     name: ClassVar[str] = "osqp"
+    native_time_limit: ClassVar[bool] = True
     DEFAULT_SETTINGS: ClassVar[dict[str, Any]] = {
         "eps_abs": 1e-6,
         "eps_rel": 1e-6,
@@ -78,6 +94,8 @@ class OSQPSolver(QPSolver):
 
     def __init__(self, *, warm_start: bool = True, **settings: Any) -> None:
         super().__init__(warm_start=warm_start, **settings)
+        #: ``time_limit`` of a solve given no limit: the configured one, else OSQP's "off".
+        self._no_time_limit = float(self._settings.get("time_limit", _osqp_default_time_limit()))
         self._discard_workspace()
 
     @classmethod
@@ -89,10 +107,11 @@ class OSQPSolver(QPSolver):
     def _discard_workspace(self) -> None:
         self._osqp: osqp.OSQP | None = None
         self._shape: QPShape | None = None
+        self._time_limit = self._no_time_limit  # the workspace's time_limit setting
         self._x_prev: np.ndarray | None = None
         self._y_prev: np.ndarray | None = None
 
-    def _setup(self, qp: DenseQP) -> None:
+    def _setup(self, qp: DenseQP, time_limit: float) -> None:
         n, n_in, n_eq, has_box = shape = qp.shape
         m_dense = n_in + n_eq
         m = m_dense + (n if has_box else 0)
@@ -118,7 +137,9 @@ class OSQPSolver(QPSolver):
         self._l[:n_in] = -np.inf
         self._fill_bounds(qp)
         solver = osqp.OSQP()
-        solver.setup(P_csc, qp.q, C_csc, self._l, self._u, **self._settings)
+        settings = {**self._settings, "time_limit": time_limit}
+        solver.setup(P_csc, qp.q, C_csc, self._l, self._u, **settings)
+        self._time_limit = time_limit
         self._osqp = solver
         self._shape = shape
         self._P_last = qp.P.copy()
@@ -153,13 +174,17 @@ class OSQPSolver(QPSolver):
         self._fill_bounds(qp)
         solver.update(q=qp.q, l=self._l, u=self._u, **matrices)
 
-    def _solve_dense(self, qp: DenseQP) -> BackendResult:
+    def _solve_dense(self, qp: DenseQP, time_limit_s: float | None) -> BackendResult:
         reuse = self._osqp is not None and self._shape == qp.shape
+        time_limit = self._no_time_limit if time_limit_s is None else time_limit_s
         try:
             if reuse:
+                if time_limit != self._time_limit:
+                    self._osqp.update_settings(time_limit=time_limit)
+                    self._time_limit = time_limit
                 self._update(qp)
             else:
-                self._setup(qp)
+                self._setup(qp, time_limit)
         except osqp.OSQPException as error:
             self._discard_workspace()
             return BackendResult(None, SolveStatus.FAILED, None, False, f"OSQP error {error}")

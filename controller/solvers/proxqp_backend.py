@@ -9,6 +9,10 @@ and ``init``-ed when the :class:`QPShape` changes (or after a failure); otherwis
 Two guards against warm-start pathologies measured on tick-like problems: the proximal
 parameters are put back to their defaults before every warm start, and a "solved" result with a
 wrong-sign inequality multiplier is re-solved cold (see the methods' docstrings).
+
+Time limit: proxsuite 0.8 has none (no such setting; the maintainers' issue 226 asks for
+one). A solve is bounded by ``max_iter`` and ``max_iter_in`` (below); one that finishes past
+the limit it was given is refused by :meth:`QPSolver.solve`.
 """
 
 from __future__ import annotations
@@ -170,7 +174,8 @@ class ProxQPSolver(QPSolver):
             return z_min
         return None
 
-    def _solve_dense(self, qp: DenseQP) -> BackendResult:
+    def _solve_dense(self, qp: DenseQP, time_limit_s: float | None) -> BackendResult:
+        del time_limit_s  # no native limit: QPSolver.solve refuses a late result
         reuse = self._qp is not None and self._shape == qp.shape
         if reuse:
             self._update(qp)
