@@ -228,9 +228,11 @@ class Controller:
         reference: Desired tool motion as a function of tick time; may be swapped later.
         obstacle_timeout_s: Obstacle data older than this stops the arm.
         budget_s: Time the law may take in a tick, s; past it, the tick's command comes from
-            the DLS law instead (counted in :attr:`fallbacks`). None (the default, for
-            offline runs whose results must not depend on the machine's load) never
-            replaces a slow law; a failed one is replaced always.
+            the DLS law instead (counted in :attr:`fallbacks`). The law's solver calls get
+            what is left of it as their time limit (``TickState.deadline_ns``), and a solve
+            stopped there is a failed law. None (the default, for offline runs whose
+            results must not depend on the machine's load) never replaces a slow law and
+            gives the solvers no limit; a failed law is replaced always.
 
     Thread safety: :meth:`tick` runs on one thread (the control loop); :meth:`request`,
     :meth:`submit` and :meth:`set_reference` may be called from any thread and take effect
@@ -414,6 +416,7 @@ class Controller:
                 "distances": distances,
                 "mode": config.mode,
                 "q_posture": self.q_posture,
+                "deadline_ns": None if self.budget_ns is None else t3 + self.budget_ns,
             },
         )
         out = self._law.compute(state)

@@ -55,12 +55,10 @@ pytestmark = [
     pytest.mark.filterwarnings("ignore:OSQP exited with status"),
 ]
 
-# Known defects are marked where they bite, with strict xfails (their reasons say what was
-# measured). D1 (OSQP stopping far from hqp's optimum on the iiwa) and D2 (ProxQP declaring
-# hqp's level 3 infeasible) were fixed by the slab-free levels (see
-# test_hqp_every_backend_solves_every_level_on_the_iiwa). Each xfail below is pinned on the
-# exact case that fails (every case was run alone and in the suite, with the same outcome);
-# the cases that pass carry no mark.
+# No case carries an xfail: the known defects D1 (OSQP stopping far from hqp's optimum on the
+# iiwa) and D2 (ProxQP declaring hqp's level 3 infeasible) were fixed by the slab-free levels
+# (see test_hqp_every_backend_solves_every_level_on_the_iiwa), D5 (mink with ProxQP) in
+# MinkLaw (see test_mink_respects_its_speed_and_position_limits).
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -70,25 +68,13 @@ def _id(law: str, solver: str | None) -> str:
     return law if solver is None else f"{law}-{solver}"
 
 
-def _cases(
-    laws: tuple[tuple[str, str | None], ...],
-    *,
-    xfail: dict[tuple[str, str | None, str], str] | None = None,
-) -> list:
-    """pytest params ``(law, solver, robot, tool)``, strict xfails on the known-defect cases."""
-    params = []
-    for law, solver in laws:
-        for robot, tool in ROBOTS:
-            marks = []
-            reason = (xfail or {}).get((law, solver, robot))
-            if reason:
-                marks.append(pytest.mark.xfail(strict=True, reason=reason))
-            params.append(
-                pytest.param(
-                    law, solver, robot, tool, marks=marks, id=f"{_id(law, solver)}-{robot}"
-                )
-            )
-    return params
+def _cases(laws: tuple[tuple[str, str | None], ...]) -> list:
+    """pytest params ``(law, solver, robot, tool)``, one per law × robot."""
+    return [
+        pytest.param(law, solver, robot, tool, id=f"{_id(law, solver)}-{robot}")
+        for law, solver in laws
+        for robot, tool in ROBOTS
+    ]
 
 
 def _hold(robot: RobotModel, q: np.ndarray) -> ReferenceSample:
@@ -287,14 +273,12 @@ def _position_excess(robot: RobotModel, loop: Loop, dq: np.ndarray) -> float:
 #: eps_abs 1e-9 on its scaled residuals (measured up to 1.6e-8 rad/s on the position bound);
 #: OSQP (ADMM) meets constraints only to its eps_abs = 1e-7 residuals, which
 #: measured up to 9e-7 rad/s on the acceleration bound (the supervisor scales that away).
-# D5, first half (mink with ProxQP past mink's own velocity and configuration boxes by up
-# to 0.3 % and 9e-5 rad: ProxQP's residual on Δq divided by dt) is fixed in MinkLaw: an
-# excess up to BOX_RESIDUAL_RAD is clipped, a larger one is a solver failure. What remains:
-_D5 = (
-    "D5: on the iiwa's joint-limit drive ProxQP finds no solution to mink's problem on one "
-    "tick of 300 (tick 102; mink.NoSolutionFound), so the DLS fallback's proposal replaces "
-    "the law's there"
-)
+# Formerly D5. First half (mink with ProxQP past mink's own velocity and configuration boxes
+# by up to 0.3 % and 9e-5 rad: ProxQP's residual on Δq divided by dt): an excess up to
+# BOX_RESIDUAL_RAD is clipped in MinkLaw, a larger one is a solver failure. Second half
+# (ProxQP declared tick 102 of the iiwa's drive primal infeasible, though Δq = 0 is feasible:
+# mink's ConfigurationLimit and VelocityLimit rows on joint 1 are parallel, 2.6e-5 rad apart
+# there): MinkLaw hands the solver those rows as bounds (see its module docstring).
 BOUND_TOL = {"daqp": TOL, "proxqp": 5e-8, "osqp": 2e-6}
 
 
@@ -318,10 +302,7 @@ def test_qp_laws_respect_speed_acceleration_and_position_limits_themselves(
 
 @pytest.mark.parametrize(
     ("law_name", "solver", "robot_name", "tool"),
-    _cases(
-        tuple(("mink", s) for s in MINK_BACKENDS),
-        xfail={("mink", "proxqp", "iiwa14"): _D5},
-    ),
+    _cases(tuple(("mink", s) for s in MINK_BACKENDS)),
 )
 def test_mink_respects_its_speed_and_position_limits(
     robot_factory, law_name, solver, robot_name, tool
@@ -643,23 +624,35 @@ def test_a_failed_solve_never_reaches_the_command(
         assert cmd.dq[1] <= 0.0  # joint 2 heads back into its range, never further out
 
 
-def test_a_law_past_the_tick_budget_is_replaced_by_dls(robot_factory):
+@pytest.mark.parametrize(
+    ("law_name", "solver", "why"),
+    [
+        # DAQP is handed what is left of the budget as its time limit: nothing, so the solve
+        # never starts and the law fails.
+        ("qp", "daqp", "qp failed: qp/daqp: time_limit_reached"),
+        # ProxQP takes no time limit through qpsolvers: mink's solve runs and returns late.
+        ("mink", "proxqp", "past the budget"),
+    ],
+)
+def test_a_law_past_the_tick_budget_is_replaced_by_dls(robot_factory, law_name, solver, why):
     """With a budget no solve can meet, every tick's command comes from the DLS law."""
+    if law_name == "mink" and solver not in MINK_BACKENDS:
+        pytest.skip(f"{solver} is not installed")
     robot = robot_factory("iiwa14", None)
     q = robot.q_home_rad.copy()
-    config = ControllerConfig(law="qp", params=ControlParams())
+    config = ControllerConfig(law=law_name, solver=solver, params=ControlParams())
     controller = Controller(robot, config, dt_s=DT, budget_s=1e-9)
     dls = _controller(robot, "dls", None, ControlParams())
     ref = _line(_hold(robot, q), 0.3 * SIDE)
     for i in range(5):
         tick = _tick(controller, q, ref(i * DT), ObstacleSet.empty(), i * DT)
         twin = _tick(dls, q, ref(i * DT), ObstacleSet.empty(), i * DT)
-        assert "past the budget" in tick.fallback
+        assert why in tick.fallback
         np.testing.assert_array_equal(tick.command.dq, twin.command.dq)
         q = q + tick.command.dq * DT
     assert controller.fallbacks == 5
     # No budget: the law's own command.
-    plain = _controller(robot, "qp", None, ControlParams())
+    plain = _controller(robot, law_name, solver, ControlParams())
     assert _tick(plain, q, ref(0.0), ObstacleSet.empty()).fallback == ""
 
 

@@ -9,6 +9,7 @@ import mink
 import mujoco
 import numpy as np
 import pytest
+import qpsolvers
 
 from controller.errors import ConfigError
 from controller.laws import LawStatus, make_law
@@ -292,6 +293,49 @@ def test_growing_obstacles_keep_the_collision_limit_exact() -> None:
     assert np.isfinite(want.h).sum() > 0  # the large spheres are within reach
 
 
+@pytest.mark.parametrize("mode", ["full", "reduced"])
+def test_the_solver_gets_minks_own_problem_with_bounds_and_without_inert_rows(mode: str) -> None:
+    """``MinkLaw.problem`` against ``mink.build_ik`` with every limit as rows (what
+    ``solve_ik`` hands qpsolvers): the joint rows as the tighter bound per joint, only the
+    finite collision rows, the same objective and equalities, and the same optimum."""
+    robot = load_robot("iiwa14")
+    law = MinkLaw(robot, ControlParams(), n_obstacles=3)
+    rng = np.random.default_rng(5)
+    q0 = robot.q_home_rad.copy()
+    # Two spheres near the tool (within the detection distance), one far from everything.
+    offsets = np.array([[0.0, 0.15, 0.0], [0.12, 0.0, -0.08], [2.0, 2.0, 2.0]])
+    for trial in range(8):
+        q = q0 + rng.uniform(-0.2, 0.2, robot.nq)
+        if trial == 0:
+            q[0] = robot.q_max_rad[0] - 0.006  # the D5 tick: the two joint-1 rows 2.6e-5 apart
+        here = _hold(robot, q)
+        ref = ReferenceSample(here.p_m + 0.01, here.R, np.array([0.0, 0.1, 0.0]), np.zeros(3))
+        obstacles = ObstacleSet.from_points(here.p_m + offsets, radius_m=0.03)
+        out = law.compute(_state(robot, q, ref, obstacles, mode=mode))
+        assert out.status is LawStatus.OK
+        constraints = law._constraints if mode == "reduced" else None
+        got = law.problem(DT, constraints)
+        want = mink.build_ik(
+            law.configuration, law._tasks, DT, ControlParams().qp.damping, law.limits, constraints
+        )
+        np.testing.assert_array_equal(got.P, want.P)
+        np.testing.assert_array_equal(got.q, want.q)
+        for g, w in ((got.A, want.A), (got.b, want.b)):
+            assert (g is None) == (w is None) and (g is None or np.array_equal(g, w))
+        n = robot.nq
+        # want.G = [I; -I] (ConfigurationLimit), [I; -I] (VelocityLimit), collision rows.
+        np.testing.assert_array_equal(got.ub, np.minimum(want.h[:n], want.h[2 * n : 3 * n]))
+        np.testing.assert_array_equal(got.lb, -np.minimum(want.h[n : 2 * n], want.h[3 * n : 4 * n]))
+        rest = np.isfinite(want.h[4 * n :])
+        np.testing.assert_array_equal(got.G, want.G[4 * n :][rest])
+        np.testing.assert_array_equal(got.h, want.h[4 * n :][rest])
+        assert 0 < rest.sum() < rest.size  # some pairs near, some beyond the detection distance
+        x_got = qpsolvers.solve_problem(got, solver="daqp").x
+        x_want = qpsolvers.solve_problem(want, solver="daqp").x
+        np.testing.assert_allclose(x_got, x_want, atol=1e-12, rtol=0.0)
+        np.testing.assert_allclose(out.dq, x_got / DT, atol=1e-9, rtol=0.0)
+
+
 def test_infeasible_problem_returns_nan_and_a_status() -> None:
     robot = load_robot("iiwa14")
     law = MinkLaw(robot, ControlParams())
@@ -300,7 +344,9 @@ def test_infeasible_problem_returns_nan_and_a_status() -> None:
     q[1] = robot.q_max_rad[1] + 0.5  # far outside: the joint limit cannot be met in one tick
     out = law.compute(_state(robot, q, ref))
     assert out.status is LawStatus.SOLVER_FAILED
-    assert out.detail == "mink: no solution (daqp)"
+    # mink's ConfigurationLimit (back into range) and VelocityLimit (one tick of motion)
+    # cannot both hold: no bound pair is left for the solver.
+    assert out.detail == "mink: no solution, joint bounds cross (daqp)"
     assert out.dq.shape == (robot.nq,)
     assert np.all(np.isnan(out.dq))
 
@@ -367,7 +413,13 @@ def test_a_solver_residual_past_minks_own_box_is_clipped_and_a_gross_one_fails(
     q = robot.q_home_rad.copy()
     v = robot.dq_max_rad_s.copy()
     v[3] += excess_rad / DT
-    monkeypatch.setattr(mink, "solve_ik", lambda *args, **kwargs: v.copy())
+
+    def solved(problem: qpsolvers.Problem, *args, **kwargs) -> qpsolvers.Solution:
+        solution = qpsolvers.Solution(problem)
+        solution.x, solution.found = v * DT, True  # mink's answer is the displacement v dt
+        return solution
+
+    monkeypatch.setattr(qpsolvers, "solve_problem", solved)
     out = law.compute(_state(robot, q, _hold(robot, q)))
     assert out.info["box_excess_rad"] == pytest.approx(excess_rad, rel=1e-9)
     if status == "ok":

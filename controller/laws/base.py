@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 from enum import StrEnum
@@ -37,6 +38,9 @@ class TickState:
         mode: ``"full"`` or ``"reduced"`` (tool orientation held).
         q_posture: Posture the redundant directions drift towards, (n,) rad; None means
             the robot's home pose. The scenario runner uses the start pose.
+        deadline_ns: ``time.perf_counter_ns()`` by which the law must have returned (the
+            tick's budget, docs/architecture.md §2), or None for no deadline (offline runs).
+            A law hands each solver call what is left (:func:`time_left_s`) as its time limit.
     """
 
     t_s: float
@@ -49,6 +53,15 @@ class TickState:
     distances: RegionDistances | None
     mode: Mode
     q_posture: np.ndarray | None = None
+    deadline_ns: int | None = None
+
+
+def time_left_s(state: TickState) -> float | None:
+    """What is left of the tick's budget now, s (≤ 0 once past it), or None without one."""
+    deadline = state.deadline_ns
+    if deadline is None:
+        return None
+    return (deadline - time.perf_counter_ns()) * 1e-9
 
 
 class LawStatus(StrEnum):

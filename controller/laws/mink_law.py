@@ -1,4 +1,4 @@
-"""Law ``mink``: the peer. ``mink.solve_ik`` on a MuJoCo model of the same URDF.
+"""Law ``mink``: the peer. mink's differential IK on a MuJoCo model of the same URDF.
 
 Every tick:
 
@@ -6,10 +6,14 @@ Every tick:
    use; unused ones are parked :data:`robots.mujoco_model.OBSTACLE_PARK_M` away when their
    number changes) and ``Configuration.update(q)`` runs MuJoCo's kinematics;
 2. the ``FrameTask`` on the tool site gets its target and gain (below);
-3. ``mink.solve_ik(configuration, tasks, dt, solver, damping, limits=..., constraints=...)``
-   with ``ConfigurationLimit``, ``VelocityLimit`` (the robot's ``dq_max_rad_s``) and
-   ``CollisionAvoidanceLimit`` between every robot geom and every obstacle geom;
-4. mink returns ``v = Δq/dt``, which for hinge joints is the joint velocity in rad/s;
+3. mink's QP, as ``mink.solve_ik(configuration, tasks, dt, solver, damping, limits=...,
+   constraints=...)`` builds and solves it, with ``ConfigurationLimit``, ``VelocityLimit``
+   (the robot's ``dq_max_rad_s``) and ``CollisionAvoidanceLimit`` between every robot geom
+   and every obstacle geom; the same calls as ``solve_ik`` (``Configuration.check_limits``,
+   ``mink.build_ik`` for the objective and equalities, each limit's
+   ``compute_qp_inequalities``, ``qpsolvers.solve_problem``), with the problem handed to the
+   solver in an equivalent, leaner form (below, "The QP as the solver gets it");
+4. the answer is ``v = Δq/dt``, which for hinge joints is the joint velocity in rad/s;
 5. ``v`` is brought into mink's own boxes, ``VelocityLimit`` and ``ConfigurationLimit``
    (``γ (q_min − q)/dt ≤ v ≤ γ (q_max − q)/dt``): an excess up to :data:`BOX_RESIDUAL_RAD`
    of displacement is the solver's residual (ProxQP stops within its tolerance on ``Δq``,
@@ -34,6 +38,23 @@ scale the feed-forward down by ``k_e dt`` (a lag of ``v/k_e``); ``α = 1`` with 
 advance would be a dead-beat law (gain ``1/dt``), not comparable. The advance is
 ``p + v τ`` and ``exp([w τ]×) R`` (world axes, as the reference twist is given).
 
+The QP as the solver gets it. ``solve_ik`` stacks every limit's rows into ``G Δq ≤ h``:
+``ConfigurationLimit`` and ``VelocityLimit`` each give ``±e_j`` rows for every joint, and
+the collision limit one row per (robot geom, obstacle geom) pair, ``G = 0, h = +inf`` for
+the pairs beyond the detection distance. The law hands the solver the same feasible set and
+objective with two exact rewrites: the ``±e_j`` rows become bounds ``lb ≤ Δq ≤ ub`` (per
+joint the tighter of the two limits), and rows with ``h = +inf`` are dropped. Measured on
+this machine: near a joint limit the two parallel rows 2.6e-5 rad apart made ProxQP declare a
+feasible tick primal infeasible (the iiwa's joint-limit drive in tests/test_laws_contract.py,
+tick 102; with the bounds it solves it in 5 iterations), and the thousand inert rows of 64
+spheres cost ProxQP ~240 µs of its ~270 per tick (DAQP ~25 of 50); the answer is the same
+(DAQP to 1e-18).
+
+Deadline. With a tick budget (``TickState.deadline_ns``), what is left of it when the solve
+starts is the solver's ``time_limit`` (DAQP, OSQP; proxsuite 0.8's one-shot ``solve`` has
+none); none left: no solve, ``SOLVER_FAILED`` with ``time_limit_reached``, and so is a
+solve that ends without a solution past its limit.
+
 Reduced mode (tool orientation held). The tool orientation is a hard equality, passed
 through ``solve_ik(constraints=...)``: a :class:`ToolOrientationTask` (the three angular
 rows of a ``FrameTask`` on the same site) with gain ``min(1, k_o dt)`` and its own target
@@ -44,7 +65,7 @@ veer's QP laws (docs/architecture.md §6).
 
 Parameters taken from :class:`ControlParams` (the same numbers as veer's QP laws):
 ``FrameTask`` position/orientation cost = ``qp.position`` / ``qp.orientation``; the
-``solve_ik`` damping = ``qp.damping`` (mink's objective is veer's times dt², so the same
+``build_ik`` damping = ``qp.damping`` (mink's objective is veer's times dt², so the same
 λ² means the same regularisation); ``ConfigurationLimit.gain`` = ``gamma`` (both are the
 fraction of the distance to a joint limit allowed per step);
 ``CollisionAvoidanceLimit.minimum_distance_from_collisions`` = ``d_safe_m`` and
@@ -69,7 +90,7 @@ import numpy as np
 import qpsolvers
 
 from controller.errors import ConfigError
-from controller.laws.base import Law, LawOutput, LawStatus, TickState
+from controller.laws.base import Law, LawOutput, LawStatus, TickState, time_left_s
 from controller.params import ControlParams
 from robots import RobotModel
 from robots.mujoco_model import GEOMETRIES, ObstacleSlots, build_mujoco_model
@@ -84,11 +105,15 @@ DEFAULT_MINK_SOLVER = "daqp"
 #: Tolerances handed to qpsolvers with mink's problem: OSQP's defaults let it return a
 #: velocity 26 % past mink's own VelocityLimit (measured); tighter ones and polishing keep
 #: it. DAQP is exact. ProxQP keeps its defaults: tighter tolerances made it return
-#: velocities far past the limit on the iiwa (known defect D5 in the contract tests).
+#: velocities far past the limit on the iiwa (measured while the joint limits still reached
+#: it as rows, not as bounds; the first half of the former defect D5 of the contract tests).
 MINK_SOLVER_SETTINGS: dict[str, dict[str, float | bool]] = {
-    "osqp": {"eps_abs": 1e-9, "eps_rel": 0.0, "polish": True},
+    "osqp": {"eps_abs": 1e-9, "eps_rel": 0.0, "polishing": True},  # OSQP 1.x names
 }
 """Fastest backend for mink's problems (benchmarks/README.md: daqp beats proxqp, osqp)."""
+
+#: Backends whose qpsolvers call takes a ``time_limit`` (s) setting.
+TIME_LIMITED_SOLVERS = frozenset({"daqp", "osqp"})
 
 #: Largest excess of mink's displacement ``Δq = v dt`` past its own velocity and
 #: configuration boxes taken as the solver's residual and clipped, rad (measured: ProxQP at
@@ -101,6 +126,42 @@ LM_DAMPING = 1.0
 
 _MIN_RBOUND_M = 1e-6
 # mink's broadphase never prunes a geom with bounding radius 0 (a point obstacle): keep it > 0.
+
+
+class _BoxRows:
+    """The rows ``±e_j Δq ≤ h`` of a limit's ``G``, read as bounds on ``Δq_j``.
+
+    The row layout is found from ``G`` (rows with one entry, exactly ±1) and kept while the
+    limit returns the same ``G`` (mink's joint limits return a constant one); the other rows,
+    if any, stay rows.
+    """
+
+    def __init__(self) -> None:
+        self._G: np.ndarray | None = None
+
+    def _classify(self, G: np.ndarray) -> None:
+        nonzero = G != 0.0
+        cols = nonzero.argmax(axis=1)
+        value = G[np.arange(G.shape[0]), cols]
+        unit = (nonzero.sum(axis=1) == 1) & (np.abs(value) == 1.0)
+        upper = unit & (value > 0.0)
+        lower = unit & (value < 0.0)
+        self._up_rows, self._up_cols = np.flatnonzero(upper), cols[upper]
+        self._lo_rows, self._lo_cols = np.flatnonzero(lower), cols[lower]
+        self._other = np.flatnonzero(~unit)
+        self._G = G.copy()
+
+    def apply(
+        self, G: np.ndarray, h: np.ndarray, lb: np.ndarray, ub: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray] | None:
+        """Tighten ``lb``/``ub`` by the bound rows; return the other rows (or None)."""
+        if self._G is None or self._G.shape != G.shape or not np.array_equal(self._G, G):
+            self._classify(G)
+        np.minimum.at(ub, self._up_cols, h[self._up_rows])
+        np.maximum.at(lb, self._lo_cols, -h[self._lo_rows])
+        if self._other.size:
+            return G[self._other], h[self._other]
+        return None
 
 
 class ToolOrientationTask(mink.Task):
@@ -240,6 +301,9 @@ class MinkLaw(Law):
                 model, dict(zip(mj.joint_names, self.robot.dq_max_rad_s, strict=True))
             ),
         ]
+        self._box_rows = [_BoxRows(), _BoxRows()]  # of the two joint limits above
+        self._lb = np.empty(model.nv)
+        self._ub = np.empty(model.nv)
         self._radius_bound_m = np.zeros(n_obstacles)
         self._collision: mink.CollisionAvoidanceLimit | None = None
         self._make_collision_limit()
@@ -287,8 +351,51 @@ class MinkLaw(Law):
 
     @property
     def limits(self) -> tuple[mink.Limit, ...]:
-        """The limits passed to ``solve_ik``: configuration, velocity, collision (if any)."""
+        """mink's limits of the problem: configuration, velocity, collision (if any)."""
         return tuple(self._limits)
+
+    def problem(self, dt_s: float, constraints: list[mink.Task] | None) -> qpsolvers.Problem:
+        """mink's QP in ``Δq`` at the configuration's current state, as the solver gets it:
+        ``mink.build_ik``'s objective and equalities, the joint limits' ``±e_j`` rows as
+        ``lb``/``ub``, and the other limits' rows with a finite ``h`` (module docstring).
+
+        The returned bounds are buffers of the law, overwritten by the next call.
+        """
+        configuration = self.configuration
+        base = mink.build_ik(
+            configuration,
+            self._tasks,
+            dt_s,
+            damping=self.params.qp.damping,
+            limits=[],
+            constraints=constraints,
+        )
+        lb, ub = self._lb, self._ub
+        lb.fill(-np.inf)
+        ub.fill(np.inf)
+        G_rows: list[np.ndarray] = []
+        h_rows: list[np.ndarray] = []
+        for k, limit in enumerate(self._limits):
+            rows = limit.compute_qp_inequalities(configuration, dt_s)
+            if rows.inactive:
+                continue
+            if k < 2:  # ConfigurationLimit, VelocityLimit
+                rest = self._box_rows[k].apply(rows.G, rows.h, lb, ub)
+                if rest is None:
+                    continue
+                G, h = rest
+            else:
+                G, h = rows.G, rows.h
+            keep = h != np.inf  # +inf rows constrain nothing (NaN rows are kept)
+            if keep.any():
+                G_rows.append(G[keep])
+                h_rows.append(h[keep])
+        G = h = None
+        if len(G_rows) == 1:
+            G, h = G_rows[0], h_rows[0]
+        elif G_rows:
+            G, h = np.vstack(G_rows), np.concatenate(h_rows)
+        return qpsolvers.Problem(base.P, base.q, G, h, base.A, base.b, lb, ub)
 
     @property
     def collision_pairs(self) -> int:
@@ -296,7 +403,7 @@ class MinkLaw(Law):
         return 0 if self._collision is None else len(self._collision.geom_id_pairs)
 
     def compute(self, state: TickState) -> LawOutput:
-        """One tick of ``mink.solve_ik``; NaN velocity and a status when it finds no solution."""
+        """One tick of mink's IK; NaN velocity and a status when it finds no solution."""
         p = self.params
         dt = state.dt_s
         self._set_obstacles(state)
@@ -320,34 +427,38 @@ class MinkLaw(Law):
             constraints = self._constraints
 
         start = time.perf_counter()
+        self.configuration.check_limits(safety_break=False)  # as solve_ik: a warning at most
+        problem = self.problem(dt, constraints)
+        build_time = time.perf_counter() - start
+        if not (problem.ub - problem.lb).min() >= 0.0:  # (NaN too) mink's limits conflict
+            return self._failed("no solution, joint bounds cross", start, gain, build_time)
+        kwargs = self._solver_kwargs
+        time_limit = time_left_s(state) if self._solver in TIME_LIMITED_SOLVERS else None
+        if time_limit is not None:
+            if not time_limit > 0.0:
+                return self._failed(
+                    "time_limit_reached, no time left for the solve", start, gain, build_time
+                )
+            kwargs = {**kwargs, "time_limit": time_limit}
+        solve_start = time.perf_counter()
         try:
-            v = mink.solve_ik(
-                self.configuration,
-                self._tasks,
-                dt,
-                self._solver,
-                damping=p.qp.damping,
-                limits=self._limits,
-                constraints=constraints,
-                **self._solver_kwargs,
-            )
-        except (mink.NoSolutionFound, qpsolvers.SolverError, qpsolvers.ProblemError) as exc:
-            solve_time = time.perf_counter() - start
-            return LawOutput(
-                dq=np.full(self.robot.nq, np.nan),
-                solve_time_s=solve_time,
-                status=LawStatus.SOLVER_FAILED,
-                detail=f"mink: no solution ({self._solver})",
-                info={"error": type(exc).__name__, "task_gain": gain},
-            )
+            solution = qpsolvers.solve_problem(problem, solver=self._solver, **kwargs)
+        except (qpsolvers.SolverError, qpsolvers.ProblemError) as exc:
+            return self._failed("no solution", start, gain, build_time, type(exc).__name__)
+        if not solution.found or solution.x is None:
+            late = time_limit is not None and time.perf_counter() - solve_start >= time_limit
+            why = "time_limit_reached, no solution within it" if late else "no solution"
+            return self._failed(why, start, gain, build_time)
+        v = solution.x / dt
         solve_time = time.perf_counter() - start
+        info = {"task_gain": gain, "build_time_s": build_time}
         if not np.isfinite(v).all():
             return LawOutput(
                 dq=v,
                 solve_time_s=solve_time,
                 status=LawStatus.NON_FINITE,
                 detail=f"mink: non-finite velocity ({self._solver})",
-                info={"task_gain": gain},
+                info=info,
             )
         robot = self.robot
         lower = np.maximum(-robot.dq_max_rad_s, p.gamma * (robot.q_min_rad - state.q) / dt)
@@ -361,10 +472,24 @@ class MinkLaw(Law):
                 detail=(
                     f"mink: velocity {excess / dt:.3g} rad/s past its own limits ({self._solver})"
                 ),
-                info={"task_gain": gain, "box_excess_rad": excess},
+                info={**info, "box_excess_rad": excess},
             )
         if excess > 0.0:
             v = np.clip(v, lower, upper)
+        info["box_excess_rad"] = excess
+        return LawOutput(dq=v, solve_time_s=solve_time, info=info)
+
+    def _failed(
+        self, why: str, start: float, gain: float, build_time: float, error: str = ""
+    ) -> LawOutput:
+        """A failed tick: NaN velocity, ``SOLVER_FAILED`` and ``why`` in the detail."""
+        info = {"task_gain": gain, "build_time_s": build_time}
+        if error:
+            info["error"] = error
         return LawOutput(
-            dq=v, solve_time_s=solve_time, info={"task_gain": gain, "box_excess_rad": excess}
+            dq=np.full(self.robot.nq, np.nan),
+            solve_time_s=time.perf_counter() - start,
+            status=LawStatus.SOLVER_FAILED,
+            detail=f"mink: {why} ({self._solver})",
+            info=info,
         )

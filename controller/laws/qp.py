@@ -32,7 +32,7 @@ import numpy as np
 import qpsolvers
 
 from controller.laws import qp_kernels
-from controller.laws.base import Law, LawOutput, LawStatus, TickState
+from controller.laws.base import Law, LawOutput, LawStatus, TickState, time_left_s
 from controller.laws.dls import smallest_singular_value, variable_damping
 from controller.params import ControlParams
 from controller.solvers import DEFAULT_SOLVER, QPSolver, SolverError, make_solver
@@ -652,6 +652,7 @@ class QpWorkspace:
             )  # fmt: skip
         self._daqp3: dict[int, tuple] = {}
         self._models: dict[int, daqp.Model] = {}
+        self._time_limited = False  # a model in _models has a DAQP time_limit set
         self.finite = True
         self.need_level1 = False
         self._zero_x = np.zeros(n + 1)  # level 1's answer when solved in the kernel (s* = 0)
@@ -878,15 +879,21 @@ class QpWorkspace:
             self.h3[:m],
         )  # fmt: skip
 
-    def solve_warm(self, level: int, settings: dict[str, Any]) -> np.ndarray:
+    def solve_warm(
+        self, level: int, settings: dict[str, Any], time_limit_s: float | None = None
+    ) -> np.ndarray:
         """Levels 1 (qp) and 2 on a ``daqp.Model`` kept per level and equality count: its
         workspace is reused and its working set warm-starts the solve (as the daqp backend
         does); the optimum is the same, the update a microsecond cheaper than ``daqp.solve``'s
-        setup. Returns x.
+        setup. ``time_limit_s`` (None: none) is DAQP's ``time_limit`` for the solve.
+        Returns x.
 
         Raises:
-            SolverError: DAQP did not return EXIT_OPTIMAL with a finite x.
+            SolverError: DAQP did not return EXIT_OPTIMAL with a finite x (status
+                ``time_limit_reached`` when the limit was not > 0 or DAQP stopped at it).
         """
+        if time_limit_s is not None and not time_limit_s > 0.0:
+            raise _no_time_left(self.problem(level))
         key = 2 * self.n_eq + level
         model = self._models.get(key)
         H, f, C, bupper, blower, sense = self._daqp_args[level - 1][self.n_eq]
@@ -897,6 +904,13 @@ class QpWorkspace:
             self._models[key] = model
         else:
             exitflag = model.update(H=H, f=f, A=C, bupper=bupper, blower=blower)
+        if time_limit_s is not None:
+            model.settings = {"time_limit": time_limit_s}  # the other settings stay
+            self._time_limited = True
+        elif self._time_limited:  # a solve without a limit after some with one
+            for m in self._models.values():
+                m.settings = {"time_limit": 0.0}
+            self._time_limited = False
         if exitflag >= 0:
             x, _, exitflag, _ = model.solve()
         if exitflag != 1:
@@ -910,12 +924,20 @@ class QpWorkspace:
             )  # fmt: skip
         return x
 
-    def solve_daqp(self, level: int, settings: dict[str, Any], r: int = 0) -> np.ndarray:
-        """``daqp.solve`` on the buffers of ``level``; returns x.
+    def solve_daqp(
+        self, level: int, settings: dict[str, Any], r: int = 0, time_limit_s: float | None = None
+    ) -> np.ndarray:
+        """``daqp.solve`` on the buffers of ``level``, within ``time_limit_s`` (DAQP's
+        ``time_limit``; None: none); returns x.
 
         Raises:
-            SolverError: DAQP did not return EXIT_OPTIMAL with a finite x.
+            SolverError: DAQP did not return EXIT_OPTIMAL with a finite x (status
+                ``time_limit_reached`` when the limit was not > 0 or DAQP stopped at it).
         """
+        if time_limit_s is not None:
+            if not time_limit_s > 0.0:
+                raise _no_time_left(self.problem(level, r))
+            settings = {**settings, "time_limit": time_limit_s}
         if level < 3:
             args = self._daqp_args[level - 1][self.n_eq]
         else:
@@ -937,6 +959,13 @@ class QpWorkspace:
                 "solver reported success",
             )  # fmt: skip
         return x
+
+
+def _no_time_left(problem: qpsolvers.Problem) -> SolverError:
+    """The error of a solve that had no time left to start (the tick's budget was spent)."""
+    return SolverError(
+        DAQPSolver.name, SolveStatus.TIME_LIMIT_REACHED, problem, "no time left to start"
+    )
 
 
 _new = object.__new__
@@ -969,18 +998,22 @@ class _QpLawBase(Law):
         *,
         solver: str | None = None,
         compiled: bool = True,
+        solver_settings: dict[str, Any] | None = None,
     ) -> None:
         """Args: robot, params, solver (None: the default backend); ``compiled=False`` runs
         the numpy build steps (:func:`build_pieces`, ...) and the solver wrapper on every
-        tick instead of the compiled path (:class:`QpWorkspace`): the reference."""
+        tick instead of the compiled path (:class:`QpWorkspace`): the reference;
+        ``solver_settings``: native settings of the backend (:func:`make_solver`; None: its
+        defaults)."""
         super().__init__(robot, params)
         self._solver_name = solver or DEFAULT_SOLVER
+        self._solver_settings = dict(solver_settings or {})
         self._limits: JointLimits | None = None
         self._limits_dt = 0.0
         self._damper_params = damper_params_of(params)
         self._posture_weight = float(np.sqrt(params.qp.posture))
         # Fail early on an unknown name, listing the installed solvers.
-        self._solvers: list[QPSolver] = [make_solver(self._solver_name)]
+        self._solvers: list[QPSolver] = [make_solver(self._solver_name, **self._solver_settings)]
         # OSQP keeps the numpy build: its ADMM answer on this problem family is up to ~5e-3
         # rad/s off the optimum on some ticks (polishing fails; measured on the contract
         # suite's loop, with either build), so which ticks are off depends on the last digits
@@ -1014,7 +1047,7 @@ class _QpLawBase(Law):
 
     def _solver(self, level: int) -> QPSolver:
         while len(self._solvers) <= level:
-            self._solvers.append(make_solver(self._solver_name))
+            self._solvers.append(make_solver(self._solver_name, **self._solver_settings))
         return self._solvers[level]
 
     def limits(self, dt_s: float) -> JointLimits:
@@ -1059,7 +1092,7 @@ class QpLaw(_QpLawBase):
         pieces = self.pieces(state)
         problem = build_qp(pieces, self.params)
         try:
-            sol = self._solver(0).solve(problem)
+            sol = self._solver(0).solve(problem, time_left_s(state))
         except SolverError as exc:
             return self._failed(exc, 0.0)
         n = pieces.n
@@ -1079,7 +1112,7 @@ class QpLaw(_QpLawBase):
         try:
             if code:
                 ws.raise_code(code, self._solver_name)
-            x = ws.solve_warm(1, self._daqp_settings)
+            x = ws.solve_warm(1, self._daqp_settings, time_left_s(state))
         except SolverError as exc:
             return self._failed(exc, time.perf_counter() - start)
         solve_time = time.perf_counter() - start
@@ -1096,10 +1129,10 @@ class QpLaw(_QpLawBase):
             )
             start = time.perf_counter()
             if self._direct:
-                x = ws.solve_daqp(1, self._daqp_settings)
+                x = ws.solve_daqp(1, self._daqp_settings, time_limit_s=time_left_s(state))
                 solve_time = time.perf_counter() - start
             else:
-                sol = self._solver(0).solve(ws.problem(1))
+                sol = self._solver(0).solve(ws.problem(1), time_left_s(state))
                 x, solve_time = sol.x, sol.solve_time_s
         except SolverError as exc:
             return self._failed(exc, time.perf_counter() - start)
@@ -1138,16 +1171,18 @@ class HqpLaw(_QpLawBase):
         times = [0.0, 0.0, 0.0]
         try:
             if pieces.damper.n_active > 0:
-                sol1 = self._solver(0).solve(build_hqp_level1(pieces))
+                sol1 = self._solver(0).solve(build_hqp_level1(pieces), time_left_s(state))
                 times[0] = sol1.solve_time_s
                 slack = float(max(sol1.x[n], 0.0))
             tol = hqp_slack_tolerance(slack, self._damper_params)
-            sol2 = self._solver(1).solve(build_hqp_level2(pieces, self.params, slack, tol))
+            level2 = build_hqp_level2(pieces, self.params, slack, tol)
+            sol2 = self._solver(1).solve(level2, time_left_s(state))
             times[1] = sol2.solve_time_s
             dq = sol2.x.copy()
             basis = hqp_level3_basis(pieces, slack, dq, tol)
             if basis.shape[1] > 0:
-                sol3 = self._solver(2).solve(build_hqp_level3(pieces, slack, dq, basis, tol))
+                level3 = build_hqp_level3(pieces, slack, dq, basis, tol)
+                sol3 = self._solver(2).solve(level3, time_left_s(state))
                 times[2] = sol3.solve_time_s
                 dq = dq + basis @ sol3.x
         except SolverError as exc:
@@ -1159,14 +1194,15 @@ class HqpLaw(_QpLawBase):
             info={"active_damper_rows": pieces.damper.n_active, "level_times_s": tuple(times)},
         )
 
-    def _solve_level(self, level: int, r: int = 0) -> tuple[np.ndarray, float]:
-        """Solve the workspace's level ``level`` (1, 2, 3): (x, solve time in s)."""
+    def _solve_level(self, state: TickState, level: int, r: int = 0) -> tuple[np.ndarray, float]:
+        """Solve the workspace's level ``level`` (1, 2, 3) within what is left of the tick's
+        budget: (x, solve time in s)."""
         ws = self._ws
         start = time.perf_counter()
         if self._direct:
-            x = ws.solve_daqp(level, self._daqp_settings, r)
+            x = ws.solve_daqp(level, self._daqp_settings, r, time_left_s(state))
             return x, time.perf_counter() - start
-        sol = self._solver(level - 1).solve(ws.problem(level, r))
+        sol = self._solver(level - 1).solve(ws.problem(level, r), time_left_s(state))
         return sol.x, sol.solve_time_s
 
     def _compute_compiled(self, state: TickState) -> LawOutput:
@@ -1183,7 +1219,7 @@ class HqpLaw(_QpLawBase):
                 ws.raise_code(code, self._solver_name)
             x1 = ws._none
             if ws.need_level1:
-                x1 = ws.solve_warm(1, self._daqp_settings)
+                x1 = ws.solve_warm(1, self._daqp_settings, time_left_s(state))
                 t1 = time.perf_counter() - start
             elif ws.p > 0:  # level 1 solved in the kernel (s* = 0): its share of time
                 x1 = ws._zero_x
@@ -1192,14 +1228,14 @@ class HqpLaw(_QpLawBase):
             if code:
                 ws.raise_code(code, self._solver_name)
             s2 = time.perf_counter()
-            x2 = ws.solve_warm(2, self._daqp_settings)
+            x2 = ws.solve_warm(2, self._daqp_settings, time_left_s(state))
             s3 = time.perf_counter()
             t2 = s3 - s2
             z = ws._none
             r = kn.level3_fused(fw, iw, x2)
             if r > 0:
                 s3 = time.perf_counter()
-                z = ws.solve_daqp(3, self._daqp_settings, r)
+                z = ws.solve_daqp(3, self._daqp_settings, r, time_left_s(state))
                 t3 = time.perf_counter() - s3
             elif r < 0:  # solved in the kernel (one redundant direction): its share of time
                 t3 = time.perf_counter() - s3
@@ -1224,17 +1260,17 @@ class HqpLaw(_QpLawBase):
         try:
             if ws.p > 0:
                 ws.assemble_level1(name, state.dq_prev)
-                x1, times[0] = self._solve_level(1)
+                x1, times[0] = self._solve_level(state, 1)
                 slack = float(max(x1[n], 0.0))
             tol = hqp_slack_tolerance(slack, self._damper_params)
             r0 = ws.null_basis()
             ws.assemble_level2(name, r0, slack + tol, state.dq_prev)
-            x2, times[1] = self._solve_level(2)
+            x2, times[1] = self._solve_level(state, 2)
             dq = np.array(x2[:n], dtype=np.float64)
             if r0 > 0:
                 r, _ = ws.level3(r0, slack + tol, dq)
                 if r > 0:
-                    z, times[2] = self._solve_level(3, r)
+                    z, times[2] = self._solve_level(state, 3, r)
                     dq = dq + ws.N[:, :r] @ z
         except SolverError as exc:
             return self._failed(exc, time.perf_counter() - start)
