@@ -476,6 +476,25 @@ def test_no_time_left_raises_before_solving(solver: QPSolver) -> None:
     np.testing.assert_allclose(again.x, first.x, atol=X_TOL)
 
 
+@pytest.mark.skipif("osqp" not in SOLVERS, reason="osqp is not installed")
+def test_osqp_starts_no_setup_it_has_no_time_for_and_keeps_its_workspace() -> None:
+    """An OSQP setup (mostly osqp's own Python, ~0.5 ms here) cannot be interrupted: with
+    less time left than a setup takes, a new shape is refused and the workspace stays."""
+    solver = make_solver("osqp")
+    rng = np.random.default_rng(59)
+    first, second, third = (random_problem(rng, n=8, n_in=k) for k in (10, 11, 12))
+    solver.solve(first)
+    kept = solver.solve(second)  # two setups: what one takes is known
+    with pytest.raises(SolverError) as caught:
+        solver.solve(third, time_limit_s=1e-4)  # far below any setup measured (>= 0.3 ms)
+    assert caught.value.status == SolveStatus.TIME_LIMIT_REACHED
+    assert caught.value.detail.startswith("no time left for a setup")
+    again = solver.solve(second)  # the previous shape's workspace, still warm
+    assert again.warm_started
+    np.testing.assert_allclose(again.x, kept.x, atol=X_TOL)
+    assert_optimal(third, solver.solve(third).x, "osqp")  # no limit: set up and solved
+
+
 @pytest.mark.parametrize("name", SOLVERS)
 def test_a_limit_that_is_not_reached_changes_nothing(name: str) -> None:
     """The same sequence with and without a generous limit: bit-identical solutions where the

@@ -16,11 +16,21 @@ Time limit: OSQP's ``time_limit`` (seconds, checked after every ADMM iteration a
 setup time on a first solve, else the update time, plus the iterations so far; OSQP 1.x source,
 ``osqp_solve``) is set to what is left of the solve's limit before the setup or update, and
 back to the configured value (OSQP's "off", 1e10 s, by default) for a solve without one.
-Polishing, which runs after the iterations, is not bounded by it.
+Polishing, which runs after the iterations, is not bounded by it, nor is a setup (the Python
+side of ``osqp.OSQP.setup`` alone, ~230 µs for 8 variables here, against 23 µs of native
+setup): a setup needed with less time left than it is expected to take is not started (status
+``time_limit_reached``; the workspace of the previous shape is kept). The expectation is the
+CPU time of the last setup, times :data:`SETUP_ESTIMATE_DECAY` for each setup not started
+since (so that one that took long, like the first in a cold process at 2-3 times the others,
+cannot hold the next ones off for good), but never below the least CPU time a setup took
+(the first left out). Measured on this shared machine: a setup takes ~450-650 µs of CPU, a
+shape change with its solve ~0.9 ms, so at the 1 kHz service's budget (500 µs) a law on OSQP
+mostly falls back on the ticks whose problem changes shape.
 """
 
 from __future__ import annotations
 
+import time
 from typing import Any, ClassVar
 
 import numpy as np
@@ -28,6 +38,14 @@ import osqp
 import scipy.sparse as spa
 
 from controller.solvers.base import BackendResult, DenseQP, QPShape, QPSolver, SolveStatus
+
+#: OSQP's linear algebra: its built-in one, named. ``osqp.OSQP()`` without it picks the
+#: default by importing the optional ``osqp_cuda`` and ``osqp_mkl`` modules each time (osqp
+#: 1.1 ``default_algebra``): where they are absent the failed imports search ``sys.path``
+#: again on every construction (~25 file-system look-ups), 113 µs against 2 µs measured here.
+ALGEBRA = "builtin"
+#: Factor on the expected setup time for each setup not started for lack of time.
+SETUP_ESTIMATE_DECAY = 0.8
 
 _OSQP_STATUS: dict[int, SolveStatus] = {
     osqp.SolverStatus.OSQP_SOLVED: SolveStatus.SOLVED,
@@ -43,13 +61,13 @@ _OSQP_STATUS: dict[int, SolveStatus] = {
 
 
 def _osqp_setting_names() -> frozenset[str]:
-    ext = osqp.OSQP().ext  # cheap: no workspace is allocated
+    ext = osqp.OSQP(algebra=ALGEBRA).ext  # cheap: no workspace is allocated
     return frozenset(k for k in dir(ext.OSQPSettings) if not k.startswith("_"))
 
 
 def _osqp_default_time_limit() -> float:
     """OSQP's own ``time_limit`` default (1e10 s in OSQP 1.x: no limit)."""
-    ext = osqp.OSQP().ext
+    ext = osqp.OSQP(algebra=ALGEBRA).ext
     settings = ext.OSQPSettings()
     ext.osqp_set_default_settings(settings)
     return float(settings.time_limit)
@@ -96,6 +114,9 @@ class OSQPSolver(QPSolver):
         super().__init__(warm_start=warm_start, **settings)
         #: ``time_limit`` of a solve given no limit: the configured one, else OSQP's "off".
         self._no_time_limit = float(self._settings.get("time_limit", _osqp_default_time_limit()))
+        self._setup_cpu_s = 0.0  # what a setup is expected to take, CPU s (0: unknown)
+        self._setup_floor_s = 0.0  # least CPU time of a setup but the first, s (0: unknown)
+        self._setups = 0
         self._discard_workspace()
 
     @classmethod
@@ -136,7 +157,7 @@ class OSQPSolver(QPSolver):
         self._u = np.empty(m)
         self._l[:n_in] = -np.inf
         self._fill_bounds(qp)
-        solver = osqp.OSQP()
+        solver = osqp.OSQP(algebra=ALGEBRA)
         settings = {**self._settings, "time_limit": time_limit}
         solver.setup(P_csc, qp.q, C_csc, self._l, self._u, **settings)
         self._time_limit = time_limit
@@ -183,8 +204,21 @@ class OSQPSolver(QPSolver):
                     self._osqp.update_settings(time_limit=time_limit)
                     self._time_limit = time_limit
                 self._update(qp)
+            elif time_limit_s is not None and time_limit_s < self._setup_cpu_s:
+                # A setup cannot be interrupted: one expected not to fit is not started.
+                detail = f"no time left for a setup (~{self._setup_cpu_s * 1e6:.0f} µs)"
+                decayed = self._setup_cpu_s * SETUP_ESTIMATE_DECAY
+                self._setup_cpu_s = max(decayed, self._setup_floor_s)
+                return BackendResult(None, SolveStatus.TIME_LIMIT_REACHED, None, False, detail)
             else:
+                start = time.thread_time()
                 self._setup(qp, time_limit)
+                self._setup_cpu_s = took = time.thread_time() - start
+                self._setups += 1
+                if self._setups == 2:  # the first, in a cold process, costs 2-3 times more
+                    self._setup_floor_s = took
+                elif self._setups > 2:
+                    self._setup_floor_s = min(self._setup_floor_s, took)
         except osqp.OSQPException as error:
             self._discard_workspace()
             return BackendResult(None, SolveStatus.FAILED, None, False, f"OSQP error {error}")
