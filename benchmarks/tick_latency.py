@@ -35,10 +35,20 @@ solver of ours, so the ratios mink / ours are measured in one run:
 
 Both: ``FrameTask`` on the tool site, ``ConfigurationLimit``, ``VelocityLimit``,
 ``CollisionAvoidanceLimit`` (every robot geom × every obstacle sphere, a mocap body each),
-``mink.solve_ik``. For mink, "solve" is the whole ``mink.solve_ik`` call. The ratio columns
+mink's QP as ``mink.solve_ik`` builds it, handed to ``qpsolvers.solve_problem`` with the joint
+limits as bounds and without the inert collision rows (``MinkLaw``'s docstring). For mink,
+"solve" is all of it (what ``mink.solve_ik`` would be). The ratio columns
 (mink / ours) take, column by column, the faster of the two mink rows. mink + proxqp is
 skipped when mink would hand proxqp more than :data:`PROXQP_MAX_ROWS` inequality rows
 (proxsuite aborts the process there).
+
+The tick runs as the service runs it at 1 kHz: with a budget for the law of
+``--budget-us`` (default :data:`DEFAULT_BUDGET_US` = 500 µs, the service's ``budget_s = 0.5
+· dt_s`` at a 1 ms control period; ``--budget-us 0``: none, as offline runs). Every solve gets
+what is left of it as its time limit, and a law that fails or runs past it is replaced for
+that tick by the DLS law's command (a fallback, counted: ``fb``; ``fbt`` of them for time, a
+solve stopped by its limit or a law past the budget). The closed loop still integrates at
+dt = 2 ms: only the budget is the 1 kHz service's.
 
 Each case runs ``--warmup`` ticks (default 200), then ``--ticks`` timed ticks (default 2000;
 ``--quick``: 300). Slow cases are capped to ``--case-budget-s`` of wall time (default 4 s; the
@@ -55,7 +65,7 @@ collector is re-enabled (and unfrozen) after the case. ``--gc-on`` leaves it on 
     .venv/bin/python benchmarks/tick_latency.py [--json FILE] [--ticks N] [--quick]
         [--robots ur5,iiwa14] [--laws dls,qp,hqp,mink,mink-links] [--solvers osqp,proxqp,daqp]
         [--obstacles 1,4,16,64] [--points 1000,10000] [--mode full|reduced]
-        [--case-budget-s 4] [--gc-on]
+        [--case-budget-s 4] [--budget-us 500] [--gc-on]
 
 ``--profile LAW`` (``mink-links`` too) runs one case instead (first robot of ``--robots``,
 default iiwa14; first solver of ``--solvers``, default daqp; first of ``--points`` if given,
@@ -81,7 +91,7 @@ from pathlib import Path
 
 import numpy as np
 
-from controller.laws import LAW_NAMES, LawStatus
+from controller.laws import LAW_NAMES, LawStatus, make_law
 from controller.params import MODES, ControlParams, Mode
 from controller.planning.reference import LinearReference
 from controller.realtime import keep_heap
@@ -140,6 +150,10 @@ DEFAULT_SOLVERS = ("osqp", "proxqp", "daqp")
 DEFAULT_OBSTACLES = (1, 4, 16, 64)
 DEFAULT_POINTS = (1000, 10000)
 MINK_DEFAULT_SOLVER = "daqp"
+SERVICE_PERIOD_S = 0.001
+"""Control period of the service this benchmark's budget mirrors (1 kHz)."""
+DEFAULT_BUDGET_US = 0.5 * SERVICE_PERIOD_S * 1e6
+"""The law's budget per tick, µs: the service's ``budget_s = 0.5 · dt_s`` at 1 kHz."""
 
 
 # --------------------------------------------------------------------------- scene
@@ -378,8 +392,10 @@ class CaseResult:
     ``p50_us``/``p99_us``/``p999_us`` (p99.9)/``max_us``: wall time (perf_counter_ns) of the
     tick; ``cpu_*``: the
     thread's CPU time over the same block (time the process was descheduled is left out);
-    the ``*_mean_us`` phases add up to ``mean_us``. Timings are None for a skipped case
-    (``note`` says why).
+    the ``*_mean_us`` phases add up to ``mean_us``. ``fallbacks``: ticks whose command came
+    from the DLS fallback, ``fallbacks_time`` of them because of the budget (a solve stopped
+    by its time limit, or the law past the budget); ``budget_us``: the law's budget (None:
+    none). Timings are None for a skipped case (``note`` says why).
     """
 
     robot: str
@@ -404,6 +420,8 @@ class CaseResult:
     sup_mean_us: float | None = None
     pairs_mean: float | None = None
     failures: int = 0
+    fallbacks: int = 0
+    fallbacks_time: int = 0
     stops: int = 0
     min_dist_mm: float | None = None
     mink_ratio_p50: float | None = None
@@ -411,6 +429,7 @@ class CaseResult:
     mink_ratio_cpu_p99: float | None = None
     mink_daqp_ratio_p99: float | None = None
     gc_on: bool = False
+    budget_us: float | None = None
     note: str = ""
 
 
@@ -421,16 +440,19 @@ def make_controller(
     solver: str | None,
     scene: Scene,
     mode: Mode,
+    budget_us: float | None = DEFAULT_BUDGET_US,
 ) -> tuple[Controller, str | None]:
     """The controller for one case, mink's MuJoCo model sized to the scene up front (no
-    rebuild mid-run: a rebuild inside a timed tick would be a one-off of a few ms).
+    rebuild mid-run: a rebuild inside a timed tick would be a one-off of a few ms), the law
+    given ``budget_us`` per tick (None: no budget).
 
     Returns:
         The controller, and why the case cannot run at all (None when it can).
     """
     law_name = "mink" if name in MINK_ROWS else name
     config = ControllerConfig(mode=mode, law=law_name, solver=solver, params=params)
-    controller = Controller(robot, config, dt_s=DT_S)
+    budget_s = None if budget_us is None else budget_us * 1e-6
+    controller = Controller(robot, config, dt_s=DT_S, budget_s=budget_s)
     if name not in MINK_ROWS:
         return controller, None
     from controller.laws.mink_law import MinkLaw
@@ -438,7 +460,8 @@ def make_controller(
     law = MinkLaw(
         robot, params, solver=config.solver, n_obstacles=scene.count, geometry=MINK_ROWS[name]
     )
-    controller.submit(PreparedConfig(config, law, controller.supervisor))
+    fallback = make_law("dls", robot, params)  # as Controller.prepare gives every QP law
+    controller.submit(PreparedConfig(config, law, controller.supervisor, fallback))
     if config.solver == "proxqp":
         rows = law.collision_pairs + 4 * robot.nq
         if rows > PROXQP_MAX_ROWS:
@@ -504,16 +527,28 @@ def run_case(
     warmup: int,
     budget_s: float,
     gc_on: bool = False,
+    tick_budget_us: float | None = DEFAULT_BUDGET_US,
 ) -> CaseResult:
-    """Warm up, then time up to ``ticks`` ticks, fewer when they would exceed ``budget_s``.
+    """Warm up, then time up to ``ticks`` ticks, fewer when they would exceed ``budget_s``
+    (the case's wall time; ``tick_budget_us`` is the law's budget in each tick, None: none).
 
     The warm-up stops early after a fifth of the budget; the timed ticks stop once the
     budget is spent and ``MIN_TICKS`` were timed, or at three budgets whatever the count.
     The garbage collector is off during the timed ticks unless ``gc_on`` (module docstring).
     """
-    controller, reason = make_controller(law_name, robot, params, solver, scene, mode)
+    controller, reason = make_controller(
+        law_name, robot, params, solver, scene, mode, tick_budget_us
+    )
     if reason is not None:
-        return CaseResult(robot.name, law_name, solver, scene.count, scene.points, note=reason)
+        return CaseResult(
+            robot.name,
+            law_name,
+            solver,
+            scene.count,
+            scene.points,
+            budget_us=tick_budget_us,
+            note=reason,
+        )
     loop = _Loop(controller, scene, params)
     stamps = np.zeros(5)
     gc.collect()
@@ -523,7 +558,8 @@ def run_case(
         if time.perf_counter() - start > WARMUP_SHARE * budget_s:
             break
     with _collector_out(gc_on):
-        return _timed(loop, stamps, law_name, solver, scene, ticks, budget_s, start, gc_on)
+        result = _timed(loop, stamps, law_name, solver, scene, ticks, budget_s, start, gc_on)
+    return replace(result, budget_us=tick_budget_us)
 
 
 @contextmanager
@@ -562,7 +598,7 @@ def _timed(
     cpu = np.zeros(ticks)
     solve = np.zeros(ticks)
     pairs = np.zeros(ticks)
-    failures = stops = 0
+    failures = stops = fallbacks = fallbacks_time = 0
     min_dist = np.inf
     n = 0
     while n < ticks:
@@ -571,6 +607,9 @@ def _timed(
         cpu[n] = stamps[4]
         solve[n] = out.timings.solve_us
         failures += out.law_output.status is not LawStatus.OK
+        if out.fallback:
+            fallbacks += 1
+            fallbacks_time += _for_time(out.fallback)
         stops += out.command.stopping
         min_dist = min(min_dist, out.min_dist_m)
         n += 1
@@ -604,10 +643,18 @@ def _timed(
         sup_mean_us=float(phases[:, 3].mean()),
         pairs_mean=float(pairs.mean()),
         failures=failures,
+        fallbacks=fallbacks,
+        fallbacks_time=fallbacks_time,
         stops=stops,
         min_dist_mm=min_dist * 1e3,
         gc_on=gc_on,
     )
+
+
+def _for_time(fallback: str) -> bool:
+    """A fallback caused by the budget: a solve stopped by its time limit (or with no time
+    left to start), or a law that returned past the budget (``TickOutput.fallback``)."""
+    return "time_limit_reached" in fallback or "past the budget" in fallback
 
 
 def _div(minks: list[CaseResult], den: CaseResult, key: str) -> float | None:
@@ -668,6 +715,8 @@ _COLUMNS: tuple[tuple[str, str, int, str], ...] = (
     ("sup", "sup_mean_us", 4, "{:.0f}"),
     ("pairs", "pairs_mean", 6, "{:.0f}"),
     ("fail", "failures", 4, "{}"),
+    ("fb", "fallbacks", 4, "{}"),
+    ("fbt", "fallbacks_time", 4, "{}"),
     ("stop", "stops", 4, "{}"),
     ("dmin", "min_dist_mm", 5, "{:.0f}"),
     ("mk50", "mink_ratio_p50", 5, "{:.1f}"),
@@ -701,8 +750,11 @@ Times in µs. p50/p99/p99.9/max: wall time of the whole tick (kinematics + dista
 supervisor); cpu50/cpu99/cpu99.9: the thread's CPU time over the same block (preemption by
 other processes left out). kin, dist, law_t, sup: mean wall time of each phase; solve: mean
 LawOutput.solve_time_s (for mink the whole solve_ik call). pairs: mean (region, obstacle) pairs
-with d < r0. fail: ticks whose law reported a failure; stop: ticks the supervisor turned into a
-stop; dmin: least surface distance over the run, mm. Ratios mink / ours, same solver (daqp for
+with d < r0. fail: ticks whose command's proposal reported a failure (the DLS fallback's
+too); fb: ticks whose command came from the DLS fallback (the law failed, or ran past its
+budget), fbt: those of them for time (a solve stopped by its time limit, or the law past the
+budget); stop: ticks the supervisor turned into a stop; dmin: least surface distance over the
+run, mm. Ratios mink / ours, same solver (daqp for
 dls), each against the faster of the rows mink and mink-links in that statistic: mk50 wall p50,
 mk99 wall p99, mkc99 CPU p99; mkd99: mink with daqp (its default) / ours, wall p99. mink: on
 veer's safety regions; mink-links: one capsule per URDF link (as mink's examples)."""
@@ -745,6 +797,15 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="wall time cap per case, s (slow cases time fewer ticks; default 4)",
     )
     p.add_argument(
+        "--budget-us",
+        type=float,
+        default=DEFAULT_BUDGET_US,
+        help=(
+            "the law's budget per tick, µs, also its solvers' time limit (default "
+            f"{DEFAULT_BUDGET_US:g}: the service's half period at 1 kHz; 0: none)"
+        ),
+    )
+    p.add_argument(
         "--gc-on",
         action="store_true",
         help="leave the garbage collector on during the timed ticks (default: off, frozen)",
@@ -757,6 +818,21 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="--profile on the thread's CPU clock (default wall; CPU is fairer under load)",
     )
     return p.parse_args(argv)
+
+
+def tick_budget_us(args: argparse.Namespace) -> float | None:
+    """The law's budget per tick from ``--budget-us``, µs (None for 0: no budget).
+
+    Raises:
+        SystemExit: A negative budget.
+    """
+    if args.budget_us < 0.0:
+        raise SystemExit(f"--budget-us: {args.budget_us:g}; valid: 0 (none) or a time > 0 µs")
+    return args.budget_us if args.budget_us > 0.0 else None
+
+
+def _budget_text(budget_us: float | None) -> str:
+    return "none" if budget_us is None else f"{budget_us:g} µs"
 
 
 def profile(args: argparse.Namespace, params: ControlParams) -> None:
@@ -773,7 +849,10 @@ def profile(args: argparse.Namespace, params: ControlParams) -> None:
     ticks = args.ticks or (300 if args.quick else 2000)
     robot = load_robot(robot_name)
     scene = make_scene(robot, make_sweep(robot, params), count, points)
-    controller, reason = make_controller(law_name, robot, params, solver, scene, args.mode)
+    budget_us = tick_budget_us(args)
+    controller, reason = make_controller(
+        law_name, robot, params, solver, scene, args.mode, budget_us
+    )
     if reason is not None:
         raise SystemExit(reason)
     loop = _Loop(controller, scene, params)
@@ -787,15 +866,19 @@ def profile(args: argparse.Namespace, params: ControlParams) -> None:
     # it to whatever function was running), at a higher cost per profiler event.
     prof = cProfile.Profile(time.thread_time_ns, 1e-9) if args.profile_cpu else cProfile.Profile()
     profiled = np.zeros(ticks)
+    fallbacks = [0, 0]  # unprofiled, profiled
     with _collector_out(args.gc_on):
         for i in range(ticks):
             out = loop.tick(stamps)[0]
             phases[i] = stamps[:4]
             cpu[i] = stamps[4]
             solve[i] = out.timings.solve_us
+            fallbacks[0] += bool(out.fallback)
         loop.profiler = prof  # on for the timed block only
         for i in range(ticks):
-            profiled[i] = loop.tick(stamps)[0].timings.total_us
+            out = loop.tick(stamps)[0]
+            profiled[i] = out.timings.total_us
+            fallbacks[1] += bool(out.fallback)
     kin, dist, law_t, sup = phases.mean(axis=0)
     print(
         f"# profile: {robot_name} / {law_name} / {solver or '-'} / {scene.label}, mode "
@@ -806,7 +889,9 @@ def profile(args: argparse.Namespace, params: ControlParams) -> None:
         f"kinematics {kin:.1f}, distances {dist:.1f}, law {law_t:.1f} (of which solve "
         f"{solve.mean():.1f}), supervisor {sup:.1f}\n"
         f"# then {ticks} ticks under cProfile: p50 {np.median(profiled):.0f} µs (the profiler "
-        "inflates cheap Python calls)"
+        "inflates cheap Python calls)\n"
+        f"# law budget {_budget_text(budget_us)}: DLS fallbacks {fallbacks[0]} unprofiled, "
+        f"{fallbacks[1]} profiled (--budget-us 0 profiles the law alone)"
     )
     print(format_profile(pstats.Stats(prof), ticks, args.top))
 
@@ -867,13 +952,14 @@ def main(argv: list[str] | None = None) -> None:
     ticks = args.ticks or (300 if args.quick else 2000)
     warmup = args.warmup
     mink_solvers = list(dict.fromkeys([MINK_DEFAULT_SOLVER, *solvers]))
+    budget_us = tick_budget_us(args)
 
     print(
         f"# tick_latency: python {platform.python_version()}, numpy {np.__version__}, "
         f"{platform.machine()}, dt {DT_S * 1e3:g} ms, mode {args.mode}, {ticks} ticks "
         f"after {warmup} warm-up per case (budget {args.case_budget_s:g} s per case), GC "
         f"{'on' if args.gc_on else f'off in the timed ticks (gen-0 every {GC_EVERY})'}, "
-        f"heap kept {heap_kept}"
+        f"heap kept {heap_kept}, law budget per tick {_budget_text(budget_us)}"
     )
     print(LEGEND)
     rows: list[CaseResult] = []
@@ -904,6 +990,7 @@ def main(argv: list[str] | None = None) -> None:
                     warmup=warmup,
                     budget_s=args.case_budget_s,
                     gc_on=args.gc_on,
+                    tick_budget_us=budget_us,
                 )
                 for law_name, solver in cases
             ]
