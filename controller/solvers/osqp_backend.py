@@ -18,14 +18,16 @@ setup time on a first solve, else the update time, plus the iterations so far; O
 back to the configured value (OSQP's "off", 1e10 s, by default) for a solve without one.
 Polishing, which runs after the iterations, is not bounded by it, nor is a setup (the Python
 side of ``osqp.OSQP.setup`` alone, ~230 µs for 8 variables here, against 23 µs of native
-setup): a setup needed with less time left than it is expected to take is not started (status
-``time_limit_reached``; the workspace of the previous shape is kept). The expectation is the
-CPU time of the last setup, times :data:`SETUP_ESTIMATE_DECAY` for each setup not started
-since (so that one that took long, like the first in a cold process at 2-3 times the others,
-cannot hold the next ones off for good), but never below the least CPU time a setup took
-(the first left out). Measured on this shared machine: a setup takes ~450-650 µs of CPU, a
-shape change with its solve ~0.9 ms, so at the 1 kHz service's budget (500 µs) a law on OSQP
-mostly falls back on the ticks whose problem changes shape.
+setup): a setup needed with less than :data:`SETUP_FIT` (half) of what it is expected to
+take left is not started (status ``time_limit_reached``; the workspace of the previous shape
+is kept). One started overruns the limit by about half a setup at most, and the workspace
+follows the problem's shape: never starting a setup that cannot fit whole would leave a law
+whose problem changed shape on the old one for good at the 1 kHz service's budget (500 µs,
+of which the qp law's build takes ~200). The expectation is the CPU time of the last setup,
+times :data:`SETUP_ESTIMATE_DECAY` for each setup not started since (so that one that took
+long, like the first in a cold process at 2-3 times the others, cannot hold the next ones off
+for good), but never below the least CPU time a setup took (the first left out). Measured on
+this shared machine: a setup takes ~450-650 µs of CPU, a shape change with its solve ~0.9 ms.
 """
 
 from __future__ import annotations
@@ -44,6 +46,8 @@ from controller.solvers.base import BackendResult, DenseQP, QPShape, QPSolver, S
 #: 1.1 ``default_algebra``): where they are absent the failed imports search ``sys.path``
 #: again on every construction (~25 file-system look-ups), 113 µs against 2 µs measured here.
 ALGEBRA = "builtin"
+#: Share of a setup's expected time that must be left to start one (module docstring).
+SETUP_FIT = 0.5
 #: Factor on the expected setup time for each setup not started for lack of time.
 SETUP_ESTIMATE_DECAY = 0.8
 
@@ -204,8 +208,8 @@ class OSQPSolver(QPSolver):
                     self._osqp.update_settings(time_limit=time_limit)
                     self._time_limit = time_limit
                 self._update(qp)
-            elif time_limit_s is not None and time_limit_s < self._setup_cpu_s:
-                # A setup cannot be interrupted: one expected not to fit is not started.
+            elif time_limit_s is not None and time_limit_s < SETUP_FIT * self._setup_cpu_s:
+                # A setup cannot be interrupted: one far from fitting is not started.
                 detail = f"no time left for a setup (~{self._setup_cpu_s * 1e6:.0f} µs)"
                 decayed = self._setup_cpu_s * SETUP_ESTIMATE_DECAY
                 self._setup_cpu_s = max(decayed, self._setup_floor_s)
