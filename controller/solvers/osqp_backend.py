@@ -20,10 +20,12 @@ Polishing, which runs after the iterations, is not bounded by it, nor is a setup
 side of ``osqp.OSQP.setup`` alone, ~230 µs for 8 variables here, against 23 µs of native
 setup): a setup needed with less than :data:`SETUP_FIT` (half) of what it is expected to
 take left is not started (status ``time_limit_reached``; the workspace of the previous shape
-is kept). One started overruns the limit by about half a setup at most, and the workspace
-follows the problem's shape: never starting a setup that cannot fit whole would leave a law
-whose problem changed shape on the old one for good at the 1 kHz service's budget (500 µs,
-of which the qp law's build takes ~200). The expectation is the CPU time of the last setup,
+is kept). One started overruns the limit by about half a setup at most; requiring a whole
+one would leave a law whose problem changed shape on the old shape for good at the 1 kHz
+service's budget (500 µs, of which the qp law's build takes ~200). Where a setup costs more
+than twice what a tick has left it still does: the law then falls back until its problem
+has the old shape again (measured here for qp on OSQP under load: every tick of 300, see
+benchmarks/README.md). The expectation is the CPU time of the last setup,
 times :data:`SETUP_ESTIMATE_DECAY` for each setup not started since (so that one that took
 long, like the first in a cold process at 2-3 times the others, cannot hold the next ones off
 for good), but never below the least CPU time a setup took (the first left out). Measured on
