@@ -11,10 +11,30 @@ upper triangle and of ``[G; A]`` is stored, zeros included, so that a later ``up
 zero becomes nonzero. The workspace is set up again only when the :class:`QPShape` changes or
 after a failed solve. Matrix updates are skipped when ``P`` or ``[G; A]`` are bit-for-bit equal
 to the previous tick's, since each one costs a KKT refactorisation.
+
+Time limit: OSQP's ``time_limit`` (seconds, checked after every ADMM iteration against the
+setup time on a first solve, else the update time, plus the iterations so far; OSQP 1.x source,
+``osqp_solve``) is set to what is left of the solve's limit before the setup or update, and
+back to the configured value (OSQP's "off", 1e10 s, by default) for a solve without one.
+Polishing, which runs after the iterations, is not bounded by it, nor is a setup (the Python
+side of ``osqp.OSQP.setup`` alone, ~230 µs for 8 variables here, against 23 µs of native
+setup): a setup needed with less than :data:`SETUP_FIT` (half) of what it is expected to
+take left is not started (status ``time_limit_reached``; the workspace of the previous shape
+is kept). One started overruns the limit by about half a setup at most; requiring a whole
+one would leave a law whose problem changed shape on the old shape for good at the 1 kHz
+service's budget (500 µs, of which the qp law's build takes ~200). Where a setup costs more
+than twice what a tick has left it still does: the law then falls back until its problem
+has the old shape again (measured here for qp on OSQP under load: every tick of 300, see
+benchmarks/README.md). The expectation is the CPU time of the last setup,
+times :data:`SETUP_ESTIMATE_DECAY` for each setup not started since (so that one that took
+long, like the first in a cold process at 2-3 times the others, cannot hold the next ones off
+for good), but never below the least CPU time a setup took (the first left out). Measured on
+this shared machine: a setup takes ~450-650 µs of CPU, a shape change with its solve ~0.9 ms.
 """
 
 from __future__ import annotations
 
+import time
 from typing import Any, ClassVar
 
 import numpy as np
@@ -22,6 +42,16 @@ import osqp
 import scipy.sparse as spa
 
 from controller.solvers.base import BackendResult, DenseQP, QPShape, QPSolver, SolveStatus
+
+#: OSQP's linear algebra: its built-in one, named. ``osqp.OSQP()`` without it picks the
+#: default by importing the optional ``osqp_cuda`` and ``osqp_mkl`` modules each time (osqp
+#: 1.1 ``default_algebra``): where they are absent the failed imports search ``sys.path``
+#: again on every construction (~25 file-system look-ups), 113 µs against 2 µs measured here.
+ALGEBRA = "builtin"
+#: Share of a setup's expected time that must be left to start one (module docstring).
+SETUP_FIT = 0.5
+#: Factor on the expected setup time for each setup not started for lack of time.
+SETUP_ESTIMATE_DECAY = 0.8
 
 _OSQP_STATUS: dict[int, SolveStatus] = {
     osqp.SolverStatus.OSQP_SOLVED: SolveStatus.SOLVED,
@@ -37,8 +67,16 @@ _OSQP_STATUS: dict[int, SolveStatus] = {
 
 
 def _osqp_setting_names() -> frozenset[str]:
-    ext = osqp.OSQP().ext  # cheap: no workspace is allocated
+    ext = osqp.OSQP(algebra=ALGEBRA).ext  # cheap: no workspace is allocated
     return frozenset(k for k in dir(ext.OSQPSettings) if not k.startswith("_"))
+
+
+def _osqp_default_time_limit() -> float:
+    """OSQP's own ``time_limit`` default (1e10 s in OSQP 1.x: no limit)."""
+    ext = osqp.OSQP(algebra=ALGEBRA).ext
+    settings = ext.OSQPSettings()
+    ext.osqp_set_default_settings(settings)
+    return float(settings.time_limit)
 
 
 class OSQPSolver(QPSolver):
@@ -60,12 +98,14 @@ class OSQPSolver(QPSolver):
       stalled for 1000-1700 iterations on a nearly unchanged problem.
     - ``max_iter = 10000`` (default 4000): some ill-conditioned ticks (rank-deficient JᵀJ next
       to a 1e3 slack weight) need more than 4000 ADMM iterations even from a cold start. That
-      is ~10 ms, beyond a 2 ms tick: set OSQP's ``time_limit`` (seconds) to bound it and let
-      the failure be handled as one. ADMM needs 100-300 iterations per tick at this accuracy
-      even warm-started (linear convergence), which is why OSQP is not the default backend.
+      is ~10 ms, beyond a 2 ms tick: ``solve(..., time_limit_s=...)`` sets OSQP's
+      ``time_limit`` to bound it, and the stop is a failure like any other. ADMM needs
+      100-300 iterations per tick at this accuracy even warm-started (linear convergence),
+      which is why OSQP is not the default backend.
     """
 
     name: ClassVar[str] = "osqp"
+    native_time_limit: ClassVar[bool] = True
     DEFAULT_SETTINGS: ClassVar[dict[str, Any]] = {
         "eps_abs": 1e-6,
         "eps_rel": 1e-6,
@@ -78,6 +118,11 @@ class OSQPSolver(QPSolver):
 
     def __init__(self, *, warm_start: bool = True, **settings: Any) -> None:
         super().__init__(warm_start=warm_start, **settings)
+        #: ``time_limit`` of a solve given no limit: the configured one, else OSQP's "off".
+        self._no_time_limit = float(self._settings.get("time_limit", _osqp_default_time_limit()))
+        self._setup_cpu_s = 0.0  # what a setup is expected to take, CPU s (0: unknown)
+        self._setup_floor_s = 0.0  # least CPU time of a setup but the first, s (0: unknown)
+        self._setups = 0
         self._discard_workspace()
 
     @classmethod
@@ -89,10 +134,11 @@ class OSQPSolver(QPSolver):
     def _discard_workspace(self) -> None:
         self._osqp: osqp.OSQP | None = None
         self._shape: QPShape | None = None
+        self._time_limit = self._no_time_limit  # the workspace's time_limit setting
         self._x_prev: np.ndarray | None = None
         self._y_prev: np.ndarray | None = None
 
-    def _setup(self, qp: DenseQP) -> None:
+    def _setup(self, qp: DenseQP, time_limit: float) -> None:
         n, n_in, n_eq, has_box = shape = qp.shape
         m_dense = n_in + n_eq
         m = m_dense + (n if has_box else 0)
@@ -117,8 +163,10 @@ class OSQPSolver(QPSolver):
         self._u = np.empty(m)
         self._l[:n_in] = -np.inf
         self._fill_bounds(qp)
-        solver = osqp.OSQP()
-        solver.setup(P_csc, qp.q, C_csc, self._l, self._u, **self._settings)
+        solver = osqp.OSQP(algebra=ALGEBRA)
+        settings = {**self._settings, "time_limit": time_limit}
+        solver.setup(P_csc, qp.q, C_csc, self._l, self._u, **settings)
+        self._time_limit = time_limit
         self._osqp = solver
         self._shape = shape
         self._P_last = qp.P.copy()
@@ -153,13 +201,30 @@ class OSQPSolver(QPSolver):
         self._fill_bounds(qp)
         solver.update(q=qp.q, l=self._l, u=self._u, **matrices)
 
-    def _solve_dense(self, qp: DenseQP) -> BackendResult:
+    def _solve_dense(self, qp: DenseQP, time_limit_s: float | None) -> BackendResult:
         reuse = self._osqp is not None and self._shape == qp.shape
+        time_limit = self._no_time_limit if time_limit_s is None else time_limit_s
         try:
             if reuse:
+                if time_limit != self._time_limit:
+                    self._osqp.update_settings(time_limit=time_limit)
+                    self._time_limit = time_limit
                 self._update(qp)
+            elif time_limit_s is not None and time_limit_s < SETUP_FIT * self._setup_cpu_s:
+                # A setup cannot be interrupted: one far from fitting is not started.
+                detail = f"no time left for a setup (~{self._setup_cpu_s * 1e6:.0f} µs)"
+                decayed = self._setup_cpu_s * SETUP_ESTIMATE_DECAY
+                self._setup_cpu_s = max(decayed, self._setup_floor_s)
+                return BackendResult(None, SolveStatus.TIME_LIMIT_REACHED, None, False, detail)
             else:
-                self._setup(qp)
+                start = time.thread_time()
+                self._setup(qp, time_limit)
+                self._setup_cpu_s = took = time.thread_time() - start
+                self._setups += 1
+                if self._setups == 2:  # the first, in a cold process, costs 2-3 times more
+                    self._setup_floor_s = took
+                elif self._setups > 2:
+                    self._setup_floor_s = min(self._setup_floor_s, took)
         except osqp.OSQPException as error:
             self._discard_workspace()
             return BackendResult(None, SolveStatus.FAILED, None, False, f"OSQP error {error}")

@@ -9,6 +9,10 @@ and ``init``-ed when the :class:`QPShape` changes (or after a failure); otherwis
 Two guards against warm-start pathologies measured on tick-like problems: the proximal
 parameters are put back to their defaults before every warm start, and a "solved" result with a
 wrong-sign inequality multiplier is re-solved cold (see the methods' docstrings).
+
+Time limit: proxsuite 0.8 has none (no such setting; the maintainers' issue 226 asks for
+one). A solve is bounded by ``max_iter`` and ``max_iter_in`` (below); one that finishes past
+the limit it was given is refused by :meth:`QPSolver.solve`.
 """
 
 from __future__ import annotations
@@ -54,6 +58,13 @@ class ProxQPSolver(QPSolver):
     - ``eps_primal_inf = 1e-6``: with the default 1e-4 a solve warm-started from a very
       different previous problem of the same shape was declared primal infeasible although it
       is feasible.
+    - ``check_duality_gap = True``: ProxQP's stopping test (primal and dual residuals) does
+      not look at complementarity. Warm-started after a solve whose active rows then all
+      turned slack (only ``h`` grew), it returned the previous x as "solved" after 0
+      iterations, 16-25 off the optimum (measured with 8 variables and 30 rows as with 150
+      and 1200; tests/test_solvers_contract.py). The duality gap, at ProxQP's default
+      tolerance 1e-4, catches it in 2-3 iterations; on the contract tests' tick-like
+      sequence it costs nothing (13.9 iterations per solve with or without it).
     - ``max_iter = 1000``: a well-posed tick converges in a handful of iterations; an infeasible
       one should fail fast rather than spin ProxQP's default 10 000.
     - ``max_iter_in = 100`` (ProxQP's default 1500 inner steps per outer one): measured in
@@ -68,6 +79,7 @@ class ProxQPSolver(QPSolver):
         "eps_abs": 1e-9,
         "eps_rel": 0.0,
         "eps_primal_inf": 1e-6,
+        "check_duality_gap": True,
         "max_iter": 1000,
         "max_iter_in": 100,
         "verbose": False,
@@ -162,7 +174,8 @@ class ProxQPSolver(QPSolver):
             return z_min
         return None
 
-    def _solve_dense(self, qp: DenseQP) -> BackendResult:
+    def _solve_dense(self, qp: DenseQP, time_limit_s: float | None) -> BackendResult:
+        del time_limit_s  # no native limit: QPSolver.solve refuses a late result
         reuse = self._qp is not None and self._shape == qp.shape
         if reuse:
             self._update(qp)
