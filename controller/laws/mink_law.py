@@ -146,8 +146,8 @@ class _BoxRows:
         unit = (nonzero.sum(axis=1) == 1) & (np.abs(value) == 1.0)
         upper = unit & (value > 0.0)
         lower = unit & (value < 0.0)
-        self._up_rows, self._up_cols = np.flatnonzero(upper), cols[upper]
-        self._lo_rows, self._lo_cols = np.flatnonzero(lower), cols[lower]
+        self._up = _index_pair(np.flatnonzero(upper), cols[upper])
+        self._lo = _index_pair(np.flatnonzero(lower), cols[lower])
         self._other = np.flatnonzero(~unit)
         self._G = G.copy()
 
@@ -157,11 +157,33 @@ class _BoxRows:
         """Tighten ``lb``/``ub`` by the bound rows; return the other rows (or None)."""
         if self._G is None or self._G.shape != G.shape or not np.array_equal(self._G, G):
             self._classify(G)
-        np.minimum.at(ub, self._up_cols, h[self._up_rows])
-        np.maximum.at(lb, self._lo_cols, -h[self._lo_rows])
+        rows, cols = self._up
+        if isinstance(cols, slice):  # mink's joint limits: rows j, j+1, ... bound Δq_j, ...
+            np.minimum(ub[cols], h[rows], out=ub[cols])
+        else:
+            np.minimum.at(ub, cols, h[rows])
+        rows, cols = self._lo
+        if isinstance(cols, slice):
+            np.maximum(lb[cols], np.negative(h[rows]), out=lb[cols])
+        else:
+            np.maximum.at(lb, cols, -h[rows])
         if self._other.size:
             return G[self._other], h[self._other]
         return None
+
+
+def _index_pair(
+    rows: np.ndarray, cols: np.ndarray
+) -> tuple[slice | np.ndarray, slice | np.ndarray]:
+    """``(rows, cols)`` as two slices when both run consecutively upwards (then each column
+    appears once), else as the index arrays."""
+    if rows.size and _consecutive(rows) and _consecutive(cols):
+        return slice(int(rows[0]), int(rows[-1]) + 1), slice(int(cols[0]), int(cols[-1]) + 1)
+    return rows, cols
+
+
+def _consecutive(index: np.ndarray) -> bool:
+    return bool((np.diff(index) == 1).all())
 
 
 class ToolOrientationTask(mink.Task):
