@@ -22,6 +22,15 @@ until the deadline the waiting ``recv`` posted, so it wakes at most once per tim
 (no states, 50 Hz fallback telemetry, its query worker no longer polling either) uses 3 % of
 a core against 12 %. ``wake`` needs a key without wildcards (the timer puts on it).
 
+The controller also takes its obstacles while it waits for the next joint state, not just
+before the tick that state starts: a :class:`FifoSubscriber` given ``notify`` has a thread
+of its own blocked in its ring's ``recv()`` that moves each sample into a buffer as it
+arrives and then calls ``notify``, here the state subscriber's :meth:`LatestSubscriber.wake`
+(another session-local put, with its own attachment), so the controller's wait returns,
+takes the obstacles and waits again. Measured in the e2e benchmark (iiwa, four spheres at
+120 Hz, 1 kHz states): decoding and storing an obstacle message cost 60-200 us of the
+answering tick's path for about one state in eight before.
+
 Each sample is stamped with ``time.monotonic()`` when it is taken out of the channel; that
 arrival time is what freshness is judged by. It is at most one poll period (or
 POLL_INTERVAL_S in ``recv``) later than the moment zenoh received the sample, so ages are
@@ -34,6 +43,7 @@ uses a large ring instead and reports overflow.
 
 from __future__ import annotations
 
+import collections
 import logging
 import math
 import secrets
@@ -80,11 +90,14 @@ class Polled(NamedTuple):
         sample: The newest sample, or None when nothing arrived since the last poll.
         skipped: Older samples taken out and discarded with it.
         saturated: The ring was full, so zenoh may have dropped further samples uncounted.
+        woken: :meth:`LatestSubscriber.wake` was called since the last poll (another input
+            is waiting to be taken); with ``sample`` None, that is why ``recv`` returned.
     """
 
     sample: Received | None
     skipped: int
     saturated: bool
+    woken: bool = False
 
 
 def _to_received(sample: zenoh.Sample, arrival: float) -> Received:
@@ -168,6 +181,7 @@ class LatestSubscriber(_RingSubscriber):
     ) -> None:
         super().__init__(session, key, capacity)
         self._handler: Any = None
+        self._woken = False  # a wake() token was taken out since the last poll/recv
         if not wake:
             return
         if "*" in key or "$" in key:
@@ -176,7 +190,9 @@ class LatestSubscriber(_RingSubscriber):
         self._handler = self._sub.handler
         # The timer's wake-up: an empty put carrying this attachment, delivered only inside
         # this session; nobody else knows the attachment, so no remote sample passes for it.
+        # wake() puts the other one.
         self._token = secrets.token_bytes(16)
+        self._wake_token = secrets.token_bytes(16)
         self._waker: Any = session.declare_publisher(
             key, allowed_destination=zenoh.Locality.SESSION_LOCAL
         )
@@ -189,14 +205,44 @@ class LatestSubscriber(_RingSubscriber):
         self._timer.start()
 
     def _is_token(self, sample: zenoh.Sample) -> bool:
+        """Whether ``sample`` is a wake-up of this subscriber (timer or :meth:`wake`); a
+        :meth:`wake` token also sets ``_woken``."""
         attachment = sample.attachment
-        return attachment is not None and attachment.to_bytes() == self._token
+        if attachment is None:
+            return False
+        data = attachment.to_bytes()
+        if data == self._wake_token:
+            self._woken = True
+            return True
+        return data == self._token
 
     def _try_recv(self) -> zenoh.Sample | None:
         while (sample := self._sub.try_recv()) is not None:
             if self._handler is None or not self._is_token(sample):
                 return sample
         return None
+
+    def _take_woken(self) -> bool:
+        woken, self._woken = self._woken, False
+        return woken
+
+    def wake(self) -> None:
+        """End a blocked :meth:`recv` now, from any thread: it returns without a sample and
+        with ``woken`` set (when no ``recv`` waits, the next one returns at once so). For a
+        node that waits for its joint states but must also take another input as soon as
+        it arrives (see :class:`FifoSubscriber`'s ``notify``). Needs ``wake=True``.
+
+        Raises:
+            ValueError: The subscriber was made without ``wake=True``.
+        """
+        if self._handler is None:
+            raise ValueError(f"{self.key}: wake() needs a subscriber made with wake=True")
+        if self._closing:
+            return
+        try:
+            self._waker.put(b"", attachment=self._wake_token)
+        except zenoh.ZError:
+            return  # the session closed: recv() fails on the closed ring itself
 
     def _take(self, limit: int) -> list[zenoh.Sample]:
         out: list[zenoh.Sample] = []
@@ -228,9 +274,10 @@ class LatestSubscriber(_RingSubscriber):
             self._parked = False
 
     def _block(self, timeout_s: float) -> zenoh.Sample | None:
-        """The first sample within ``timeout_s``, blocked in the ring, or None."""
+        """The first sample within ``timeout_s``, blocked in the ring, or None (timed out,
+        or woken by :meth:`wake`)."""
         first = self._try_recv()
-        if first is not None:
+        if first is not None or self._woken:
             return first
         deadline = time.monotonic() + _check_timeout(timeout_s)
         if timeout_s == 0.0:
@@ -244,9 +291,9 @@ class LatestSubscriber(_RingSubscriber):
                 sample = self._handler.recv()  # GIL released while it waits
                 if not self._is_token(sample):
                     return sample
-                if time.monotonic() >= deadline:
+                if self._woken or time.monotonic() >= deadline:
                     return None
-                # a late token of an earlier wait: keep waiting
+                # a late timer token of an earlier wait: keep waiting
         except zenoh.ZError:
             return None  # channel closed: undeclared, or the session closed
         finally:
@@ -256,10 +303,13 @@ class LatestSubscriber(_RingSubscriber):
         """The newest sample since the last call and how many were skipped; never blocks."""
         samples = self._take(self.capacity)
         if not samples:
-            return Polled(None, 0, False)
+            return Polled(None, 0, False, self._take_woken())
         arrival = time.monotonic()
         return Polled(
-            _to_received(samples[-1], arrival), len(samples) - 1, len(samples) >= self.capacity
+            _to_received(samples[-1], arrival),
+            len(samples) - 1,
+            len(samples) >= self.capacity,
+            self._take_woken(),
         )
 
     def recv(self, timeout_s: float) -> Polled:
@@ -270,12 +320,12 @@ class LatestSubscriber(_RingSubscriber):
         else:
             first = self._block(timeout_s)
         if first is None:
-            return Polled(None, 0, False)
+            return Polled(None, 0, False, self._take_woken())
         later = self._take(self.capacity)
         arrival = time.monotonic()
         newest = later[-1] if later else first
         saturated = len(later) + 1 >= self.capacity
-        return Polled(_to_received(newest, arrival), len(later), saturated)
+        return Polled(_to_received(newest, arrival), len(later), saturated, self._take_woken())
 
     def close(self) -> None:
         """Undeclare the subscriber and end the timer thread (idempotent)."""
@@ -295,21 +345,76 @@ class FifoSubscriber(_RingSubscriber):
         key: Key expression to subscribe to (a wildcard is fine).
         capacity: Ring size; if more samples arrive between two drains, the oldest are lost
             and ``saturations`` counts the drains that found the ring full.
+        notify: Called (from a thread of this subscriber) after each sample arrives, e.g.
+            the :meth:`LatestSubscriber.wake` of the joint states a node waits for, so that
+            the node takes this input while it waits instead of just before its next tick.
+            The thread blocks in the ring's own ``recv()`` (GIL released), takes each sample
+            out as it arrives (stamping its arrival then) into a buffer of ``capacity``
+            samples (oldest dropped when full) that :meth:`drain` empties.
     """
 
-    def __init__(self, session: zenoh.Session, key: str, capacity: int = 256) -> None:
+    def __init__(
+        self,
+        session: zenoh.Session,
+        key: str,
+        capacity: int = 256,
+        *,
+        notify: Callable[[], None] | None = None,
+    ) -> None:
         super().__init__(session, key, capacity)
+        self._taken: collections.deque[Received] = collections.deque()
+        self._overflowed = False
+        self._forwarder: threading.Thread | None = None
+        if notify is not None:
+            self._forwarder = threading.Thread(
+                target=self._forward,
+                args=(self._sub.handler, notify),
+                name=f"take {key}",
+                daemon=True,
+            )
+            self._forwarder.start()
+
+    def _forward(self, handler: Any, notify: Callable[[], None]) -> None:
+        """Take samples out as they arrive and notify (the thread of ``notify``)."""
+        while True:
+            try:
+                sample = handler.recv()  # GIL released while it waits
+            except zenoh.ZError:
+                return  # undeclared, or the session closed
+            if len(self._taken) >= self.capacity:
+                self._taken.popleft()
+                self._overflowed = True
+            self._taken.append(_to_received(sample, time.monotonic()))
+            notify()
 
     def drain(self, limit: int | None = None) -> list[Received]:
         """Every buffered sample (at most ``limit``), oldest first; never blocks."""
-        samples = self._take(self.capacity if limit is None else limit)
-        arrival = time.monotonic()
-        return [_to_received(s, arrival) for s in samples]
+        limit = self.capacity if limit is None else limit
+        if self._forwarder is None:
+            samples = self._take(limit)
+            arrival = time.monotonic()
+            return [_to_received(s, arrival) for s in samples]
+        out: list[Received] = []
+        while len(out) < limit and self._taken:
+            out.append(self._taken.popleft())
+        if self._overflowed:
+            self._overflowed = False
+            self.saturations += 1
+        return out
 
     def recv(self, timeout_s: float) -> Received | None:
         """The oldest buffered sample, waiting up to ``timeout_s`` s for one; None if none."""
+        if self._forwarder is not None:
+            got = _wait_for(lambda: self._taken.popleft() if self._taken else None, timeout_s)
+            return got
         sample = _wait_for(self._sub.try_recv, timeout_s)
         return None if sample is None else _to_received(sample, time.monotonic())
+
+    def close(self) -> None:
+        """Undeclare the subscriber and end its thread (idempotent)."""
+        super().close()
+        if self._forwarder is not None:
+            self._forwarder.join(timeout=1.0)
 
 
 @dataclass(frozen=True)

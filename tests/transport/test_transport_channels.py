@@ -51,13 +51,13 @@ def _until(predicate: Callable[[], bool], timeout_s: float = 1.5) -> bool:
 
 def test_latest_subscriber_keeps_the_newest_and_counts_skipped(local: zenoh.Session) -> None:
     with LatestSubscriber(local, KEYS.joint_state, capacity=16) as sub:
-        assert sub.poll() == (None, 0, False)
+        assert sub.poll() == (None, 0, False, False)
         for i in range(5):
             local.put(KEYS.joint_state, str(i).encode())
         before = time.monotonic()
-        sample, skipped, saturated = sub.poll()
+        sample, skipped, saturated, woken = sub.poll()
         assert sample is not None and sample.payload == b"4" and sample.kind == "put"
-        assert skipped == 4 and not saturated
+        assert skipped == 4 and not saturated and not woken
         assert before <= sample.arrival <= time.monotonic()
         assert sub.poll().sample is None
 
@@ -91,7 +91,7 @@ def _wake_threads() -> list[threading.Thread]:
 
 def test_woken_subscriber_keeps_the_newest_and_counts_skipped(local: zenoh.Session) -> None:
     with LatestSubscriber(local, KEYS.joint_state, capacity=16, wake=True) as sub:
-        assert sub.poll() == (None, 0, False)
+        assert sub.poll() == (None, 0, False, False)
         for i in range(5):
             local.put(KEYS.joint_state, str(i).encode())
         seen, newest = 0, None
@@ -135,6 +135,71 @@ def test_woken_subscriber_wakes_at_once_and_times_out(
         # Woken by the sample, not by a poll period or the timeout (generous for a loaded box).
         assert polled.sample.arrival - put_at[0] < 0.05
     assert not _wake_threads(), "close() ends the wake thread"
+
+
+def test_wake_ends_a_blocked_recv_from_another_thread(local: zenoh.Session) -> None:
+    with LatestSubscriber(local, KEYS.joint_state, wake=True) as sub:
+        timer = threading.Timer(0.05, sub.wake)
+        t0 = time.monotonic()
+        timer.start()
+        try:
+            polled = sub.recv(2.0)
+        finally:
+            timer.join()
+        assert polled.sample is None and polled.woken
+        assert time.monotonic() - t0 < 1.0, "woken, not timed out"
+        assert not sub.recv(0.02).woken, "one wake, one woken recv"
+        sub.wake()  # no recv waits: the next one returns at once
+        t0 = time.monotonic()
+        polled = sub.recv(2.0)
+        assert polled.sample is None and polled.woken and time.monotonic() - t0 < 1.0
+        local.put(KEYS.joint_state, b"s")
+        sub.wake()
+        polled = sub.recv(1.0)
+        assert polled.sample is not None and polled.sample.payload == b"s" and polled.woken
+        assert sub.poll() == (None, 0, False, False)
+
+
+def test_wake_needs_a_woken_subscriber(local: zenoh.Session) -> None:
+    with LatestSubscriber(local, KEYS.joint_state) as sub, pytest.raises(ValueError, match="wake"):
+        sub.wake()
+
+
+def test_fifo_subscriber_with_notify_takes_samples_as_they_arrive(local: zenoh.Session) -> None:
+    calls: list[int] = []
+    with FifoSubscriber(local, KEYS.servo, capacity=4, notify=lambda: calls.append(1)) as sub:
+        before = time.monotonic()
+        for i in range(3):
+            local.put(KEYS.servo, str(i).encode())
+        assert _until(lambda: len(calls) == 3), "notified once per sample"
+        got = sub.drain()
+        assert [r.payload for r in got] == [b"0", b"1", b"2"]
+        assert all(before <= r.arrival <= time.monotonic() for r in got)
+        assert sub.drain() == [] and sub.saturations == 0
+        for i in range(6):
+            local.put(KEYS.servo, str(i).encode())
+        assert _until(lambda: len(calls) == 9)
+        assert [r.payload for r in sub.drain()] == [b"2", b"3", b"4", b"5"], "oldest dropped"
+        assert sub.saturations == 1
+        local.put(KEYS.servo, b"r")
+        received = sub.recv(1.0)
+        assert received is not None and received.payload == b"r"
+    assert not [t for t in threading.enumerate() if t.name == f"take {KEYS.servo}"]
+
+
+def test_fifo_notify_wakes_the_state_wait(local: zenoh.Session) -> None:
+    with (
+        LatestSubscriber(local, KEYS.joint_state, wake=True) as states,
+        FifoSubscriber(local, KEYS.obstacles_wildcard, notify=states.wake) as obstacles,
+    ):
+        timer = threading.Timer(0.05, lambda: local.put(KEYS.obstacle_source("cam"), b"o"))
+        timer.start()
+        try:
+            polled = states.recv(2.0)
+        finally:
+            timer.join()
+        assert polled.sample is None and polled.woken
+        assert [r.payload for r in obstacles.drain()] == [b"o"], "taken before the wake"
 
 
 def test_woken_subscriber_needs_a_concrete_key(local: zenoh.Session) -> None:
