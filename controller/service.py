@@ -58,6 +58,7 @@ from controller.laws import warm_laws
 from controller.params import check_mode
 from controller.planning.apf import ApfParams, StaticObstacle
 from controller.planning.reference import ConstantPoseReference, Plan, plan
+from controller.realtime import normal_thread
 from controller.sim.scenario import PLAN_MARGIN_M, Scenario, load_scenario, scenario_names
 from controller.supervisor import (
     LAW_FAILURE,
@@ -432,7 +433,10 @@ class ControlService:
         self._lock = threading.RLock()
         self._enabled = bool(enabled)
         self._stopping = False
-        self._executor = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="planner")
+        # Planning takes milliseconds: never at the control thread's real-time priority.
+        self._executor = concurrent.futures.ThreadPoolExecutor(
+            1, thread_name_prefix="planner", initializer=normal_thread
+        )
         self._pending: list[concurrent.futures.Future] = []
         self._sources: dict[str, _Source] = {}
         self._alive: set[str] = set()

@@ -1,9 +1,12 @@
 """The controller node alone, the test playing the robot: STALE_STATE telemetry at 50 Hz and
 no command without joint states; bad input counted; each state answered once (with its
-stamp), skipped or refused; SIGTERM ends with a zero command and exit 0."""
+stamp), skipped or refused; SIGTERM ends with a zero command and exit 0. Its log says which
+scheduling it runs under, and with VEER_PATHTRACE it saves one row of stamps per answered
+state, in the order of its path."""
 
 from __future__ import annotations
 
+import itertools
 import time
 
 import numpy as np
@@ -12,11 +15,12 @@ from netharness import Collector, wait_for
 from controller.sim.scenario import load_scenario
 from transport.keys import Keys
 from transport.messages import JointState, encode
+from transport.nodes._pathtrace import COLUMNS
 
 KEYS = Keys("arm")
 
 
-def test_controller_node_without_and_with_states(hub, procs) -> None:
+def test_controller_node_without_and_with_states(hub, procs, tmp_path) -> None:
     tel = Collector(hub.session, KEYS.telemetry)
     cmds = Collector(hub.session, KEYS.joint_command, kind="command")
     try:
@@ -30,6 +34,7 @@ def test_controller_node_without_and_with_states(hub, procs) -> None:
             "--enable",
             "--no-obstacles",
             *hub.client_args(),
+            env={"VEER_PATHTRACE": str(tmp_path / "trace.npy")},
         )
         wait_for(lambda: tel.latest is not None, 30.0, "telemetry", procs.alive)
         tel.clear()
@@ -73,6 +78,15 @@ def test_controller_node_without_and_with_states(hub, procs) -> None:
         time.sleep(0.2)
         cmds.update()
         assert not any(cmds.items[-1].dq)
+        # Either "real-time priority N" or "normal scheduling" with the reason it was refused.
+        log = procs.log("controller")
+        assert "real-time priority 10" in log or "SCHED_FIFO priority 10 refused" in log, log
+        rows = np.load(tmp_path / "trace.npy")
+        col = {name: rows[:, i] for i, name in enumerate(COLUMNS)}
+        assert sorted(col["state_stamp"]) == sorted(answered), "one row per answered state"
+        path = [col[k] for k in ("arrival", "start", "ticked", "command_out", "telemetry_out")]
+        assert all((a <= b).all() for a, b in itertools.pairwise(path))
+        assert (col["tick_us"] > 0).all() and (col["tick_us"] * 1e-6 <= path[2] - path[1]).all()
     finally:
         tel.close()
         cmds.close()

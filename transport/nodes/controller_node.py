@@ -5,6 +5,18 @@ command and the telemetry of that tick, and answers the ``config``, ``goal`` and
 queries on a worker thread (so building a law or planning never holds up a tick). While no
 joint state arrives it publishes telemetry only (STALE_STATE after ``state_timeout``, at
 50 Hz) and no command. SIGINT/SIGTERM: decelerate to zero, publish the zero command, exit 0.
+
+Real time (docs/architecture.md §9): before it opens its session the node puts its control
+thread under ``SCHED_FIFO`` (``--realtime-priority``, default 10) where the system permits
+it, so zenoh's network threads inherit it, and locks its memory
+(:func:`controller.realtime.enter_realtime`); the query worker and the planner go back to
+normal scheduling. Where it is not permitted the node logs why and runs as before.
+``--cpus`` binds it to chosen CPUs. Obstacles are taken as they arrive, between two ticks
+(:class:`transport.channels.FifoSubscriber` with ``notify``), so a state seldom waits for
+them.
+
+With ``VEER_PATHTRACE=<file.npy>`` in the environment the node records the stamps of each
+tick's path (:mod:`transport.nodes._pathtrace`) and saves them when it stops.
 """
 
 from __future__ import annotations
@@ -13,6 +25,7 @@ import argparse
 import gc
 import logging
 import queue
+import sys
 import threading
 import time
 from typing import Any
@@ -30,6 +43,35 @@ IDLE_PERIOD_S = 0.02
 SHUTDOWN_S = 3.0
 #: Longest the query worker waits for a query before it checks for shutdown, s.
 QUERY_WAIT_S = 0.25
+#: SCHED_FIFO priority by default (the value of ``controller.realtime.DEFAULT_PRIORITY``,
+#: repeated here so that parsing options imports nothing of the controller).
+REALTIME_PRIORITY = 10
+#: The interpreter's GIL switch interval in the node, s (Python's default is 5 ms).
+GIL_SWITCH_S = 0.0005
+
+
+def _priority(text: str) -> int:
+    """``--realtime-priority``: 0 (off) or a SCHED_FIFO priority 1..99."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if not 0 <= value <= 99:
+        raise argparse.ArgumentTypeError(
+            f"--realtime-priority {text!r}: expected 0 (off) or a priority 1..99"
+        )
+    return value
+
+
+def _cpu_list(text: str) -> list[int]:
+    """``"0,1"`` as CPU numbers, else argparse.ArgumentTypeError."""
+    try:
+        cpus = [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        cpus = []
+    if not cpus or min(cpus) < 0:
+        raise argparse.ArgumentTypeError(f"--cpus {text!r}: expected CPU numbers like 1 or 0,1")
+    return cpus
 
 
 def _collect_between_ticks() -> None:
@@ -67,6 +109,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--duration", type=float, default=None, help="exit 0 after this many seconds"
+    )
+    parser.add_argument(
+        "--realtime-priority",
+        type=_priority,
+        default=REALTIME_PRIORITY,
+        metavar="N",
+        help="SCHED_FIFO priority 1-99 of the control and network threads where permitted "
+        f"(else logged, normal scheduling); 0: leave the scheduling (default {REALTIME_PRIORITY})",
+    )
+    parser.add_argument(
+        "--cpus",
+        type=_cpu_list,
+        default=None,
+        metavar="LIST",
+        help="bind the node to these CPUs, e.g. 1 or 0,1 (default: every CPU it may use)",
     )
     add_session_arguments(parser)
 
@@ -125,6 +182,9 @@ class _Queries:
             self._inbox.put((kind, query))
 
     def _loop(self) -> None:
+        from controller.realtime import normal_thread
+
+        normal_thread()  # building a law or planning a goal may take long: not real-time
         while not self._stop.is_set():
             try:
                 kind, query = self._inbox.get(timeout=QUERY_WAIT_S)
@@ -271,7 +331,7 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from controller.errors import ConfigError, VeerError
-    from controller.realtime import keep_heap
+    from controller.realtime import enter_realtime, keep_heap
     from controller.service import ControlService, load_tracker_transform
     from transport.channels import (
         FifoSubscriber,
@@ -283,6 +343,7 @@ def run(args: argparse.Namespace) -> int:
     from transport.messages import JointCommand, Plan, Telemetry, encode
     from transport.nodes import node_keys, session_config, stop_event
     from transport.nodes._memtrace import MemProbe
+    from transport.nodes._pathtrace import PathTrace
     from transport.session import open_session
 
     logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
@@ -312,12 +373,22 @@ def run(args: argparse.Namespace) -> int:
     heap_kept = keep_heap()  # before the first tick: large freed blocks stay for reuse
     keys = node_keys(args)
     n = service.robot.nq
+    try:
+        # Before the session opens, so that zenoh's network threads inherit it.
+        rt = enter_realtime(
+            args.realtime_priority, lock_memory=args.realtime_priority > 0, cpus=args.cpus
+        )
+    except ValueError as e:
+        service.close()
+        log.error("%s", e)
+        return 2
     session = open_session(session_config(args))
     token = declare_alive(session, keys, "controller")
     # Woken as soon as a joint state arrives (no polling delay); the timeout is the
     # fallback telemetry period.
     state_sub = LatestSubscriber(session, keys.joint_state, wake=True)
-    obs_sub = FifoSubscriber(session, keys.obstacles_wildcard, capacity=512)
+    # Taken as they arrive, while the loop waits for a state (it wakes it).
+    obs_sub = FifoSubscriber(session, keys.obstacles_wildcard, capacity=512, notify=state_sub.wake)
     servo_sub = FifoSubscriber(session, keys.servo, capacity=64)
     live = Liveliness(session, keys)
     cmd_pub = session.declare_publisher(keys.joint_command, express=True)
@@ -326,18 +397,20 @@ def run(args: argparse.Namespace) -> int:
     queries = _Queries(session, keys, service, ratelog)
     queries.start()
     probe = MemProbe()  # off unless VEER_MEMTRACE is set
+    trace = PathTrace.from_env()  # off unless VEER_PATHTRACE is set
     seq = 0
     tel_seq = 0
     plan_version = 0
     last_stamp = 0.0
     t_end = math.inf if args.duration is None else time.monotonic() + args.duration
     log.info(
-        "controller %s on %s: %s, %s, heap %s",
+        "controller %s on %s: %s, %s, heap %s, %s",
         args.robot,
         keys.root,
         service.scenario.name,
         "enabled" if args.enable else "disabled (hold)",
         "kept (mallopt)" if heap_kept else "default (mallopt unavailable)",
+        rt.describe(),
     )
 
     def drain_inputs() -> None:
@@ -377,14 +450,29 @@ def run(args: argparse.Namespace) -> int:
         nonlocal last_stamp, plan_version
         service.counters["skipped_states"] += polled.skipped
         t0 = time.perf_counter()
+        m0 = time.monotonic()
+        c0 = time.thread_time() if trace.enabled else 0.0
         taken = take_state(service, polled.sample.payload, polled.sample.arrival, ratelog)
         if taken is None:
             return False
         out, last_stamp = taken
+        c1 = time.thread_time() if trace.enabled else 0.0
         t1 = time.perf_counter()
         publish_command(out.dq)
         t2 = time.perf_counter()
         publish_telemetry(out.telemetry)
+        if trace.enabled:
+            trace.add(
+                last_stamp,
+                polled.sample.arrival,
+                m0,
+                m0 + (t1 - t0),
+                m0 + (t2 - t0),
+                time.monotonic(),
+                out.output.timings.total_us,
+                (c1 - c0) * 1e6,
+                polled.skipped,
+            )
         if probe.enabled:
             # Transport costs outside the tick: state published → taken out of the ring
             # (same clock on one machine), decoding and the service around the tick, the
@@ -418,25 +506,37 @@ def run(args: argparse.Namespace) -> int:
     gc.collect()
     gc.freeze()
     gc.disable()
+    # A helper thread that holds the GIL when a state arrives (the planner, at normal
+    # priority) gives it up within this, not Python's default 5 ms.
+    sys.setswitchinterval(GIL_SWITCH_S)
     try:
+        idle_due = time.monotonic() + IDLE_PERIOD_S
         while not stop.is_set() and time.monotonic() < t_end:
             probe.maybe_dump()
-            polled = state_sub.recv(IDLE_PERIOD_S)
+            polled = state_sub.recv(max(0.0, idle_due - time.monotonic()))
             drain_inputs()
             if polled.sample is None:
+                if polled.woken and time.monotonic() < idle_due:
+                    continue  # obstacles came and were taken: wait on for the state
                 publish_telemetry(service.idle_telemetry(time.monotonic()))
                 gc.collect()
+                idle_due = time.monotonic() + IDLE_PERIOD_S
                 continue
             tick_on(polled)
+            # What came in during the tick is taken now, before the next state arrives.
+            drain_inputs()
             _collect_between_ticks()
+            idle_due = time.monotonic() + IDLE_PERIOD_S
         # Shutdown: decelerate on the states that still arrive, then a zero command.
         service.stop()
         deadline = time.monotonic() + SHUTDOWN_S
         while time.monotonic() < deadline:
             polled = state_sub.recv(0.1)
-            if polled.sample is None:
-                break
             drain_inputs()
+            if polled.sample is None:
+                if polled.woken:
+                    continue
+                break
             if tick_on(polled) and not service.dq_prev.any():
                 break
         publish_command(np.zeros(n))
@@ -445,6 +545,7 @@ def run(args: argparse.Namespace) -> int:
         log.error("%s", e)
         return 1
     finally:
+        trace.save()
         gc.enable()
         queries.close()
         service.close()
