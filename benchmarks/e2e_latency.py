@@ -11,11 +11,24 @@ at the hub when the state was sent (the obstacle data that command used, within 
 and the controller's own tick time from telemetry. Then one long run (``--duration``, 300 s
 by default) samples the controller's VmRSS every second.
 
+Scheduling, as a robot's driver and its controller would run: this process's robot loop and
+its zenoh threads run under ``SCHED_FIFO`` (``--realtime-priority``, default 10, where the
+system permits it; the output says what was applied) and the controller applies the same
+priority to itself (``veer controller --realtime-priority``, its default). ``--cpus`` binds
+both to chosen CPUs (``auto``: the last one; default ``none``): on one core each hop of the
+round trip wakes a thread where it already is (a lower p50 when the machine is quiet), but
+a busy core then holds up every hop (a higher p99 when other jobs share the machine). The
+obstacle source runs at normal priority on every CPU, as does everything that starts and
+reaps the children (reaping a child can spin in the kernel on a busy machine).
+``--breakdown`` has each controller record its per-tick stamps (``VEER_PATHTRACE``,
+``transport/nodes/_pathtrace.py``) and splits every latency into its stages.
+
 Run from the repository root::
 
     .venv/bin/python benchmarks/e2e_latency.py                 # 4 cases x 20 s, then 300 s RSS
     .venv/bin/python benchmarks/e2e_latency.py --quick         # 4 cases x 5 s, then 20 s RSS
     .venv/bin/python benchmarks/e2e_latency.py --laws qp --rates 1000 --duration 60 --json out.json
+    .venv/bin/python benchmarks/e2e_latency.py --no-rss --breakdown --case-duration 15
 
 With ``VEER_MEMTRACE=<file>`` (and ``VEER_MEMTRACE_PERIOD=<s>``) in the environment each
 controller appends memory lines (smaps, glibc ``mallinfo2``, object counts; tracemalloc with
@@ -29,6 +42,7 @@ stopped by group (SIGTERM, then SIGKILL) whatever happens.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import signal
@@ -37,6 +51,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -114,6 +129,41 @@ OBSTACLE_RATE_HZ = 120.0
 WARMUP_S = 1.5
 STARTUP_TIMEOUT_S = 90.0
 TERM_TIMEOUT_S = 5.0
+#: The CPUs this process may use at start (the children get all of them).
+ALL_CPUS = frozenset(os.sched_getaffinity(0))
+#: Stages of one latency (``--breakdown``): name → (end column, start column) of the joined
+#: rows, see :func:`breakdown`.
+STAGES = (
+    ("state encode + put here", "put", "send"),
+    ("put → taken out at the controller", "arrival", "put"),
+    ("taken out → tick starts", "start", "arrival"),
+    ("decode + service + tick", "ticked", "start"),
+    ("  of which the tick", "tick", None),
+    ("  its thread CPU time", "ticked_cpu", None),
+    ("command encode + put", "command_out", "ticked"),
+    ("command put → received here", "recv", "command_out"),
+    ("total", "recv", "send"),
+)
+
+
+@contextlib.contextmanager
+def normal_scheduling() -> Iterator[None]:
+    """The calling thread under normal scheduling on every CPU for the block: a child
+    started in it inherits neither the real-time priority nor the binding, and reaping a
+    child (which can spin in the kernel on a busy machine) never runs at real-time
+    priority."""
+    policy = os.sched_getscheduler(0)
+    param = os.sched_getparam(0)
+    cpus = os.sched_getaffinity(0)
+    if policy != os.SCHED_OTHER:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    os.sched_setaffinity(0, ALL_CPUS)
+    try:
+        yield
+    finally:
+        os.sched_setaffinity(0, cpus)
+        if policy != os.SCHED_OTHER:
+            os.sched_setscheduler(0, policy, param)
 
 
 def free_port() -> int:
@@ -126,11 +176,13 @@ def free_port() -> int:
 class Child:
     """A ``veer`` sub-command in its own process group, its output in a log file."""
 
-    def __init__(self, name: str, args: list[str], log_dir: Path) -> None:
+    def __init__(
+        self, name: str, args: list[str], log_dir: Path, env: dict[str, str] | None = None
+    ) -> None:
         self.name = name
         self.log_path = log_dir / f"{name}.log"
-        env = {**os.environ, "PYTHONPATH": str(ROOT)}
-        with self.log_path.open("wb") as out:
+        env = {**os.environ, "PYTHONPATH": str(ROOT), **(env or {})}
+        with self.log_path.open("wb") as out, normal_scheduling():
             self.proc = subprocess.Popen(
                 [sys.executable, "-m", "controller.cli", *args],
                 cwd=ROOT,
@@ -146,12 +198,18 @@ class Child:
 
     def check(self) -> None:
         """Fail if the child exited."""
-        if self.proc.poll() is not None:
+        with normal_scheduling():
+            code = self.proc.poll()
+        if code is not None:
             log = self.log_path.read_text(errors="replace")[-3000:]
             raise RuntimeError(f"{self.name} exited {self.proc.returncode}:\n{log}")
 
     def stop(self) -> None:
         """SIGTERM the group, then SIGKILL after TERM_TIMEOUT_S."""
+        with normal_scheduling():
+            self._stop()
+
+    def _stop(self) -> None:
         if self.proc.poll() is None:
             try:
                 os.killpg(self.proc.pid, signal.SIGTERM)
@@ -226,6 +284,7 @@ def run_case(
     pub = session.declare_publisher(KEYS.joint_state, express=True)
     period = 1.0 / rate_hz
     sent: dict[float, float] = {}
+    put_done: dict[float, float] = {}
     send_times: list[float] = []
     rss: list[tuple[float, float]] = []
     dq = np.zeros(n)
@@ -248,6 +307,7 @@ def run_case(
             t_send = time.monotonic()
             pub.put(encode(JointState.new(q=plant.measure().tolist(), dq=dq.tolist(), stamp=stamp)))
             if t_send >= t_measure:
+                put_done[stamp] = time.monotonic()
                 sent[stamp] = t_send
                 send_times.append(t_send)
             if sample_rss and now >= next_rss:
@@ -270,12 +330,14 @@ def run_case(
     obs_times = np.array([t for t, _ in obs.take()])
     latencies = []
     ages = []
+    rows = []  # (state stamp, sent, put returned, command received) per answered state
     for t_recv, payload in cmds.take():
         cmd = decode_joint_command(payload, n=n)
         t_send = sent.get(cmd.state_stamp)
         if t_send is None:
             continue
         latencies.append(t_recv - t_send)
+        rows.append((cmd.state_stamp, t_send, put_done[cmd.state_stamp], t_recv))
         k = int(np.searchsorted(obs_times, t_send)) - 1
         if k >= 0:
             ages.append(t_send - obs_times[k])
@@ -311,14 +373,65 @@ def run_case(
         "supervisor": states,
         "min_dist_m": min(dists) if dists else None,
         "rss_mb": rss,
+        "stages_us": None,  # filled in by breakdown() once the controller saved its trace
+        "_rows": np.array(rows),
     }
 
 
-def start_controller(law: str, endpoint: str, scenario: Path, log_dir: Path) -> Child:
-    """A controller node of ``law`` that has published its first telemetry."""
+def breakdown(rows: np.ndarray, trace: Path) -> dict[str, dict[str, float]] | None:
+    """Each stage's p50 / p90 / p99 (us) over the answered states of one case, and the mean
+    of each over the states slower than the total's p99; None without the controller's
+    trace (``rows``: state stamp, sent, put returned, received, per answered state)."""
+    from transport.nodes._pathtrace import COLUMNS
+
+    if not trace.exists() or not len(rows):
+        return None
+    ctl = np.load(trace)
+    at = {stamp: i for i, stamp in enumerate(ctl[:, COLUMNS.index("state_stamp")])}
+    keep = [i for i, stamp in enumerate(rows[:, 0]) if stamp in at]
+    if not keep:
+        return None
+    mine = rows[keep]
+    theirs = ctl[[at[stamp] for stamp in mine[:, 0]]]
+    col = {
+        "send": mine[:, 1],
+        "put": mine[:, 2],
+        "recv": mine[:, 3],
+        **{name: theirs[:, COLUMNS.index(name)] for name in COLUMNS[1:6]},
+        "tick": theirs[:, COLUMNS.index("tick_us")] * 1e-6,
+        "ticked_cpu": theirs[:, COLUMNS.index("ticked_cpu_us")] * 1e-6,
+    }
+    total = (col["recv"] - col["send"]) * 1e6
+    slow = total > np.percentile(total, 99)
+    out: dict[str, dict[str, float]] = {}
+    for name, end, start in STAGES:
+        v = (col[end] - (0.0 if start is None else col[start])) * 1e6
+        out[name] = {
+            "p50": _pct(v, 50),
+            "p90": _pct(v, 90),
+            "p99": _pct(v, 99),
+            "slow_mean": float(v[slow].mean()) if slow.any() else float("nan"),
+        }
+    return out
+
+
+def start_controller(
+    law: str,
+    endpoint: str,
+    scenario: Path,
+    log_dir: Path,
+    priority: int,
+    cpus: tuple[int, ...] | None,
+    trace: Path | None = None,
+) -> Child:
+    """A controller node of ``law`` (wait for it with :func:`wait_for_telemetry`)."""
     args = ["controller", "--robot", "iiwa14", "--scenario", str(scenario), "--law", law]
     args += ["--enable", "--name", NAME, "--connect", endpoint, "--zenoh-mode", "client"]
-    return Child(f"controller-{law}", args, log_dir)
+    args += ["--realtime-priority", str(priority)]
+    if cpus is not None:
+        args += ["--cpus", ",".join(str(c) for c in cpus)]
+    env = None if trace is None else {"VEER_PATHTRACE": str(trace)}
+    return Child(f"controller-{law}", args, log_dir, env)
 
 
 def wait_for_telemetry(session: Any, child: Child) -> None:
@@ -347,6 +460,34 @@ def _row(r: dict[str, Any]) -> str:
     )
 
 
+def _stage_table(r: dict[str, Any]) -> str:
+    lines = [
+        f"{r['law']} at {r['rate_hz']:.0f} Hz | p50 | p90 | p99 | mean over the slowest 1 %",
+        "|---|---|---|---|---|",
+    ]
+    for name, v in r["stages_us"].items():
+        lines.append(
+            f"| {name} | {v['p50']:.0f} | {v['p90']:.0f} | {v['p99']:.0f} | {v['slow_mean']:.0f} |"
+        )
+    return "| " + "\n".join(lines)
+
+
+def _cpus(text: str) -> tuple[int, ...] | None:
+    if text == "none":
+        return None
+    if text == "auto":
+        return (max(ALL_CPUS),)
+    try:
+        cpus = tuple(sorted({int(c) for c in text.split(",") if c.strip()}))
+    except ValueError:
+        cpus = ()
+    if not cpus or not set(cpus) <= ALL_CPUS:
+        raise argparse.ArgumentTypeError(
+            f"--cpus {text!r}: expected auto, none or CPUs among {sorted(ALL_CPUS)}"
+        )
+    return cpus
+
+
 HEADER = (
     "| law | rate Hz | sent Hz | answered | p50 us | p99 us | max us | <= 1 ms | "
     "obstacle age p50/p99/max ms | tick p50/p99 us | controller CPU | supervisor ticks |\n"
@@ -366,6 +507,25 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--no-rss", action="store_true", help="skip the RSS run")
     p.add_argument("--quick", action="store_true", help="5 s cases and a 20 s RSS run")
     p.add_argument("--json", type=Path, default=None, help="write the results as JSON")
+    p.add_argument(
+        "--realtime-priority",
+        type=int,
+        default=10,
+        help="SCHED_FIFO priority of the robot loop here and of the controller, where "
+        "permitted (0: normal scheduling; default 10)",
+    )
+    p.add_argument(
+        "--cpus",
+        type=_cpus,
+        default="none",
+        help="CPUs of the robot loop here and of the controller: auto (the last CPU), none "
+        "(no binding) or a list such as 1 (default none)",
+    )
+    p.add_argument(
+        "--breakdown",
+        action="store_true",
+        help="split each latency into its stages (the controller records its stamps)",
+    )
     args = p.parse_args(argv)
     if args.quick:
         args.case_duration, args.duration = 5.0, 20.0
@@ -383,6 +543,11 @@ def main(argv: list[str] | None = None) -> int:
     scenario.write_text(SCENARIO_TOML)
     sc = load_scenario(scenario)
     robot = load_robot(sc.robot, tool=sc.tool)
+    from controller.realtime import enter_realtime
+
+    # Before the session opens, so that its zenoh threads inherit it.
+    rt = enter_realtime(args.realtime_priority, lock_memory=False, cpus=args.cpus)
+    print(f"robot loop here: {rt.describe()}")
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     session = open_session(SessionConfig(listen=(endpoint,)))
     children: list[Child] = []
@@ -408,7 +573,10 @@ def main(argv: list[str] | None = None) -> int:
         )
         children.append(src)
         for law in laws:
-            ctl = start_controller(law, endpoint, scenario, work)
+            trace = work / f"trace-{law}.npy" if args.breakdown else None
+            ctl = start_controller(
+                law, endpoint, scenario, work, args.realtime_priority, args.cpus, trace
+            )
             children.append(ctl)
             wait_for_telemetry(session, ctl)
             for rate in rates:
@@ -422,8 +590,14 @@ def main(argv: list[str] | None = None) -> int:
                 time.sleep(0.5)
             ctl.stop()
             children.remove(ctl)
+            for r in results:
+                rows = r.pop("_rows", None)
+                if trace is not None and rows is not None:
+                    r["stages_us"] = breakdown(rows, trace)
         if not args.no_rss:
-            ctl = start_controller(args.rss_law, endpoint, scenario, work)
+            ctl = start_controller(
+                args.rss_law, endpoint, scenario, work, args.realtime_priority, args.cpus
+            )
             children.append(ctl)
             wait_for_telemetry(session, ctl)
             rss_at_start = vm_rss_mb(ctl.pid)
@@ -437,6 +611,7 @@ def main(argv: list[str] | None = None) -> int:
                 ctl,
                 sample_rss=True,
             )
+            r.pop("_rows", None)
             results.append({**r, "rss_run": True})
             samples = np.array([v for _, v in r["rss_mb"]])
             times = np.array([t for t, _ in r["rss_mb"]])
@@ -461,9 +636,14 @@ def main(argv: list[str] | None = None) -> int:
         session.close()
     load_end = os.getloadavg()
     print()
+    print(f"robot loop and controller: {rt.describe()}")
     print(HEADER)
     for r in results:
         print(_row(r) + (" (RSS run)" if r.get("rss_run") else ""))
+    for r in results:
+        if r.get("stages_us"):
+            print()
+            print(_stage_table(r))
     if rss_summary is not None:
         s = rss_summary
         print(
