@@ -261,6 +261,26 @@ class Recorder:
         self._sub.undeclare()
 
 
+class Backlog:
+    """Every payload of one key, buffered by zenoh (no Python runs per sample here, so the
+    controller's 1 kHz telemetry does not compete with the robot loop for this process's
+    GIL); :meth:`take` drains it."""
+
+    def __init__(self, session: Any, key: str, capacity: int) -> None:
+        import zenoh
+
+        self._sub = session.declare_subscriber(key, zenoh.handlers.RingChannel(capacity))
+
+    def take(self) -> list[bytes]:
+        out = []
+        while (sample := self._sub.try_recv()) is not None:
+            out.append(sample.payload.to_bytes())
+        return out
+
+    def close(self) -> None:
+        self._sub.undeclare()
+
+
 def _pct(values: Any, q: float) -> float:
     return float(np.percentile(values, q)) if len(values) else float("nan")
 
@@ -279,7 +299,8 @@ def run_case(
     n = robot.nq
     plant = KinematicPlant(q0, robot.q_min_rad, robot.q_max_rad)
     cmds = Recorder(session, KEYS.joint_command)
-    tel = Recorder(session, KEYS.telemetry)
+    # One telemetry per tick, with room to spare.
+    tel = Backlog(session, KEYS.telemetry, int((WARMUP_S + duration_s + 5.0) * rate_hz * 1.5))
     obs = Recorder(session, KEYS.obstacle_source("scripted"))
     pub = session.declare_publisher(KEYS.joint_state, express=True)
     period = 1.0 / rate_hz
@@ -290,6 +311,7 @@ def run_case(
     dq = np.zeros(n)
     t_start = time.monotonic()
     t_measure = t_start + WARMUP_S
+    wall_measure = time.time() + WARMUP_S  # the same moment on the senders' clock
     t_end = t_measure + duration_s
     next_rss = t_start
     next_t = t_start
@@ -321,6 +343,7 @@ def run_case(
             if delay > 0:
                 time.sleep(delay)
         time.sleep(0.2)
+        tel_payloads = tel.take()
     finally:
         pub.undeclare()
         for r in (cmds, tel, obs):
@@ -341,7 +364,7 @@ def run_case(
         k = int(np.searchsorted(obs_times, t_send)) - 1
         if k >= 0:
             ages.append(t_send - obs_times[k])
-    tels = [decode_telemetry(p) for t, p in tel.take() if t >= t_measure]
+    tels = [t for t in map(decode_telemetry, tel_payloads) if t.stamp >= wall_measure]
     ticking = [t for t in tels if t.tick_us > 0.0]
     states: dict[str, int] = {}
     for t in ticking:
