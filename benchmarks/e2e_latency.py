@@ -446,6 +446,7 @@ def start_controller(
     priority: int,
     cpus: tuple[int, ...] | None,
     trace: Path | None = None,
+    cpu_latency_us: int | None = None,
 ) -> Child:
     """A controller node of ``law`` (wait for it with :func:`wait_for_telemetry`)."""
     args = ["controller", "--robot", "iiwa14", "--scenario", str(scenario), "--law", law]
@@ -453,6 +454,8 @@ def start_controller(
     args += ["--realtime-priority", str(priority)]
     if cpus is not None:
         args += ["--cpus", ",".join(str(c) for c in cpus)]
+    if cpu_latency_us is not None:
+        args += ["--cpu-latency-us", str(cpu_latency_us)]
     env = None if trace is None else {"VEER_PATHTRACE": str(trace)}
     return Child(f"controller-{law}", args, log_dir, env)
 
@@ -545,6 +548,13 @@ def main(argv: list[str] | None = None) -> int:
         "(no binding) or a list such as 1 (default none)",
     )
     p.add_argument(
+        "--cpu-latency-us",
+        type=int,
+        default=None,
+        help="have the controller hold a CPU wake-up latency request (0: CPUs poll when idle; "
+        "needs root; default none)",
+    )
+    p.add_argument(
         "--breakdown",
         action="store_true",
         help="split each latency into its stages (the controller records its stamps)",
@@ -598,7 +608,14 @@ def main(argv: list[str] | None = None) -> int:
         for law in laws:
             trace = work / f"trace-{law}.npy" if args.breakdown else None
             ctl = start_controller(
-                law, endpoint, scenario, work, args.realtime_priority, args.cpus, trace
+                law,
+                endpoint,
+                scenario,
+                work,
+                args.realtime_priority,
+                args.cpus,
+                trace,
+                args.cpu_latency_us,
             )
             children.append(ctl)
             wait_for_telemetry(session, ctl)

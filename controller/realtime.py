@@ -29,6 +29,15 @@ reclaimed and faulted back in mid-tick. Without the permission (``CAP_SYS_NICE``
 The kernel's real-time throttling (``/proc/sys/kernel/sched_rt_runtime_us``, 95 % of each
 second by default) still bounds what ``SCHED_FIFO`` threads may take, so a runaway loop
 cannot lock the machine up.
+
+Idle states (``cpu_latency_us``, opt-in). A CPU that idles between two ticks halts, and the
+next state finds it slow to wake and cold: on the 2-core test VM the service's tick after
+1 ms of sleep took twice its back-to-back time, CPU time included, and each thread hop of
+the round trip paid a wake-up. Holding a PM QoS request on ``/dev/cpu_dma_latency`` (as
+``cyclictest`` does) keeps every CPU out of idle states slower than that to leave, with 0
+polling instead of halting, for as long as the process keeps the file open (it is released
+when the process exits). It costs power on a real machine and host CPU in a VM, so nothing
+asks for it by default. Needs write access to the device (root).
 """
 
 from __future__ import annotations
@@ -38,6 +47,7 @@ import ctypes.util
 import errno
 import os
 import resource
+import struct
 import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -69,6 +79,9 @@ _CAP_IPC_LOCK = 14
 DEFAULT_PRIORITY = 10
 
 _applied: bool | None = None
+#: The PM QoS request's open file, kept for the life of the process (closing it releases it).
+_latency_fd: int | None = None
+CPU_LATENCY_DEVICE = "/dev/cpu_dma_latency"
 #: The CPUs the process could use before :func:`enter_realtime` bound it (None: not bound).
 _cpus_before: set[int] | None = None
 
@@ -110,12 +123,15 @@ class RealtimeStatus:
         memory_locked: Whether the process's pages are locked as they are touched.
         cpus: The CPUs the calling thread is now bound to, or None when left as it was.
         reasons: Why a part that was asked for was not applied (empty when all was).
+        cpu_latency_us: The CPU wake-up latency this process holds a request for, us, or
+            None when it holds none.
     """
 
     priority: int
     memory_locked: bool
     cpus: tuple[int, ...] | None
     reasons: tuple[str, ...]
+    cpu_latency_us: int | None = None
 
     @property
     def fifo(self) -> bool:
@@ -128,6 +144,8 @@ class RealtimeStatus:
         parts.append("memory locked" if self.memory_locked else "memory not locked")
         if self.cpus is not None:
             parts.append("CPUs " + ",".join(str(c) for c in self.cpus))
+        if self.cpu_latency_us is not None:
+            parts.append(f"CPU wake-up latency <= {self.cpu_latency_us} us")
         text = ", ".join(parts)
         if self.reasons:
             text += " (" + "; ".join(self.reasons) + ")"
@@ -187,11 +205,30 @@ def _lock_memory() -> str | None:
     return f"memory not locked: mlockall failed ({errno.errorcode.get(code, code)})"
 
 
+def _hold_cpu_latency(us: int) -> str | None:
+    """Hold a PM QoS request for ``us`` on /dev/cpu_dma_latency; None, or why not."""
+    global _latency_fd
+    try:
+        fd = os.open(CPU_LATENCY_DEVICE, os.O_WRONLY)
+    except OSError as e:
+        return f"CPU wake-up latency not requested: {CPU_LATENCY_DEVICE}: {e.strerror}"
+    try:
+        os.write(fd, struct.pack("i", us))
+    except OSError as e:
+        os.close(fd)
+        return f"CPU wake-up latency not requested: {CPU_LATENCY_DEVICE}: {e.strerror}"
+    if _latency_fd is not None:
+        os.close(_latency_fd)  # the newer request replaces the older one
+    _latency_fd = fd
+    return None
+
+
 def enter_realtime(
     priority: int = DEFAULT_PRIORITY,
     *,
     lock_memory: bool = True,
     cpus: Sequence[int] | None = None,
+    cpu_latency_us: int | None = None,
 ) -> RealtimeStatus:
     """Real-time settings for the calling thread and the threads it starts from now on.
 
@@ -203,14 +240,16 @@ def enter_realtime(
             ``CAP_IPC_LOCK``).
         cpus: Bind the calling thread (and the threads it starts) to these CPUs; None: keep
             the current set.
+        cpu_latency_us: Hold a request that keeps every CPU out of idle states slower than
+            this to wake from, us (0: poll when idle), until the process exits; None: none.
 
     Returns:
         What was applied and, for each part asked for but not applied, why (permission,
         platform). Nothing raises for a refused permission.
 
     Raises:
-        ValueError: ``priority`` out of range, or ``cpus`` empty or naming a CPU this
-            process may not use.
+        ValueError: ``priority`` out of range, ``cpus`` empty or naming a CPU this
+            process may not use, or ``cpu_latency_us`` negative.
     """
     reasons: list[str] = []
     linux = sys.platform.startswith("linux") and hasattr(os, "sched_setscheduler")
@@ -219,6 +258,12 @@ def enter_realtime(
         raise ValueError(f"priority={priority!r}: expected 0 (off) or 1..{top}")
     if priority and not linux:
         reasons.append(f"no SCHED_FIFO on {sys.platform}")
+    if cpu_latency_us is not None and (
+        isinstance(cpu_latency_us, bool)
+        or not isinstance(cpu_latency_us, int)
+        or not 0 <= cpu_latency_us <= 2_000_000_000
+    ):
+        raise ValueError(f"cpu_latency_us={cpu_latency_us!r}: expected None or an integer >= 0")
     bound: tuple[int, ...] | None = None
     if cpus is not None:
         allowed = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else set()
@@ -243,7 +288,14 @@ def enter_realtime(
         locked = why is None
         if why is not None:
             reasons.append(why)
-    return RealtimeStatus(_fifo_priority() if linux else 0, locked, bound, tuple(reasons))
+    latency = None
+    if cpu_latency_us is not None:
+        why = _hold_cpu_latency(cpu_latency_us) if linux else "no PM QoS on " + sys.platform
+        if why is None:
+            latency = cpu_latency_us
+        else:
+            reasons.append(why)
+    return RealtimeStatus(_fifo_priority() if linux else 0, locked, bound, tuple(reasons), latency)
 
 
 def _fifo_priority() -> int:

@@ -52,6 +52,32 @@ def test_priority_out_of_range_is_refused(priority: object) -> None:
         enter_realtime(priority)  # type: ignore[arg-type]
 
 
+@pytest.mark.parametrize("latency", [-1, 0.5, True])
+def test_cpu_latency_must_be_a_count_of_microseconds(latency: object) -> None:
+    with pytest.raises(ValueError, match="cpu_latency_us"):
+        enter_realtime(0, lock_memory=False, cpu_latency_us=latency)  # type: ignore[arg-type]
+
+
+@pytest.mark.skipif(
+    not os.access("/dev/cpu_dma_latency", os.W_OK), reason="no write access to the PM QoS device"
+)
+def test_cpu_latency_request_is_held_while_the_process_runs() -> None:
+    got = _child(
+        """
+        import json, struct
+        from controller.realtime import enter_realtime
+        rt = enter_realtime(0, lock_memory=False, cpu_latency_us=7)
+        with open("/dev/cpu_dma_latency", "rb") as f:
+            in_force = struct.unpack("i", f.read(4))[0]
+        print(json.dumps({"latency": rt.cpu_latency_us, "in_force": in_force,
+                          "reasons": list(rt.reasons), "text": rt.describe()}))
+        """
+    )
+    assert got["latency"] == 7 and got["reasons"] == []
+    assert got["in_force"] <= 7, "the system's target is at most our request"
+    assert got["text"].endswith("CPU wake-up latency <= 7 us")
+
+
 @pytest.mark.skipif(not LINUX, reason="CPU affinity is Linux's")
 def test_cpus_outside_the_allowed_set_are_refused() -> None:
     allowed = os.sched_getaffinity(0)
@@ -88,17 +114,19 @@ def test_refused_permission_falls_back_with_the_reason() -> None:
         soft, hard = resource.getrlimit(resource.RLIMIT_MEMLOCK)
         if soft == resource.RLIM_INFINITY:
             resource.setrlimit(resource.RLIMIT_MEMLOCK, (1 << 16, 1 << 16))
-        rt = enter_realtime(10)
+        rt = enter_realtime(10, cpu_latency_us=0)
         print(json.dumps({"priority": rt.priority, "locked": rt.memory_locked,
+                          "latency": rt.cpu_latency_us,
                           "reasons": list(rt.reasons), "text": rt.describe(),
                           "policy": os.sched_getscheduler(0)}))
         """
     )
     assert got["priority"] == 0 and got["policy"] == os.SCHED_OTHER
-    assert not got["locked"]
-    fifo, lock = got["reasons"]
+    assert not got["locked"] and got["latency"] is None
+    fifo, lock, latency = got["reasons"]
     assert "SCHED_FIFO priority 10 refused" in fifo and "RLIMIT_RTPRIO is 0" in fifo
     assert "memory not locked" in lock and "RLIMIT_MEMLOCK" in lock
+    assert latency.startswith("CPU wake-up latency not requested: /dev/cpu_dma_latency")
     assert got["text"].startswith("normal scheduling, memory not locked (")
 
 

@@ -11,7 +11,8 @@ thread under ``SCHED_FIFO`` (``--realtime-priority``, default 10) where the syst
 it, so zenoh's network threads inherit it, and locks its memory
 (:func:`controller.realtime.enter_realtime`); the query worker and the planner go back to
 normal scheduling. Where it is not permitted the node logs why and runs as before.
-``--cpus`` binds it to chosen CPUs. Obstacles are taken as they arrive, between two ticks
+``--cpus`` binds it to chosen CPUs; ``--cpu-latency-us 0`` keeps the CPUs from halting
+while it runs (opt-in). Obstacles are taken as they arrive, between two ticks
 (:class:`transport.channels.FifoSubscriber` with ``notify``), so a state seldom waits for
 them.
 
@@ -60,6 +61,17 @@ def _priority(text: str) -> int:
         raise argparse.ArgumentTypeError(
             f"--realtime-priority {text!r}: expected 0 (off) or a priority 1..99"
         )
+    return value
+
+
+def _latency(text: str) -> int:
+    """``--cpu-latency-us``: an integer >= 0."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"--cpu-latency-us {text!r}: expected an integer >= 0")
     return value
 
 
@@ -117,6 +129,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="N",
         help="SCHED_FIFO priority 1-99 of the control and network threads where permitted "
         f"(else logged, normal scheduling); 0: leave the scheduling (default {REALTIME_PRIORITY})",
+    )
+    parser.add_argument(
+        "--cpu-latency-us",
+        type=_latency,
+        default=None,
+        metavar="US",
+        help="while the node runs, keep every CPU out of idle states slower than this to wake "
+        "(/dev/cpu_dma_latency, needs root; 0: CPUs poll when idle, costing power or a VM "
+        "host's CPU); default: no request",
     )
     parser.add_argument(
         "--cpus",
@@ -376,7 +397,10 @@ def run(args: argparse.Namespace) -> int:
     try:
         # Before the session opens, so that zenoh's network threads inherit it.
         rt = enter_realtime(
-            args.realtime_priority, lock_memory=args.realtime_priority > 0, cpus=args.cpus
+            args.realtime_priority,
+            lock_memory=args.realtime_priority > 0,
+            cpus=args.cpus,
+            cpu_latency_us=args.cpu_latency_us,
         )
     except ValueError as e:
         service.close()
