@@ -127,14 +127,21 @@ def _wait_for(try_recv: Callable[[], Any], timeout_s: float) -> Any:
             return item
 
 
+#: Least size of the zenoh ring behind a :class:`FifoSubscriber` that has a taking thread.
+FORWARD_RING_MIN = 256
+
+
 class _RingSubscriber:
-    def __init__(self, session: zenoh.Session, key: str, capacity: int) -> None:
+    def __init__(
+        self, session: zenoh.Session, key: str, capacity: int, *, ring: int | None = None
+    ) -> None:
         if capacity < 1:
             raise ValueError(f"capacity={capacity!r}: expected >= 1")
         self.key = key
         self.capacity = capacity
         self.saturations = 0
-        self._sub = session.declare_subscriber(key, zenoh.handlers.RingChannel(capacity))
+        size = capacity if ring is None else ring
+        self._sub = session.declare_subscriber(key, zenoh.handlers.RingChannel(size))
 
     def _take(self, limit: int) -> list[zenoh.Sample]:
         out: list[zenoh.Sample] = []
@@ -361,7 +368,11 @@ class FifoSubscriber(_RingSubscriber):
         *,
         notify: Callable[[], None] | None = None,
     ) -> None:
-        super().__init__(session, key, capacity)
+        # With a taking thread, zenoh's ring is only the hand-off to it: headroom there keeps
+        # a short stall of that thread (the GIL, load) from losing samples uncounted; the
+        # ``capacity`` bound and its count apply to the buffer the thread fills.
+        ring = capacity if notify is None else max(FORWARD_RING_MIN, 4 * capacity)
+        super().__init__(session, key, capacity, ring=ring)
         self._taken: collections.deque[Received] = collections.deque()
         self._overflowed = False
         self._forwarder: threading.Thread | None = None
