@@ -485,10 +485,17 @@ def test_osqp_starts_no_setup_it_has_no_time_for_and_keeps_its_workspace() -> No
     first, second, third = (random_problem(rng, n=8, n_in=k) for k in (10, 11, 12))
     solver.solve(first)
     kept = solver.solve(second)  # two setups: what one takes is known
-    with pytest.raises(SolverError) as caught:
-        solver.solve(third, time_limit_s=1e-4)  # far below any setup measured (>= 0.3 ms)
-    assert caught.value.status == SolveStatus.TIME_LIMIT_REACHED
-    assert caught.value.detail.startswith("no time left for a setup")
+    # 0.1 ms is far below any setup measured (>= 0.3 ms), but a loaded machine can take
+    # it all before the backend looks ("no time left to start", no setup either): retried.
+    details = []
+    for _ in range(5):
+        with pytest.raises(SolverError) as caught:
+            solver.solve(third, time_limit_s=1e-4)
+        assert caught.value.status == SolveStatus.TIME_LIMIT_REACHED
+        details.append(caught.value.detail)
+        if details[-1] != "no time left to start":
+            break
+    assert details[-1].startswith("no time left for a setup"), details
     again = solver.solve(second)  # the previous shape's workspace, still warm
     assert again.warm_started
     np.testing.assert_allclose(again.x, kept.x, atol=X_TOL)
