@@ -783,6 +783,7 @@ class ControlService:
         if resumed:
             # After a gap the last command is no longer what the arm does: start the
             # acceleration limit from the measured velocity.
+            self.counters["state_gaps"] += 1
             dq0 = None
             if dq_measured is not None:
                 dq0 = np.asarray(dq_measured, float)

@@ -80,8 +80,11 @@ TELEMETRY_COUNTERS = (
     "stale_periods",
     "protective_stops",
     "skipped_states",
+    "state_gaps",
 )
-"""Counter names the controller reports in :attr:`Telemetry.counters` (others may be added)."""
+"""Counter names the controller reports in :attr:`Telemetry.counters` (others may be added).
+``state_gaps`` counts joint states that arrived more than ``state_timeout`` after the one
+before: the acceleration limit restarted from the measured velocity there."""
 
 
 def _bounded(limit: float) -> Any:

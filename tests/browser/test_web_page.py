@@ -219,8 +219,9 @@ def test_dls_then_qp_switch_live_without_stop_or_acceleration_violation(
     # Acceleration: consecutive ticks' dq (telemetry dq is the command). A state arriving
     # more than state_timeout_s (0.02 s) after the last restarts the limit from the measured
     # velocity (controller/service.py): a pair with a gap in the input (a skipped or late
-    # state: sim stamps further apart than STATE_GAP_S, an idle telemetry between) is not
-    # held to the one-tick bound; the count of those is reported.
+    # state: sim stamps further apart than STATE_GAP_S, an idle telemetry between, a gap the
+    # controller counted in state_gaps) is not held to the one-tick bound; the count of those
+    # is reported.
     stamp_of = {tuple(c.dq): c.state_stamp for c in cmds}
     worst, pairs, gaps, bad = 0.0, 0, 0, []
     for prev, nxt in itertools.pairwise(tels):
@@ -228,8 +229,11 @@ def test_dls_then_qp_switch_live_without_stop_or_acceleration_violation(
             continue  # lost on the way, or an idle telemetry: no pair to compare
         s0, s1 = stamp_of.get(tuple(prev.dq)), stamp_of.get(tuple(nxt.dq))
         skipped = nxt.counters["skipped_states"] - prev.counters["skipped_states"]
+        # The controller's own count of states that came past state_timeout: such a gap can
+        # hide from the stamps (the control thread stalled between a tick and its telemetry).
+        reset = nxt.counters["state_gaps"] - prev.counters["state_gaps"]
         late = nxt.stamp - prev.stamp > PUBLISH_GAP_S
-        if s0 is None or s1 is None or s1 - s0 > STATE_GAP_S or skipped > 0 or late:
+        if s0 is None or s1 is None or s1 - s0 > STATE_GAP_S or skipped or reset or late:
             gaps += 1
             continue
         pairs += 1

@@ -143,6 +143,32 @@ def test_disable_decelerates_within_the_acceleration_limit(service_factory) -> N
     assert out.telemetry["supervisor"] == "DISABLED" and out.telemetry["enabled"] is False
 
 
+def test_a_gap_in_the_states_restarts_the_acceleration_limit_from_the_measured_velocity(
+    service_factory,
+) -> None:
+    s = service_factory(enabled=True)
+    plant = _plant(s)
+    out, t = _run(s, plant, 10.0, 1200, every=5)
+    dq = out.dq
+    assert np.abs(dq).max() > 0.05  # moving along the plan
+    gaps = out.telemetry["counters"]["state_gaps"]
+    step = s.robot.ddq_max_rad_s2 * DT * (1 + 1e-9) + 1e-12
+    # A state on time is held to the last command.
+    t += DT
+    out = s.on_joint_state(plant.measure(), t, dq_measured=np.zeros_like(dq))
+    assert np.all(np.abs(out.dq - dq) <= step)
+    assert out.telemetry["counters"]["state_gaps"] == gaps
+    dq = out.dq
+    # The next one comes 30 ms later (state_timeout 20 ms), the arm stopped meanwhile (a
+    # driver's own stop): the limit starts from the measured velocity, not the last command.
+    t += 0.03
+    s.on_obstacles("scripted", _obs(FAR), t)
+    out = s.on_joint_state(plant.measure(), t, dq_measured=np.zeros_like(dq))
+    assert np.all(np.abs(out.dq) <= step)
+    assert np.abs(out.dq - dq).max() > step.max()
+    assert out.telemetry["counters"]["state_gaps"] == gaps + 1
+
+
 @pytest.mark.parametrize("key", sorted(CONFIG_RANGES))
 def test_config_ranges_refuse_out_of_range_and_change_nothing(shared_service, key) -> None:
     svc = shared_service
