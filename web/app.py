@@ -231,6 +231,7 @@ class WebApp:
         self._last_info: str | None = None
         self._last_config_refresh = 0.0
         self._step_count = 0
+        self._frame_errors = 0  # frames viser failed to take (see _update)
         self._counters = {"rejected": 0, "telemetry": 0, "queries": 0}
         self._regions: dict[str, Any] = {}
         self._region_len = np.zeros(0)
@@ -681,7 +682,15 @@ class WebApp:
         period = 1.0 / self.cfg.scene_hz
         next_t = time.monotonic()
         while not self._stop.is_set():
-            self._step()
+            try:
+                self._step()
+            except RuntimeError as e:
+                # viser 1.1 pulses its asyncio.Event from this thread too (its message
+                # buffer's push), which races the event loop's own use of it ("deque mutated
+                # during iteration"). The frame is redrawn whole from the state next step;
+                # letting the error end this thread froze the page for good.
+                self._frame_errors += 1
+                log.warning("web: a frame failed in viser (%s); drawing the next one", e)
             next_t += period
             delay = next_t - time.monotonic()
             if delay < -period:
@@ -1097,6 +1106,7 @@ class WebApp:
             "controls": controls,
             "counters": dict(self._counters),
             "steps": self._step_count,
+            "frame_errors": self._frame_errors,
         }
         with self._state_lock:
             self._state = state

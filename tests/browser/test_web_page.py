@@ -13,6 +13,7 @@ import io
 import itertools
 import math
 import re
+import threading
 import time
 from collections.abc import Iterator
 from typing import Any
@@ -440,3 +441,27 @@ def test_with_a_token_the_controls_appear_only_after_unlocking(
             screenshot(page)
         finally:
             page.close()
+
+
+def test_the_update_thread_survives_a_frame_that_viser_fails(app: Any) -> None:
+    """viser 1.1 pulses its asyncio.Event from the pushing thread, which can race its event
+    loop and raise in our update thread ("deque mutated during iteration"; once it ended
+    that thread and froze the page). One failing frame is counted and the next ones come."""
+    real_step = app._step
+    failed = threading.Event()
+
+    def failing_once() -> None:
+        if not failed.is_set():
+            failed.set()
+            raise RuntimeError("deque mutated during iteration")
+        real_step()
+
+    errors = app.snapshot()["frame_errors"]
+    app._step = failing_once  # the update thread looks the method up every frame
+    try:
+        wait_until(failed.is_set, 5.0, "the failing frame")
+        steps = app.snapshot()["steps"]
+        wait_until(lambda: app.snapshot()["steps"] > steps + 5, 5.0, "frames after it")
+    finally:
+        del app._step  # the class's method again
+    assert app.snapshot()["frame_errors"] == errors + 1
