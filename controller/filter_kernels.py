@@ -40,7 +40,10 @@ from types import SimpleNamespace
 import numpy as np
 
 from robots.kernels import register_warmup
-from tasks.kernels import CLOUD_BLOCK, _perpendicular  # shared helper, compiled in here too
+
+# Shared helpers, compiled in here too (_pair_normal calls tasks.kernels' compiled
+# _unit_normal through that module's globals: kernels() below has it compile first).
+from tasks.kernels import CLOUD_BLOCK, _pair_normal, _speed_radius
 
 __all__ = [
     "CODE_BAD_RADIUS",
@@ -83,9 +86,6 @@ _IP_HEAD = 4
 # overflow a sum over any cloud (1e200 × 1e100 pairs is still finite).
 _BLOCK = CLOUD_BLOCK  # the pairs of a cloud summary's block
 _HUGE = 1e100
-
-# Same threshold as tasks.geometry / tasks.kernels: below it a pair is coincident.
-MIN_CENTRE_DIST_M = 1e-12
 
 # Slots of the float parameter vector ``fp`` (float64, F_SIZE).
 F_XI = 0  # damper gain ξ, m/s
@@ -143,21 +143,6 @@ def _sumsq(x):
         s0 += x[i] * x[i]
         i += 1
     return (s0 + s1) + (s2 + s3)
-
-
-def _unit_normal(dx, dy, dz, abx, aby, abz):
-    """(P_r − P_o)/|P_r − P_o|, or a unit vector across the axis ``ab`` for a coincident
-    pair (tasks.kernels' rule); scalars only, so that it inlines into the loops."""
-    cd = math.sqrt(dx * dx + dy * dy + dz * dz)
-    if cd <= MIN_CENTRE_DIST_M:
-        return _perpendicular(abx, aby, abz)
-    return dx / cd, dy / cd, dz / cd
-
-
-def _speed_radius(s, r0, t_react, r_max):
-    """``min(max(s, 0) T + r0, r_max)`` for the approach speed s (tasks.kernels' order)."""
-    s = max(s, 0.0) * t_react + r0
-    return min(s, r_max)
 
 
 def _select(cand_f, cand_d, cand_r, count, cap, heap):
@@ -510,14 +495,7 @@ def _fill_views(
                                     r = rj
                                 elif rj > r0 and d < rj:
                                     if rmode == RADIUS_SPARSE:
-                                        tk = t[k, jj]
-                                        abx, aby, abz = seg_ab[k, 0], seg_ab[k, 1], seg_ab[k, 2]
-                                        nx, ny, nz = _unit_normal(
-                                            seg_a[k, 0] + abx * tk - po[jj, 0],
-                                            seg_a[k, 1] + aby * tk - po[jj, 1],
-                                            seg_a[k, 2] + abz * tk - po[jj, 2],
-                                            abx, aby, abz,
-                                        )  # fmt: skip
+                                        nx, ny, nz = _pair_normal(seg_a, seg_ab, po, t, k, jj)
                                     else:
                                         nx, ny, nz = n3[0, k, jj], n3[1, k, jj], n3[2, k, jj]
                                     s = nx * vel[jj, 0] + ny * vel[jj, 1] + nz * vel[jj, 2]
@@ -600,13 +578,7 @@ def _fill_views(
             if stored:
                 n0, n1, n2 = n3[0, k, j], n3[1, k, j], n3[2, k, j]
             else:
-                abx, aby, abz = seg_ab[k, 0], seg_ab[k, 1], seg_ab[k, 2]
-                n0, n1, n2 = _unit_normal(
-                    seg_a[k, 0] + abx * tk - po[j, 0],
-                    seg_a[k, 1] + aby * tk - po[j, 1],
-                    seg_a[k, 2] + abz * tk - po[j, 2],
-                    abx, aby, abz,
-                )  # fmt: skip
+                n0, n1, n2 = _pair_normal(seg_a, seg_ab, po, t, k, j)
             ea = ip[_IP_HEAD + e_count + k]
             eb = ip[_IP_HEAD + e_count + n_regions + k]
             fa = ip[_IP_HEAD + ea]
@@ -895,8 +867,7 @@ def _accept(x, dq_law, C, bupper, blower, p, e, accept_tol):
 
 _HELPERS = (
     "_sumsq",
-    "_perpendicular",
-    "_unit_normal",
+    "_pair_normal",
     "_speed_radius",
     "_select",
     "_uniform_exact",
@@ -1002,6 +973,9 @@ def kernels() -> SimpleNamespace:
     if _compiled is None:
         import numba  # deferred: importing the controller must not import numba
 
+        import tasks.kernels
+
+        tasks.kernels.kernels()  # the shared helpers' callees, compiled in their own module
         space = globals()
         options = {"cache": True, "nogil": True, "error_model": "numpy"}
         space.update(_pointer_helpers(numba))

@@ -53,6 +53,34 @@ def _perpendicular(abx: float, aby: float, abz: float) -> tuple[float, float, fl
     return px / pn, py / pn, pz / pn
 
 
+def _unit_normal(dx, dy, dz, abx, aby, abz):
+    """(P_r − P_o)/|P_r − P_o| for ``d = P_r − P_o``, or a unit vector across the axis ``ab``
+    for a coincident pair (tasks.geometry's rule); scalars only, so that it inlines."""
+    cd = math.sqrt(dx * dx + dy * dy + dz * dz)
+    if cd <= MIN_CENTRE_DIST_M:
+        return _perpendicular(abx, aby, abz)
+    return dx / cd, dy / cd, dz / cd
+
+
+def _pair_normal(a, ab, po, t, k, j):
+    """:func:`_unit_normal` of pair (k, j), from region k's closest point ``a_k + t_kj ab_k``
+    to obstacle j's centre ``po_j``."""
+    tk = t[k, j]
+    abx, aby, abz = ab[k, 0], ab[k, 1], ab[k, 2]
+    return _unit_normal(
+        a[k, 0] + abx * tk - po[j, 0],
+        a[k, 1] + aby * tk - po[j, 1],
+        a[k, 2] + abz * tk - po[j, 2],
+        abx, aby, abz,
+    )  # fmt: skip
+
+
+def _speed_radius(s, r0, t_react, r_max):
+    """The influence radius ``min(max(s, 0) T + r0, r_max)`` for the approach speed s."""
+    s = max(s, 0.0) * t_react + r0
+    return min(s, r_max)
+
+
 def _segment_terms(a, b, ab, ab_a, inv_ab_sq):
     """Per region k: ``ab = b - a``, ``a . ab`` and ``1 / max(|ab|^2, floor)`` (in place)."""
     for k in range(a.shape[0]):
@@ -290,11 +318,7 @@ def _pair_geometry(kk, jj, t, a, ab, po, points, normals):
         points[i, 1] = py
         points[i, 2] = pz
         dx, dy, dz = px - po[j, 0], py - po[j, 1], pz - po[j, 2]
-        cd = math.sqrt(dx * dx + dy * dy + dz * dz)
-        if cd <= MIN_CENTRE_DIST_M:
-            nx, ny, nz = _perpendicular(ab[k, 0], ab[k, 1], ab[k, 2])
-        else:
-            nx, ny, nz = dx / cd, dy / cd, dz / cd
+        nx, ny, nz = _unit_normal(dx, dy, dz, ab[k, 0], ab[k, 1], ab[k, 2])
         normals[i, 0] = nx
         normals[i, 1] = ny
         normals[i, 2] = nz
@@ -320,8 +344,7 @@ def _radius_dense(n3, vel, r0, t_react, r_max, out):
     for k in range(k_count):
         for j in range(m_count):
             s = n3[0, k, j] * vel[j, 0] + n3[1, k, j] * vel[j, 1] + n3[2, k, j] * vel[j, 2]
-            s = max(s, 0.0) * t_react + r0
-            out[k, j] = min(s, r_max)
+            out[k, j] = _speed_radius(s, r0, t_react, r_max)
 
 
 def _reach(vel, r0, t_react, r_max):
@@ -343,18 +366,9 @@ def _radius_sparse(dist, t, a, ab, po, vel, r0, t_react, r_max, out):
         for j in range(m_count):
             rj = reach[j]
             if rj > r0 and dist[k, j] < rj:
-                tk = t[k, j]
-                dx = a[k, 0] + ab[k, 0] * tk - po[j, 0]
-                dy = a[k, 1] + ab[k, 1] * tk - po[j, 1]
-                dz = a[k, 2] + ab[k, 2] * tk - po[j, 2]
-                cd = math.sqrt(dx * dx + dy * dy + dz * dz)
-                if cd <= MIN_CENTRE_DIST_M:
-                    nx, ny, nz = _perpendicular(ab[k, 0], ab[k, 1], ab[k, 2])
-                else:
-                    nx, ny, nz = dx / cd, dy / cd, dz / cd
+                nx, ny, nz = _pair_normal(a, ab, po, t, k, j)
                 s = nx * vel[j, 0] + ny * vel[j, 1] + nz * vel[j, 2]
-                s = max(s, 0.0) * t_react + r0
-                out[k, j] = min(s, r_max)
+                out[k, j] = _speed_radius(s, r0, t_react, r_max)
             else:
                 out[k, j] = r0
 
@@ -369,8 +383,7 @@ def _radius_sparse_stored(dist, n3, vel, r0, t_react, r_max, out):
             rj = reach[j]
             if rj > r0 and dist[k, j] < rj:
                 s = n3[0, k, j] * vel[j, 0] + n3[1, k, j] * vel[j, 1] + n3[2, k, j] * vel[j, 2]
-                s = max(s, 0.0) * t_react + r0
-                out[k, j] = min(s, r_max)
+                out[k, j] = _speed_radius(s, r0, t_react, r_max)
             else:
                 out[k, j] = r0
 
@@ -409,18 +422,8 @@ def _cloud_pair_radius(d, k, j, t, a, ab, po, vel, r0, t_react, r_max):
     rj = min(math.sqrt(vx * vx + vy * vy + vz * vz) * t_react + r0, r_max)
     if not (rj > r0 and d < rj):
         return r0
-    tk = t[k, j]
-    dx = a[k, 0] + ab[k, 0] * tk - po[j, 0]
-    dy = a[k, 1] + ab[k, 1] * tk - po[j, 1]
-    dz = a[k, 2] + ab[k, 2] * tk - po[j, 2]
-    cd = math.sqrt(dx * dx + dy * dy + dz * dz)
-    if cd <= MIN_CENTRE_DIST_M:
-        nx, ny, nz = _perpendicular(ab[k, 0], ab[k, 1], ab[k, 2])
-    else:
-        nx, ny, nz = dx / cd, dy / cd, dz / cd
-    s = nx * vx + ny * vy + nz * vz
-    s = max(s, 0.0) * t_react + r0
-    return min(s, r_max)
+    nx, ny, nz = _pair_normal(a, ab, po, t, k, j)
+    return _speed_radius(nx * vx + ny * vy + nz * vz, r0, t_react, r_max)
 
 
 def _cloud_pick(dist, near, t, a, ab, po, vel, r0, t_react, r_max, d_crit):
@@ -587,6 +590,9 @@ def _joint_bounds(q, dq_prev, q_min, q_max, v_max, a_max, k, dt, braking, lower,
 
 _HELPERS = (
     "_perpendicular",
+    "_unit_normal",
+    "_pair_normal",
+    "_speed_radius",
     "_segment_terms",
     "_dense_core",
     "_cloud_core",
