@@ -39,7 +39,10 @@ from types import SimpleNamespace
 import numpy as np
 
 from robots.kernels import register_warmup
-from tasks.kernels import CLOUD_BLOCK, _perpendicular  # shared helper, compiled in here too
+
+# A shared helper, compiled in here too (it calls tasks.kernels' compiled _unit_normal
+# through that module's globals: kernels() below has it compile first).
+from tasks.kernels import CLOUD_BLOCK, _pair_normal
 
 __all__ = ["N_PRM", "PRM", "kernels", "warmup"]
 
@@ -1025,7 +1028,7 @@ def _prepare(fw, iw, sense, J, T, p_d, R_d, v_d, w_d, q, q_post, dq_prev, Jw, po
                                 if stored:
                                     nx, ny, nz = n3[0, k, j], n3[1, k, j], n3[2, k, j]
                                 else:
-                                    nx, ny, nz = _pair_normal(t, seg_a, seg_ab, po, k, j)
+                                    nx, ny, nz = _pair_normal(seg_a, seg_ab, po, t, k, j)
                                 s = nx * vel[j, 0] + ny * vel[j, 1] + nz * vel[j, 2]
                                 s = max(s, 0.0) * t_react + r0
                                 r_eff[k, j] = min(s, r_max)
@@ -1091,7 +1094,7 @@ def _prepare(fw, iw, sense, J, T, p_d, R_d, v_d, w_d, q, q_post, dq_prev, Jw, po
                 normals[i, 1] = n3[1, k, j]
                 normals[i, 2] = n3[2, k, j]
             else:
-                nx, ny, nz = _pair_normal(t, seg_a, seg_ab, po, k, j)
+                nx, ny, nz = _pair_normal(seg_a, seg_ab, po, t, k, j)
                 normals[i, 0] = nx
                 normals[i, 1] = ny
                 normals[i, 2] = nz
@@ -1121,7 +1124,7 @@ def _prepare(fw, iw, sense, J, T, p_d, R_d, v_d, w_d, q, q_post, dq_prev, Jw, po
                     if stored:
                         rep_n[0], rep_n[1], rep_n[2] = n3[0, k, j], n3[1, k, j], n3[2, k, j]
                     else:
-                        rep_n[0], rep_n[1], rep_n[2] = _pair_normal(t, seg_a, seg_ab, po, k, j)
+                        rep_n[0], rep_n[1], rep_n[2] = _pair_normal(seg_a, seg_ab, po, t, k, j)
                     _region_jacobian(Jw, pos, fids, support, ia, ib, k, tb, False, rep_J)
                     prm[S_REP_SPEED] = a_v * prm[S_V_REP]
     for i in range(p, rows):
@@ -1182,19 +1185,6 @@ def _prepare(fw, iw, sense, J, T, p_d, R_d, v_d, w_d, q, q_post, dq_prev, Jw, po
         code = 1
     iw[I_CODE] = code
     return code + 8 * need1 + 16 * p
-
-
-def _pair_normal(t, a, ab, po, k, j):
-    """The unit normal of pair (k, j) from its axis parameter (tasks.kernels._pair_geometry)."""
-    tk = t[k, j]
-    px = a[k, 0] + ab[k, 0] * tk
-    py = a[k, 1] + ab[k, 1] * tk
-    pz = a[k, 2] + ab[k, 2] * tk
-    dx, dy, dz = px - po[j, 0], py - po[j, 1], pz - po[j, 2]
-    cd = math.sqrt(dx * dx + dy * dy + dz * dz)
-    if cd <= _MIN_CENTRE_DIST_M:
-        return _perpendicular(ab[k, 0], ab[k, 1], ab[k, 2])
-    return dx / cd, dy / cd, dz / cd
 
 
 def _region_jacobian(Jw, pos, fids, support, ia, ib, k, ti, batched, out):
@@ -1345,14 +1335,13 @@ _add_repulsion_h = _add_repulsion
 _hqp_null_h = _hqp_null
 _assemble_level2_h = _assemble_level2
 _level3_h = _level3
-_MIN_CENTRE_DIST_M = 1e-12
 
 
 # --------------------------------------------------------------------------- compilation
 
 _HELPERS = ("_log3", "_rot_error", "_cholesky", "_jacobi_min_eig", "_task_damping_sq",
             "_level3_rows", "_unpack_obj", "_unpack_qp", "_unpack_l2", "layout", "_pair_normal",
-            "_perpendicular", "_region_jacobian")  # fmt: skip
+            "_region_jacobian")  # fmt: skip
 #: Kernels also called from other kernels, compiled as helpers too under ``<name>_h``.
 _SHARED = ("_objective", "_assemble", "_add_repulsion", "_hqp_null", "_assemble_level2", "_level3")
 #: Fused kernels, compiled lazily for the types of their warm-up calls (QpWorkspace).
@@ -1409,6 +1398,9 @@ def kernels() -> SimpleNamespace:
     if _compiled is None:
         import numba  # deferred: importing the laws must not import numba
 
+        import tasks.kernels
+
+        tasks.kernels.kernels()  # the shared helper's callees, compiled in their own module
         space = globals()
         options = {"cache": True, "nogil": True, "error_model": "numpy"}
         for name in _HELPERS:
