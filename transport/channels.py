@@ -127,8 +127,10 @@ def _wait_for(try_recv: Callable[[], Any], timeout_s: float) -> Any:
             return item
 
 
-#: Least size of the zenoh ring behind a :class:`FifoSubscriber` that has a taking thread.
-FORWARD_RING_MIN = 256
+#: Least size of a zenoh ring that is more than the subscriber's buffer: the hand-off to a
+#: :class:`FifoSubscriber`'s taking thread, or a :class:`LatestSubscriber`'s ring shared with
+#: its wake-ups (one per :meth:`LatestSubscriber.wake`, e.g. per obstacle message).
+HEADROOM_RING_MIN = 256
 
 
 class _RingSubscriber:
@@ -139,9 +141,10 @@ class _RingSubscriber:
             raise ValueError(f"capacity={capacity!r}: expected >= 1")
         self.key = key
         self.capacity = capacity
+        #: Size of zenoh's ring: past it zenoh drops the oldest sample, uncounted.
+        self.ring = capacity if ring is None else ring
         self.saturations = 0
-        size = capacity if ring is None else ring
-        self._sub = session.declare_subscriber(key, zenoh.handlers.RingChannel(size))
+        self._sub = session.declare_subscriber(key, zenoh.handlers.RingChannel(self.ring))
 
     def _take(self, limit: int) -> list[zenoh.Sample]:
         out: list[zenoh.Sample] = []
@@ -150,7 +153,7 @@ class _RingSubscriber:
             if sample is None:
                 break
             out.append(sample)
-        if len(out) >= self.capacity:
+        if len(out) >= self.ring:
             self.saturations += 1
         return out
 
@@ -173,8 +176,9 @@ class LatestSubscriber(_RingSubscriber):
     Args:
         session: An open zenoh session.
         key: Key expression to subscribe to.
-        capacity: Ring size. With ``capacity > 1`` a poll can count the samples it skipped;
-            when the ring fills, zenoh drops the oldest without counting (``saturated``).
+        capacity: Ring size (with ``wake``, at least :data:`HEADROOM_RING_MIN`: the wake-ups
+            share the ring). With a ring > 1 a poll can count the samples it skipped; when
+            the ring fills, zenoh drops the oldest without counting (``saturated``).
         wake: :meth:`recv` blocks in the ring's own ``recv()`` and returns as soon as a sample
             arrives, instead of polling every :data:`POLL_INTERVAL_S`; a timer thread ends the
             wait at its timeout (see the module docstring).
@@ -186,7 +190,10 @@ class LatestSubscriber(_RingSubscriber):
     def __init__(
         self, session: zenoh.Session, key: str, capacity: int = 16, *, wake: bool = False
     ) -> None:
-        super().__init__(session, key, capacity)
+        # With wake, the wake-ups share zenoh's ring: headroom keeps a burst of them (one per
+        # obstacle message) from pushing a state out uncounted.
+        ring = max(HEADROOM_RING_MIN, capacity) if wake else None
+        super().__init__(session, key, capacity, ring=ring)
         self._handler: Any = None
         self._woken = False  # a wake() token was taken out since the last poll/recv
         if not wake:
@@ -255,7 +262,7 @@ class LatestSubscriber(_RingSubscriber):
         out: list[zenoh.Sample] = []
         while len(out) < limit and (sample := self._try_recv()) is not None:
             out.append(sample)
-        if len(out) >= self.capacity:
+        if len(out) >= self.ring:
             self.saturations += 1
         return out
 
@@ -308,14 +315,14 @@ class LatestSubscriber(_RingSubscriber):
 
     def poll(self) -> Polled:
         """The newest sample since the last call and how many were skipped; never blocks."""
-        samples = self._take(self.capacity)
+        samples = self._take(self.ring)
         if not samples:
             return Polled(None, 0, False, self._take_woken())
         arrival = time.monotonic()
         return Polled(
             _to_received(samples[-1], arrival),
             len(samples) - 1,
-            len(samples) >= self.capacity,
+            len(samples) >= self.ring,
             self._take_woken(),
         )
 
@@ -328,10 +335,10 @@ class LatestSubscriber(_RingSubscriber):
             first = self._block(timeout_s)
         if first is None:
             return Polled(None, 0, False, self._take_woken())
-        later = self._take(self.capacity)
+        later = self._take(self.ring)
         arrival = time.monotonic()
         newest = later[-1] if later else first
-        saturated = len(later) + 1 >= self.capacity
+        saturated = len(later) + 1 >= self.ring
         return Polled(_to_received(newest, arrival), len(later), saturated, self._take_woken())
 
     def close(self) -> None:
@@ -371,7 +378,7 @@ class FifoSubscriber(_RingSubscriber):
         # With a taking thread, zenoh's ring is only the hand-off to it: headroom there keeps
         # a short stall of that thread (the GIL, load) from losing samples uncounted; the
         # ``capacity`` bound and its count apply to the buffer the thread fills.
-        ring = capacity if notify is None else max(FORWARD_RING_MIN, 4 * capacity)
+        ring = capacity if notify is None else max(HEADROOM_RING_MIN, 4 * capacity)
         super().__init__(session, key, capacity, ring=ring)
         self._taken: collections.deque[Received] = collections.deque()
         self._overflowed = False

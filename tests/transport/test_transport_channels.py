@@ -160,6 +160,18 @@ def test_wake_ends_a_blocked_recv_from_another_thread(local: zenoh.Session) -> N
         assert sub.poll() == (None, 0, False, False)
 
 
+def test_a_burst_of_wake_ups_does_not_push_a_state_out_of_the_ring(local: zenoh.Session) -> None:
+    """The wake-ups share the state's ring (one per obstacle message in the controller):
+    more of them than ``capacity`` between two takes must not drop the state uncounted."""
+    with LatestSubscriber(local, KEYS.joint_state, capacity=16, wake=True) as sub:
+        local.put(KEYS.joint_state, b"s")
+        for _ in range(100):
+            sub.wake()
+        polled = sub.recv(1.0)
+        assert polled.sample is not None and polled.sample.payload == b"s"
+        assert polled.woken and not polled.saturated and sub.saturations == 0
+
+
 def test_wake_needs_a_woken_subscriber(local: zenoh.Session) -> None:
     with LatestSubscriber(local, KEYS.joint_state) as sub, pytest.raises(ValueError, match="wake"):
         sub.wake()
