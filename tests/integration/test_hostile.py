@@ -18,6 +18,7 @@ from collections.abc import Iterator
 
 import numpy as np
 import pytest
+import zenoh
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from junk_payloads import hostile, refused
@@ -97,7 +98,11 @@ def system(module_hub: Hub, module_procs: Procs) -> Iterator[tuple[Hub, Robot, C
             module_procs.alive,
         )
         keys = (KEYS.joint_state, KEYS.servo, *OBSTACLE_KEYS)
-        pubs = {k: module_hub.session.declare_publisher(k) for k in keys}
+        # Blocking: with zenoh's default (drop), a payload over its 64 KiB batch (the
+        # oversize junk, sent in fragments) was dropped at this end when the link was busy,
+        # before the controller could count it (1 run in ~5).
+        block = zenoh.CongestionControl.BLOCK
+        pubs = {k: module_hub.session.declare_publisher(k, congestion_control=block) for k in keys}
         yield module_hub, robot, tel, pubs
     finally:
         for pub in pubs.values():
@@ -167,7 +172,13 @@ def test_hostile_payloads_are_refused_and_counted(system, data) -> None:
         skipped = c["skipped_states"] - base["skipped_states"]
         return rejected + skipped == expected and (rejected, skipped)
 
-    rejected, skipped = wait_for(accounted, 5.0, f"{expected} payloads accounted for")
+    try:
+        rejected, skipped = wait_for(accounted, 5.0, f"{expected} payloads accounted for")
+    except AssertionError as timeout:
+        c = _counters(tel)
+        sizes = [len(p) for p in (*states, *(p for _, p in obstacles), *servos)]
+        deltas = {k: c[k] - base[k] for k in ("rejected_messages", "skipped_states")}
+        raise AssertionError(f"{timeout}: counted {deltas}, payload sizes {sizes}") from None
     time.sleep(0.03)
     assert accounted() == (rejected, skipped)  # and no more
     assert skipped <= len(states) - 1  # each skipped junk state was superseded by junk
