@@ -478,19 +478,25 @@ def test_no_time_left_raises_before_solving(solver: QPSolver) -> None:
 
 @pytest.mark.skipif("osqp" not in SOLVERS, reason="osqp is not installed")
 def test_osqp_starts_no_setup_it_has_no_time_for_and_keeps_its_workspace() -> None:
-    """An OSQP setup (mostly osqp's own Python, ~0.5 ms here) cannot be interrupted: with
-    less time left than a setup takes, a new shape is refused and the workspace stays."""
+    """An OSQP setup cannot be interrupted: with less time left than half of what a setup
+    is expected to take, a new shape is refused and the workspace stays."""
+    from controller.solvers.osqp_backend import SETUP_FIT
+
     solver = make_solver("osqp")
     rng = np.random.default_rng(59)
-    first, second, third = (random_problem(rng, n=8, n_in=k) for k in (10, 11, 12))
+    # 40 variables and 200 rows: a setup takes ~0.4-0.8 ms here, far above the limit below
+    # (8 variables set up in ~30-150 µs, too close to what the validation alone can take).
+    first, second, third = (random_problem(rng, n=40, n_in=k) for k in (200, 201, 202))
     solver.solve(first)
     kept = solver.solve(second)  # two setups: what one takes is known
-    # 0.1 ms is far below any setup measured (>= 0.3 ms), but a loaded machine can take
-    # it all before the backend looks ("no time left to start", no setup either): retried.
+    limit_s = 1e-4
+    assert solver.expected_setup_s > 2.0 * limit_s / SETUP_FIT  # the rule applies
+    # A loaded machine can take the whole limit before the backend looks ("no time left to
+    # start", no setup either): retried.
     details = []
     for _ in range(5):
         with pytest.raises(SolverError) as caught:
-            solver.solve(third, time_limit_s=1e-4)
+            solver.solve(third, time_limit_s=limit_s)
         assert caught.value.status == SolveStatus.TIME_LIMIT_REACHED
         details.append(caught.value.detail)
         if details[-1] != "no time left to start":

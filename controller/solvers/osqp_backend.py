@@ -1,4 +1,4 @@
-"""OSQP backend: one ``osqp.OSQP`` workspace kept alive, updated and warm-started every tick.
+"""OSQP backend: one native OSQP workspace kept alive, updated and warm-started every tick.
 
 OSQP solves ``min ½ xᵀPx + qᵀx  s.t.  l ≤ C x ≤ u``. The three constraint blocks are stacked as
 
@@ -12,34 +12,40 @@ zero becomes nonzero. The workspace is set up again only when the :class:`QPShap
 after a failed solve. Matrix updates are skipped when ``P`` or ``[G; A]`` are bit-for-bit equal
 to the previous tick's, since each one costs a KKT refactorisation.
 
+Native calls. The backend drives osqp's compiled extension (``osqp.ext_builtin``, the module
+``osqp.OSQP`` itself wraps) directly: its ``OSQPSolver`` is built from ``CSC`` views of arrays
+laid out here once per shape (int32 indices, sorted, explicit zeros kept), updated with
+``update_data_vec``/``update_data_mat`` and read back from ``info``/``solution``. The Python
+wrapper around it re-validates and converts on every call what this backend already holds in
+OSQP's layout: its ``setup`` (scipy's ``tril``/``triu``, casts, index sorting, settings copied
+one by one) took 147 µs of CPU against 30 µs for the same native setup, and its
+``update``/``solve`` (constants looked up through ``importlib``, a namespace of every info
+field) 64 µs against 50 µs, measured on 8 variables and 28 rows here.
+
 Time limit: OSQP's ``time_limit`` (seconds, checked after every ADMM iteration against the
 setup time on a first solve, else the update time, plus the iterations so far; OSQP 1.x source,
 ``osqp_solve``) is set to what is left of the solve's limit before the setup or update, and
 back to the configured value (OSQP's "off", 1e10 s, by default) for a solve without one.
-Polishing, which runs after the iterations, is not bounded by it, nor is a setup (the Python
-side of ``osqp.OSQP.setup`` alone, ~230 µs for 8 variables here, against 23 µs of native
-setup): a setup needed with less than :data:`SETUP_FIT` (half) of what it is expected to
-take left is not started (status ``time_limit_reached``; the workspace of the previous shape
-is kept). One started overruns the limit by about half a setup at most; requiring a whole
-one would leave a law whose problem changed shape on the old shape for good at the 1 kHz
-service's budget (500 µs, of which the qp law's build takes ~200). Where a setup costs more
-than twice what a tick has left it still does: the law then falls back until its problem
-has the old shape again (measured here for qp on OSQP under load: every tick of 300, see
-benchmarks/README.md). The expectation is the CPU time of the last setup,
-times :data:`SETUP_ESTIMATE_DECAY` for each setup not started since (so that one that took
-long, like the first in a cold process at 2-3 times the others, cannot hold the next ones off
-for good), but never below the least CPU time a setup took (the first left out). Measured on
-this shared machine: a setup takes ~450-650 µs of CPU, a shape change with its solve ~0.9 ms.
+Polishing, which runs after the iterations, is not bounded by it, nor is a setup: a setup
+needed with less than :data:`SETUP_FIT` (half) of what it is expected to take left is not
+started (status ``time_limit_reached``; the workspace of the previous shape is kept). One
+started overruns the limit by about half a setup at most; requiring a whole one would leave a
+law whose problem changed shape on the old shape for good where setups are slow. The
+expectation is the CPU time of the last setup, times :data:`SETUP_ESTIMATE_DECAY` for each
+setup not started since (so that one that took long, like the first in a cold process at 2-3
+times the others, cannot hold the next ones off for good), but never below the least CPU time
+a setup took (the first left out). In the 1 kHz service's budget (500 µs) the qp law's build
+leaves ~300 µs, so a native setup, tens of µs for a tick-sized problem, mostly fits.
 """
 
 from __future__ import annotations
 
 import time
+from types import SimpleNamespace
 from typing import Any, ClassVar
 
 import numpy as np
 import osqp
-import scipy.sparse as spa
 
 from controller.solvers.base import BackendResult, DenseQP, QPShape, QPSolver, SolveStatus
 
@@ -66,17 +72,43 @@ _OSQP_STATUS: dict[int, SolveStatus] = {
 }
 
 
+#: osqp's compiled extension for :data:`ALGEBRA` (no workspace is allocated here).
+_EXT = osqp.OSQP(algebra=ALGEBRA).ext
+if _EXT.OSQP_USE_FLOAT or _EXT.OSQP_USE_LONG:  # the layout below is float64 / int32
+    raise ImportError("osqp's builtin algebra must use float64 values and int32 indices")
+#: OSQP's infinity: bounds beyond it are clipped to it, as ``osqp.OSQP`` does.
+_INFTY = float(_EXT.OSQP_INFTY)
+
+
 def _osqp_setting_names() -> frozenset[str]:
-    ext = osqp.OSQP(algebra=ALGEBRA).ext  # cheap: no workspace is allocated
-    return frozenset(k for k in dir(ext.OSQPSettings) if not k.startswith("_"))
+    return frozenset(k for k in dir(_EXT.OSQPSettings) if not k.startswith("_"))
 
 
-def _osqp_default_time_limit() -> float:
-    """OSQP's own ``time_limit`` default (1e10 s in OSQP 1.x: no limit)."""
-    ext = osqp.OSQP(algebra=ALGEBRA).ext
-    settings = ext.OSQPSettings()
-    ext.osqp_set_default_settings(settings)
-    return float(settings.time_limit)
+def _native_settings(settings: dict[str, Any]) -> Any:
+    """OSQP's defaults with ``settings`` (OSQP 1.x names) applied."""
+    native = _EXT.OSQPSettings()
+    _EXT.osqp_set_default_settings(native)
+    for name, value in settings.items():
+        setattr(native, name, value)
+    return native
+
+
+def _csc(data: np.ndarray, indices: np.ndarray, indptr: np.ndarray, shape: tuple[int, int]) -> Any:
+    """The extension's CSC matrix over arrays already in its layout (sorted int32 indices).
+
+    Its constructor reads a scipy matrix's ``shape``, ``nnz``, ``data``, ``indices`` and
+    ``indptr``; a namespace of them skips scipy's own checks (~18 µs a matrix here)."""
+    fields = {"data": data, "indices": indices, "indptr": indptr, "nnz": data.size}
+    return _EXT.CSC(SimpleNamespace(shape=shape, **fields))
+
+
+class _NativeError(Exception):
+    """A native update call returned a non-zero OSQP error code."""
+
+
+def _check(code: int, what: str) -> None:
+    if code:
+        raise _NativeError(f"OSQP error {code} in the {what}")
 
 
 class OSQPSolver(QPSolver):
@@ -118,8 +150,10 @@ class OSQPSolver(QPSolver):
 
     def __init__(self, *, warm_start: bool = True, **settings: Any) -> None:
         super().__init__(warm_start=warm_start, **settings)
+        #: The configured settings in OSQP's own form; its ``time_limit`` follows each solve.
+        self._native = _native_settings(self._settings)
         #: ``time_limit`` of a solve given no limit: the configured one, else OSQP's "off".
-        self._no_time_limit = float(self._settings.get("time_limit", _osqp_default_time_limit()))
+        self._no_time_limit = float(self._native.time_limit)
         self._setup_cpu_s = 0.0  # what a setup is expected to take, CPU s (0: unknown)
         self._setup_floor_s = 0.0  # least CPU time of a setup but the first, s (0: unknown)
         self._setups = 0
@@ -131,8 +165,13 @@ class OSQPSolver(QPSolver):
             cls._SETTING_NAMES = _osqp_setting_names()
         return cls._SETTING_NAMES
 
+    @property
+    def expected_setup_s(self) -> float:
+        """CPU time a setup is expected to take, s (0 until one ran; module docstring)."""
+        return self._setup_cpu_s
+
     def _discard_workspace(self) -> None:
-        self._osqp: osqp.OSQP | None = None
+        self._osqp: Any = None  # the extension's OSQPSolver
         self._shape: QPShape | None = None
         self._time_limit = self._no_time_limit  # the workspace's time_limit setting
         self._x_prev: np.ndarray | None = None
@@ -146,26 +185,29 @@ class OSQPSolver(QPSolver):
         # row by row, i.e. exactly the CSC order of the upper triangle when read as (col, row).
         cols, rows = np.tril_indices(n)
         self._P_rows, self._P_cols = rows, cols
-        P_indptr = np.concatenate(([0], np.cumsum(np.arange(1, n + 1))))
-        P_csc = spa.csc_matrix((qp.P[rows, cols], rows, P_indptr), shape=(n, n))
+        P_indptr = np.concatenate(([0], np.cumsum(np.arange(1, n + 1)))).astype(np.int32)
+        P_csc = _csc(qp.P[rows, cols], rows.astype(np.int32), P_indptr, (n, n))
         # C = [G; A; I]: column j holds rows 0..m_dense-1, then (bounds) row m_dense + j.
         per_col = m_dense + (1 if has_box else 0)
         self._C_data = np.empty((n, per_col))
         self._C_data[:, m_dense:] = 1.0
-        C_indices = np.empty((n, per_col), dtype=np.int64)
+        C_indices = np.empty((n, per_col), dtype=np.int32)
         C_indices[:, :m_dense] = np.arange(m_dense)
         if has_box:
             C_indices[:, m_dense] = m_dense + np.arange(n)
-        C_indptr = np.arange(n + 1) * per_col
+        C_indptr = (np.arange(n + 1) * per_col).astype(np.int32)
         self._fill_C(qp)
-        C_csc = spa.csc_matrix((self._C_data.ravel(), C_indices.ravel(), C_indptr), shape=(m, n))
+        C_csc = _csc(self._C_data.ravel(), C_indices.ravel(), C_indptr, (m, n))
         self._l = np.empty(m)
         self._u = np.empty(m)
-        self._l[:n_in] = -np.inf
+        self._l[:n_in] = -_INFTY
         self._fill_bounds(qp)
-        solver = osqp.OSQP(algebra=ALGEBRA)
-        settings = {**self._settings, "time_limit": time_limit}
-        solver.setup(P_csc, qp.q, C_csc, self._l, self._u, **settings)
+        self._native.time_limit = time_limit
+        q = np.ascontiguousarray(qp.q, dtype=float)
+        try:  # the extension copies every array into its own workspace
+            solver = _EXT.OSQPSolver(P_csc, q, C_csc, self._l, self._u, m, n, self._native)
+        except ValueError as error:  # the extension's refusal, the OSQP error code its message
+            raise _NativeError(f"OSQP error {error} in the setup") from error
         self._time_limit = time_limit
         self._osqp = solver
         self._shape = shape
@@ -180,26 +222,29 @@ class OSQPSolver(QPSolver):
     def _fill_bounds(self, qp: DenseQP) -> None:
         n_in, n_eq = qp.G.shape[0], qp.A.shape[0]
         m_dense = n_in + n_eq
-        self._u[:n_in] = qp.h
-        self._l[n_in:m_dense] = qp.b
-        self._u[n_in:m_dense] = qp.b
+        # Clipped to OSQP's infinity, as ``osqp.OSQP`` does: OSQP reads beyond it as infinite.
+        np.clip(qp.h, -_INFTY, _INFTY, out=self._u[:n_in])
+        np.clip(qp.b, -_INFTY, _INFTY, out=self._l[n_in:m_dense])
+        self._u[n_in:m_dense] = self._l[n_in:m_dense]
         if qp.lb is not None:
-            self._l[m_dense:] = qp.lb
-            self._u[m_dense:] = qp.ub
+            np.clip(qp.lb, -_INFTY, _INFTY, out=self._l[m_dense:])
+            np.clip(qp.ub, -_INFTY, _INFTY, out=self._u[m_dense:])
 
     def _update(self, qp: DenseQP) -> None:
         solver = self._osqp
-        matrices: dict[str, np.ndarray] = {}
+        P_x = A_x = None
         if not np.array_equal(qp.P, self._P_last):
-            matrices["Px"] = qp.P[self._P_rows, self._P_cols]
+            P_x = qp.P[self._P_rows, self._P_cols]
             self._P_last = qp.P.copy()
         G_last, A_last = self._GA_last
         if not (np.array_equal(qp.G, G_last) and np.array_equal(qp.A, A_last)):
             self._fill_C(qp)
-            matrices["Ax"] = self._C_data.ravel()
+            A_x = self._C_data.ravel()
             self._GA_last = (qp.G.copy(), qp.A.copy())
         self._fill_bounds(qp)
-        solver.update(q=qp.q, l=self._l, u=self._u, **matrices)
+        _check(solver.update_data_vec(np.ascontiguousarray(qp.q), self._l, self._u), "update")
+        if P_x is not None or A_x is not None:
+            _check(solver.update_data_mat(P_x, None, A_x, None), "update")
 
     def _solve_dense(self, qp: DenseQP, time_limit_s: float | None) -> BackendResult:
         reuse = self._osqp is not None and self._shape == qp.shape
@@ -207,7 +252,8 @@ class OSQPSolver(QPSolver):
         try:
             if reuse:
                 if time_limit != self._time_limit:
-                    self._osqp.update_settings(time_limit=time_limit)
+                    self._native.time_limit = time_limit
+                    _check(self._osqp.update_settings(self._native), "settings update")
                     self._time_limit = time_limit
                 self._update(qp)
             elif time_limit_s is not None and time_limit_s < SETUP_FIT * self._setup_cpu_s:
@@ -225,20 +271,21 @@ class OSQPSolver(QPSolver):
                     self._setup_floor_s = took
                 elif self._setups > 2:
                     self._setup_floor_s = min(self._setup_floor_s, took)
-        except osqp.OSQPException as error:
+        except _NativeError as error:
             self._discard_workspace()
-            return BackendResult(None, SolveStatus.FAILED, None, False, f"OSQP error {error}")
+            return BackendResult(None, SolveStatus.FAILED, None, False, str(error))
         warm = reuse and self.warm_start and self._x_prev is not None
         if warm:
-            self._osqp.warm_start(x=self._x_prev, y=self._y_prev)
+            self._osqp.warm_start(self._x_prev, self._y_prev)
         elif reuse:
             n, m = qp.shape.n, self._l.shape[0]
-            self._osqp.warm_start(x=np.zeros(n), y=np.zeros(m))
-        result = self._osqp.solve(raise_error=False)
-        info = result.info
+            self._osqp.warm_start(np.zeros(n), np.zeros(m))
+        self._osqp.solve()
+        info = self._osqp.info
         status = _OSQP_STATUS.get(int(info.status_val), SolveStatus.FAILED)
         if status is not SolveStatus.SOLVED:
             return BackendResult(None, status, int(info.iter), warm, f"OSQP status '{info.status}'")
-        self._x_prev = np.array(result.x)
-        self._y_prev = np.array(result.y)
-        return BackendResult(result.x, status, int(info.iter), warm)
+        solution = self._osqp.solution
+        self._x_prev = np.array(solution.x)
+        self._y_prev = np.array(solution.y)
+        return BackendResult(self._x_prev, status, int(info.iter), warm)
