@@ -42,7 +42,7 @@ limits as bounds and without the inert collision rows (``MinkLaw``'s docstring).
 skipped when mink would hand proxqp more than :data:`PROXQP_MAX_ROWS` inequality rows
 (proxsuite aborts the process there).
 
-The tick runs as the service runs it at 1 kHz: with a budget for the law of
+The tick runs as the service runs it at 1 kHz: with a budget, counted from the tick's start, of
 ``--budget-us`` (default :data:`DEFAULT_BUDGET_US` = 500 µs, the service's ``budget_s = 0.5
 · dt_s`` at a 1 ms control period; ``--budget-us 0``: none, as offline runs). Every solve gets
 what is left of it as its time limit, and a law that fails or runs past it is replaced for
@@ -394,7 +394,7 @@ class CaseResult:
     thread's CPU time over the same block (time the process was descheduled is left out);
     the ``*_mean_us`` phases add up to ``mean_us``. ``fallbacks``: ticks whose command came
     from the DLS fallback, ``fallbacks_time`` of them because of the budget (a solve stopped
-    by its time limit, or the law past the budget); ``budget_us``: the law's budget (None:
+    by its time limit, or the law past the budget); ``budget_us``: the tick's budget (None:
     none). Timings are None for a skipped case (``note`` says why).
     """
 
@@ -530,7 +530,8 @@ def run_case(
     tick_budget_us: float | None = DEFAULT_BUDGET_US,
 ) -> CaseResult:
     """Warm up, then time up to ``ticks`` ticks, fewer when they would exceed ``budget_s``
-    (the case's wall time; ``tick_budget_us`` is the law's budget in each tick, None: none).
+    (the case's wall time; ``tick_budget_us`` is each tick's budget up to the law's return,
+    None: none).
 
     The warm-up stops early after a fifth of the budget; the timed ticks stop once the
     budget is spent and ``MIN_TICKS`` were timed, or at three budgets whatever the count.
@@ -801,7 +802,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         type=float,
         default=DEFAULT_BUDGET_US,
         help=(
-            "the law's budget per tick, µs, also its solvers' time limit (default "
+            "each tick's budget up to the law's return, µs, from the tick's start; what is "
+            "left of it is the solvers' time limit (default "
             f"{DEFAULT_BUDGET_US:g}: the service's half period at 1 kHz; 0: none)"
         ),
     )

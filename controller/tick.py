@@ -227,12 +227,14 @@ class Controller:
             robot's home pose.
         reference: Desired tool motion as a function of tick time; may be swapped later.
         obstacle_timeout_s: Obstacle data older than this stops the arm.
-        budget_s: Time the law may take in a tick, s; past it, the tick's command comes from
-            the DLS law instead (counted in :attr:`fallbacks`). The law's solver calls get
-            what is left of it as their time limit (``TickState.deadline_ns``), and a solve
-            stopped there is a failed law. None (the default, for offline runs whose
-            results must not depend on the machine's load) never replaces a slow law and
-            gives the solvers no limit; a failed law is replaced always.
+        budget_s: Time a tick may take up to the law's return, s, counted from the tick's
+            start (kinematics and distances included: a dense point cloud leaves the law
+            less); past it, the tick's command comes from the DLS law instead (counted in
+            :attr:`fallbacks`). The law's solver calls get what is left of it as their time
+            limit (``TickState.deadline_ns``), and a solve stopped there is a failed law.
+            None (the default, for offline runs whose results must not depend on the
+            machine's load) never replaces a slow law and gives the solvers no limit; a
+            failed law is replaced always.
 
     Thread safety: :meth:`tick` runs on one thread (the control loop); :meth:`request`,
     :meth:`submit` and :meth:`set_reference` may be called from any thread and take effect
@@ -426,7 +428,7 @@ class Controller:
                 "distances": distances,
                 "mode": config.mode,
                 "q_posture": self.q_posture,
-                "deadline_ns": None if self.budget_ns is None else t3 + self.budget_ns,
+                "deadline_ns": None if self.budget_ns is None else t0 + self.budget_ns,
             },
         )
         out = self._law.compute(state)
@@ -435,8 +437,9 @@ class Controller:
         if self._fallback is not None:
             if out.status is not LawStatus.OK:
                 fallback = f"{config.law} failed: {out.detail or out.status.value}"
-            elif self.budget_ns is not None and t4 - t3 > self.budget_ns:
-                fallback = f"{config.law} took {(t4 - t3) * 1e-3:.0f} µs, past the budget"
+            elif self.budget_ns is not None and t4 - t0 > self.budget_ns:
+                ended = (t4 - t0) * 1e-3
+                fallback = f"{config.law} returned {ended:.0f} µs into the tick, past the budget"
             if fallback:
                 self.fallbacks += 1
                 out = self._fallback.compute(state)

@@ -69,8 +69,32 @@ def test_offline_ticks_have_no_deadline_and_a_budget_sets_one(robot_factory):
     before = time.perf_counter_ns()
     deadline = live.tick(inp).state.deadline_ns
     after = time.perf_counter_ns()
-    # The budget counts from the law's start, inside the tick.
+    # The budget counts from the tick's start, inside the tick.
     assert before < deadline - round(budget_s * 1e9) < after
+
+
+def test_the_budget_counts_from_the_tick_start(robot_factory):
+    """What the tick spends before the law is the budget's too: behind a reference that
+    takes 60 ms to sample, a 50 ms budget leaves the qp law nothing, and the command is the
+    DLS law's; the same budget behind a quick reference leaves the law its answer."""
+    robot = robot_factory("iiwa14", None)
+    q = robot.q_home_rad.copy()
+    sample = _moving(robot, q, 0.0)
+
+    def slow_reference(t_s: float) -> ReferenceSample:
+        time.sleep(0.06)
+        return sample
+
+    inp = TickInput(0.0, q, None, ObstacleSet.empty())
+    config = ControllerConfig(law="qp")
+    late = Controller(robot, config, dt_s=DT, reference=slow_reference, budget_s=0.05)
+    tick = late.tick(inp)
+    assert "time_limit_reached" in tick.fallback or "past the budget" in tick.fallback
+    assert tick.command.events[FALLBACK] == tick.fallback
+    assert late.fallbacks == 1
+    quick = Controller(robot, config, dt_s=DT, reference=lambda t_s: sample, budget_s=0.05)
+    assert quick.tick(inp).fallback == ""
+    assert quick.fallbacks == 0
 
 
 def test_a_solve_stopped_by_its_time_limit_is_replaced_by_a_counted_dls_fallback(
