@@ -420,8 +420,8 @@ class ControlService:
         )
         # Every law's kernels compiled before the first tick, not on a later law switch.
         warm_laws(self.robot, sc.params)
-        # Each tick's law has half the control period; past it the DLS law's command is
-        # used for that tick (a counted fallback), never a late one.
+        # Each tick has half the control period up to the law's return; past it the DLS
+        # law's command is used for that tick (a counted fallback), never a late one.
         self.controller = Controller(
             self.robot,
             config,
