@@ -508,6 +508,19 @@ def test_osqp_starts_no_setup_it_has_no_time_for_and_keeps_its_workspace() -> No
     assert_optimal(third, solver.solve(third).x, "osqp")  # no limit: set up and solved
 
 
+@pytest.mark.skipif("osqp" not in SOLVERS, reason="osqp is not installed")
+def test_osqp_refusing_a_setting_fails_the_solve_naming_its_error() -> None:
+    """OSQP checks setting values in its setup: a refused one is a failed solve carrying
+    OSQP's error, never a vector, and the next solve tries again from scratch."""
+    solver = make_solver("osqp", rho=-1.0)
+    problem = random_problem(np.random.default_rng(3), n=4, n_in=3)
+    for _ in range(2):
+        with pytest.raises(SolverError) as caught:
+            solver.solve(problem)
+        assert caught.value.status == SolveStatus.FAILED
+        assert caught.value.detail == "OSQP error 2 (OSQP_SETTINGS_VALIDATION_ERROR) in the setup"
+
+
 @pytest.mark.parametrize("name", SOLVERS)
 def test_a_limit_that_is_not_reached_changes_nothing(name: str) -> None:
     """The same sequence with and without a generous limit: bit-identical solutions where the

@@ -103,12 +103,19 @@ def _csc(data: np.ndarray, indices: np.ndarray, indptr: np.ndarray, shape: tuple
 
 
 class _NativeError(Exception):
-    """A native update call returned a non-zero OSQP error code."""
+    """A native call reported an OSQP error code (its name in the message)."""
+
+    def __init__(self, code: int | str, what: str) -> None:
+        try:
+            name = _EXT.osqp_error_type(int(code)).name
+        except ValueError:  # not a number: the extension's own message
+            name = "?"
+        super().__init__(f"OSQP error {code} ({name}) in the {what}")
 
 
 def _check(code: int, what: str) -> None:
     if code:
-        raise _NativeError(f"OSQP error {code} in the {what}")
+        raise _NativeError(code, what)
 
 
 class OSQPSolver(QPSolver):
@@ -207,7 +214,7 @@ class OSQPSolver(QPSolver):
         try:  # the extension copies every array into its own workspace
             solver = _EXT.OSQPSolver(P_csc, q, C_csc, self._l, self._u, m, n, self._native)
         except ValueError as error:  # the extension's refusal, the OSQP error code its message
-            raise _NativeError(f"OSQP error {error} in the setup") from error
+            raise _NativeError(str(error), "setup") from error
         self._time_limit = time_limit
         self._osqp = solver
         self._shape = shape
