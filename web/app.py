@@ -6,8 +6,9 @@ Threads (docs/architecture.md):
   queues: Zenoh queries on :attr:`WebApp._requests`, everything else on
   :attr:`WebApp._events`.
 * One Zenoh worker thread (:meth:`WebApp._work`) takes the requests in order and runs the
-  queries (``config``, ``goal``, ``sim/control``, ``obstacles/<source>/control``); their
-  results go back on the events queue.
+  queries (``config``, ``goal``, ``plan``, ``sim/control``, ``obstacles/<source>/control``);
+  their results go back on the events queue. ``plan`` is asked each second while a
+  controller ticks and no plan came: one published before the page subscribed never would.
 * One update thread (:meth:`WebApp._update`) owns the scene and every GUI element: at
   ``scene_hz`` (30 Hz) it takes the events, polls the subscribers (telemetry, joint state,
   plan, obstacles), redraws, publishes the page's own obstacle on ``obstacles/web`` and
@@ -74,7 +75,9 @@ WEB_SOURCE = "web"
 """Obstacle source name of the page's draggable obstacle."""
 SOLVER_MODULES: dict[str, str] = {"daqp": "daqp", "proxqp": "proxsuite", "osqp": "osqp"}
 """Solver name -> the Python module that provides it (checked with find_spec, not imported)."""
-WORKER_KINDS = frozenset({"config", "config_get", "scenario", "start", "pause", "reset", "goal"})
+WORKER_KINDS = frozenset(
+    {"config", "config_get", "plan_get", "scenario", "start", "pause", "reset", "goal"}
+)
 MAX_UNLOCK_ATTEMPTS = 5
 SOURCE_TIMEOUT_S = 1.0
 """An obstacle source silent this long is no longer drawn."""
@@ -230,6 +233,7 @@ class WebApp:
         self._last_error: str | None = None
         self._last_info: str | None = None
         self._last_config_refresh = 0.0
+        self._last_plan_query = 0.0
         self._step_count = 0
         self._frame_errors = 0  # frames viser failed to take (see _update)
         self._counters = {"rejected": 0, "telemetry": 0, "queries": 0}
@@ -380,6 +384,26 @@ class WebApp:
         elif not reply.ok:  # shown as status: the update thread retries while it has none
             self._put_event(("info", f"reading config: {_reply_text(reply)}"))
 
+    def _plan_get(self) -> None:
+        """Ask the controller's ``plan`` queryable for its plan: one published before this
+        page subscribed never reaches it otherwise (zenoh keeps no history)."""
+        self._counters["queries"] += 1
+        replies = self._session.get(self.keys.plan, timeout=self.cfg.query_timeout_s)
+        for reply in replies:
+            if reply.ok is None:
+                return
+            data = reply.ok.payload.to_bytes()
+            try:
+                plan = decode_plan(data)
+            except MessageError:
+                try:
+                    decode_reply(data)  # the controller has no plan yet: asked again later
+                except MessageError:
+                    self._counters["rejected"] += 1
+                return
+            self._put_event(("plan", plan))
+            return
+
     def _control(self, key: str, body: dict[str, Any], what: str) -> None:
         reply = self._query(key, json.dumps(body).encode())
         if not reply.ok:
@@ -396,6 +420,8 @@ class WebApp:
                 continue
             if kind == "config_get":
                 self._config_get()
+            elif kind == "plan_get":
+                self._plan_get()
             elif kind == "config":
                 self._config_change(payload)
             elif kind == "start":
@@ -710,6 +736,12 @@ class WebApp:
         if not self._config and now - self._last_config_refresh > 1.0:
             self._last_config_refresh = now
             self._enqueue(("config_get", None))
+        # A controller is there but no plan came: it may have been published before this
+        # page subscribed.
+        if self._plan is None and self._telemetry is not None:
+            if now - self._last_plan_query > 1.0:
+                self._last_plan_query = now
+                self._enqueue(("plan_get", None))
         a, b = self._update_robot_scene()
         tel = self._telemetry
         if tel is not None and tel.ref_pose is not None:  # once a step, not per telemetry
@@ -839,6 +871,10 @@ class WebApp:
         elif kind == "config":
             self._config = dict(event[1])
             self._apply_config()
+        elif kind == "plan":
+            if self._plan is None:  # one published since the query is as new
+                self._plan = event[1]
+                self._update_plan_scene()
         elif kind == "error":
             self._show_message(event[1], error=True)
         elif kind == "info":

@@ -465,3 +465,28 @@ def test_the_update_thread_survives_a_frame_that_viser_fails(app: Any) -> None:
     finally:
         del app._step  # the class's method again
     assert app.snapshot()["frame_errors"] == errors + 1
+
+
+def test_a_page_started_after_the_plan_was_published_gets_it(stack: Stack) -> None:
+    """The controller publishes its plan when it plans; a page that joins later (zenoh
+    keeps no history for its subscriber) asks the controller's ``plan`` queryable."""
+    from tests.integration.netharness import free_port
+    from transport.messages import decode_plan
+    from transport.session import SessionConfig
+    from web.app import WebApp, WebConfig
+
+    replies = list(stack.hub.session.get("veer/ur5/plan", timeout=10.0))
+    assert len(replies) == 1 and replies[0].ok is not None
+    plan = decode_plan(replies[0].ok.payload.to_bytes())
+    cfg = WebConfig(
+        robot="ur5", name="ur5", connect=(stack.hub.endpoint,), port=free_port(), lite=True
+    )
+    late = WebApp(cfg, SessionConfig(connect=cfg.connect, mode="client"))
+    late.start()
+    try:
+        wait_until(lambda: late.snapshot().get("plan"), 10.0, "the plan on the late page")
+        got = late.snapshot()["plan"]
+        assert got["raw_points"] == len(plan.raw) and got["curve_points"] == len(plan.curve)
+        assert got["length_m"] == plan.length_m and got["duration_s"] == plan.duration_s
+    finally:
+        late.stop()
