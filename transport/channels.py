@@ -57,6 +57,7 @@ import zenoh
 
 from transport.errors import KeyExprError
 from transport.keys import Keys
+from transport.messages import MessageError, decode_plan
 
 POLL_INTERVAL_S = 0.0002
 """Sleep between ``try_recv`` attempts in the bounded ``recv(timeout_s)``."""
@@ -530,6 +531,28 @@ class Liveliness:
 def declare_alive(session: zenoh.Session, keys: Keys, node: str) -> zenoh.LivelinessToken:
     """Declare ``node``'s liveliness token; undeclare it (or close the session) to go away."""
     return session.liveliness().declare_token(keys.alive(node))
+
+
+def query_plan(session: zenoh.Session, keys: Keys, timeout_s: float) -> bytes | None:
+    """The controller's current plan, asked of its ``plan`` queryable.
+
+    For a node that subscribes to ``plan`` after the controller published it: zenoh keeps no
+    history, so that publication never reaches the new subscriber.
+
+    Returns:
+        The reply's payload when it is a valid ``Plan``; None when no controller answered
+        within ``timeout_s``, it has no plan yet, or its answer is not a plan.
+    """
+    for reply in session.get(keys.plan, timeout=_check_timeout(timeout_s)):
+        if reply.ok is None:
+            continue
+        payload = reply.ok.payload.to_bytes()
+        try:
+            decode_plan(payload)
+        except MessageError:  # "no plan yet" (a refusal), or not a plan
+            continue
+        return payload
+    return None
 
 
 class RateLimitedLog:

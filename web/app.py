@@ -47,7 +47,7 @@ from viser.extras import ViserUrdf
 
 from robots import load_robot
 from robots.errors import VeerError
-from transport.channels import FifoSubscriber, LatestSubscriber
+from transport.channels import FifoSubscriber, LatestSubscriber, query_plan
 from transport.errors import KeyExprError
 from transport.keys import Keys
 from transport.messages import (
@@ -388,21 +388,9 @@ class WebApp:
         """Ask the controller's ``plan`` queryable for its plan: one published before this
         page subscribed never reaches it otherwise (zenoh keeps no history)."""
         self._counters["queries"] += 1
-        replies = self._session.get(self.keys.plan, timeout=self.cfg.query_timeout_s)
-        for reply in replies:
-            if reply.ok is None:
-                return
-            data = reply.ok.payload.to_bytes()
-            try:
-                plan = decode_plan(data)
-            except MessageError:
-                try:
-                    decode_reply(data)  # the controller has no plan yet: asked again later
-                except MessageError:
-                    self._counters["rejected"] += 1
-                return
-            self._put_event(("plan", plan))
-            return
+        payload = query_plan(self._session, self.keys, self.cfg.query_timeout_s)
+        if payload is not None:
+            self._put_event(("plan", decode_plan(payload)))
 
     def _control(self, key: str, body: dict[str, Any], what: str) -> None:
         reply = self._query(key, json.dumps(body).encode())

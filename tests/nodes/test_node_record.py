@@ -225,3 +225,45 @@ def test_recorder_in_memory_and_truncated_file(tmp_path: Path) -> None:
     with pytest.raises(RecordingError) as err:
         list(read_messages(tmp_path / "missing.mcap"))
     assert err.value.field == "path"
+
+
+def test_a_plan_published_before_the_recording_is_asked_for(tmp_path: Path) -> None:
+    """zenoh keeps no history: a controller that planned before ``veer record`` started
+    publishes nothing new, so the recorder asks its ``plan`` queryable and writes that."""
+    plan = m.Plan.new(
+        stamp=5.0,
+        raw=[[0.4, 0.0, 0.3], [0.4, 0.1, 0.3]],
+        curve=[[0.4, 0.0, 0.3], [0.4, 0.05, 0.3], [0.4, 0.1, 0.3]],
+        duration_s=1.5,
+        length_m=0.1,
+        goal=[0.4, 0.1, 0.3],
+    )
+    port = free_port()
+    cfg = SessionConfig(listen=(f"tcp/127.0.0.1:{port}",))
+    session = zenoh.open(cfg.to_zenoh_config())
+    asked = []
+
+    def answer(query: zenoh.Query) -> None:
+        asked.append(query.key_expr)
+        query.reply(KEYS.plan, m.encode(plan))
+
+    queryable = session.declare_queryable(KEYS.plan, answer)
+    path = tmp_path / "late.mcap"
+    args = ("--name", KEYS.name, "--connect", f"tcp/127.0.0.1:{port}", "--duration", "30")
+    proc = node_process("transport.nodes.record", str(path), *args)
+    try:
+        with Liveliness(session, KEYS) as live:
+            assert live.wait(NODE_NAME, True, 10.0) is not None, proc.stderr
+        deadline = time.monotonic() + 10.0
+        while not asked and time.monotonic() < deadline:
+            time.sleep(0.05)
+        time.sleep(0.2)  # the reply written
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(10) == 0, proc.stderr.read().decode()
+    finally:
+        kill_group(proc)
+        queryable.undeclare()
+        session.close()
+    assert len(asked) == 1  # once answered, never asked again
+    got = list(read_messages(path, kinds=("plan",)))
+    assert len(got) == 1 and m.decode_plan(got[0].payload) == plan

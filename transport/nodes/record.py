@@ -9,6 +9,8 @@ Each channel's metadata holds ``key``, ``root``, ``kind`` and, for obstacles, ``
 :mod:`transport.nodes.replay` reads back.
 
 Payloads that are not a JSON object and DELETE samples are not written (counted and logged).
+A plan the controller published before the recording started is asked of its ``plan``
+queryable in the first seconds (zenoh keeps no history) and written like a received one.
 """
 
 from __future__ import annotations
@@ -48,6 +50,12 @@ NODE_NAME = "record"
 """The liveliness token the recorder holds while it records (``<root>/alive/record``)."""
 RING_CAPACITY = 8192
 """Samples the subscriber buffers between two drains."""
+PLAN_QUERY_TIMEOUT_S = 0.5
+"""How long one query waits for the controller's plan (on loopback it answers in ms)."""
+PLAN_QUERY_TRIES = 5
+"""Queries for a plan published before the recording started, :data:`PLAN_QUERY_PERIOD_S`
+apart, until one is written."""
+PLAN_QUERY_PERIOD_S = 1.0
 
 KIND_TYPES: dict[str, type[m.Message]] = {
     "joint_state": m.JointState,
@@ -207,7 +215,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Record until SIGINT/SIGTERM or ``--duration``; the file is finished either way."""
-    from transport.channels import FifoSubscriber, RateLimitedLog, declare_alive
+    import zenoh
+
+    from transport.channels import FifoSubscriber, RateLimitedLog, declare_alive, query_plan
     from transport.session import open_session
 
     duration = args.duration
@@ -226,11 +236,25 @@ def run(args: argparse.Namespace) -> int:
         ):
             recorder = Recorder(stream, keys)
             token = declare_alive(session, keys, NODE_NAME)
+            # The controller's queryable may be routed a moment after the session opens:
+            # asked up to PLAN_QUERY_TRIES times, until a plan is written either way.
+            wants_plan = zenoh.KeyExpr(pattern).intersects(zenoh.KeyExpr(keys.plan))
+            plan_tries = PLAN_QUERY_TRIES if wants_plan else 0
+            next_plan_query = time.monotonic()
             deadline = None if duration is None else time.monotonic() + duration
             try:
                 while not stop.is_set():
                     if deadline is not None and time.monotonic() >= deadline:
                         break
+                    if plan_tries and recorder.written.get(keys.plan):
+                        plan_tries = 0  # one was published since
+                    if plan_tries and time.monotonic() >= next_plan_query:
+                        plan_tries -= 1
+                        next_plan_query = time.monotonic() + PLAN_QUERY_PERIOD_S
+                        plan = query_plan(session, keys, PLAN_QUERY_TIMEOUT_S)
+                        if plan is not None:
+                            recorder.add(keys.plan, plan, time.time_ns())
+                            plan_tries = 0
                     first = sub.recv(0.05)
                     if first is None:
                         continue
