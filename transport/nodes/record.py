@@ -56,6 +56,7 @@ PLAN_QUERY_TRIES = 5
 """Queries for a plan published before the recording started, :data:`PLAN_QUERY_PERIOD_S`
 apart, until one is written."""
 PLAN_QUERY_PERIOD_S = 1.0
+"""Time between two of those queries, s."""
 
 KIND_TYPES: dict[str, type[m.Message]] = {
     "joint_state": m.JointState,
