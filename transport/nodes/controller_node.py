@@ -100,6 +100,21 @@ def _collect_between_ticks() -> None:
         gc.collect(2)
 
 
+def _plan_payload(info: Any) -> bytes:
+    """The ``plan`` message of the service's current plan (``ControlService.plan_info``): what
+    the controller publishes when it changes and answers on its ``plan`` queryable."""
+    from transport.messages import Plan, encode
+
+    plan = Plan.new(
+        raw=info.raw.tolist(),
+        curve=info.curve.tolist(),
+        duration_s=info.duration_s,
+        length_m=info.length_m,
+        goal=info.goal.tolist(),
+    )
+    return encode(plan)
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``veer controller``."""
     parser.add_argument("--robot", choices=ROBOTS, required=True, help="the robot")
@@ -218,10 +233,8 @@ class _Queries:
         from controller.service import planning_error_text
         from transport.messages import (
             MessageError,
-            Plan,
             decode_goal,
             decode_json_object,
-            encode,
         )
         from transport.nodes import error_reply, ok_reply, reply
 
@@ -243,15 +256,7 @@ class _Queries:
                 if info is None:
                     out = error_reply("plan", None, "a plan (none yet)", "no plan yet")
                 else:
-                    out = encode(
-                        Plan.new(
-                            raw=info.raw.tolist(),
-                            curve=info.curve.tolist(),
-                            duration_s=info.duration_s,
-                            length_m=info.length_m,
-                            goal=info.goal.tolist(),
-                        )
-                    )
+                    out = _plan_payload(info)
         except MessageError as e:
             self.rejected += 1
             self.ratelog.log(f"{kind}-bad", "refused %s query: %s", kind, e)
@@ -361,7 +366,7 @@ def run(args: argparse.Namespace) -> int:
         RateLimitedLog,
         declare_alive,
     )
-    from transport.messages import JointCommand, Plan, Telemetry, encode
+    from transport.messages import JointCommand, Telemetry, encode
     from transport.nodes import node_keys, session_config, stop_event
     from transport.nodes._memtrace import MemProbe
     from transport.nodes._pathtrace import PathTrace
@@ -511,17 +516,7 @@ def run(args: argparse.Namespace) -> int:
         info = service.plan_info
         if info is not None and info.version != plan_version:
             plan_version = info.version
-            plan_pub.put(
-                encode(
-                    Plan.new(
-                        raw=info.raw.tolist(),
-                        curve=info.curve.tolist(),
-                        duration_s=info.duration_s,
-                        length_m=info.length_m,
-                        goal=info.goal.tolist(),
-                    )
-                )
-            )
+            plan_pub.put(_plan_payload(info))
         return True
 
     # The garbage collector stays out of the ticks: what start-up built is frozen (never
