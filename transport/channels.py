@@ -57,7 +57,7 @@ import zenoh
 
 from transport.errors import KeyExprError
 from transport.keys import Keys
-from transport.messages import MessageError, decode_plan
+from transport.messages import MessageError, Plan, decode_plan
 
 POLL_INTERVAL_S = 0.0002
 """Sleep between ``try_recv`` attempts in the bounded ``recv(timeout_s)``."""
@@ -533,25 +533,24 @@ def declare_alive(session: zenoh.Session, keys: Keys, node: str) -> zenoh.Liveli
     return session.liveliness().declare_token(keys.alive(node))
 
 
-def query_plan(session: zenoh.Session, keys: Keys, timeout_s: float) -> bytes | None:
+def query_plan(session: zenoh.Session, keys: Keys, timeout_s: float) -> tuple[bytes, Plan] | None:
     """The controller's current plan, asked of its ``plan`` queryable.
 
     For a node that subscribes to ``plan`` after the controller published it: zenoh keeps no
     history, so that publication never reaches the new subscriber.
 
     Returns:
-        The reply's payload when it is a valid ``Plan``; None when no controller answered
-        within ``timeout_s``, it has no plan yet, or its answer is not a plan.
+        The reply's payload and the ``Plan`` it decodes to; None when no controller
+        answered within ``timeout_s``, it has no plan yet, or its answer is not a plan.
     """
     for reply in session.get(keys.plan, timeout=_check_timeout(timeout_s)):
         if reply.ok is None:
             continue
         payload = reply.ok.payload.to_bytes()
         try:
-            decode_plan(payload)
+            return payload, decode_plan(payload)
         except MessageError:  # "no plan yet" (a refusal), or not a plan
             continue
-        return payload
     return None
 
 

@@ -388,9 +388,9 @@ class WebApp:
         """Ask the controller's ``plan`` queryable for its plan: one published before this
         page subscribed never reaches it otherwise (zenoh keeps no history)."""
         self._counters["queries"] += 1
-        payload = query_plan(self._session, self.keys, self.cfg.query_timeout_s)
-        if payload is not None:
-            self._put_event(("plan", decode_plan(payload)))
+        got = query_plan(self._session, self.keys, self.cfg.query_timeout_s)
+        if got is not None:
+            self._put_event(("plan", got[1]))
 
     def _control(self, key: str, body: dict[str, Any], what: str) -> None:
         reply = self._query(key, json.dumps(body).encode())

@@ -252,9 +252,9 @@ def run(args: argparse.Namespace) -> int:
                     if plan_tries and time.monotonic() >= next_plan_query:
                         plan_tries -= 1
                         next_plan_query = time.monotonic() + PLAN_QUERY_PERIOD_S
-                        plan = query_plan(session, keys, PLAN_QUERY_TIMEOUT_S)
-                        if plan is not None:
-                            recorder.add(keys.plan, plan, time.time_ns())
+                        got = query_plan(session, keys, PLAN_QUERY_TIMEOUT_S)
+                        if got is not None:
+                            recorder.add(keys.plan, got[0], time.time_ns())
                             plan_tries = 0
                     first = sub.recv(0.05)
                     if first is None:
