@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run test lint format bench clean chromium kernels mutation
+.PHONY: run test lint format bench clean chromium compiler kernels mutation
 
 $(STAMP): pyproject.toml constraints.txt
 	$(PYTHON) -m venv $(VENV)
@@ -12,10 +12,22 @@ $(STAMP): pyproject.toml constraints.txt
 	$(BIN)/python -m pip install -q -c constraints.txt -e '.[test]'
 	touch $(STAMP)
 
-# numba compiles the tick's kernels into its on-disk cache once per machine (a minute or
-# two); doing it here keeps the first service start, and the tests' start-up waits, short.
-kernels: $(STAMP)
-	$(BIN)/python -m controller.warmup
+# The tick's kernels compiled ahead of time into one extension (robots/_aot_kernels, a few
+# minutes on a fresh machine, nothing when its sources have not changed): a service then
+# starts at once and never loads numba or LLVM (docs/architecture.md §2). numba's pycc
+# needs a C compiler and Python's headers.
+kernels: $(STAMP) compiler
+	$(BIN)/python -m controller.aot
+
+compiler: $(STAMP)
+	@if command -v cc >/dev/null 2>&1 && $(BIN)/python -c "import sysconfig, os, sys; \
+		sys.exit(not os.path.exists(os.path.join(sysconfig.get_paths()['include'], 'Python.h')))"; then :; \
+	elif [ "$$(id -u)" = 0 ]; then \
+		apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq gcc python3-dev >/dev/null; \
+	else \
+		echo "Compiling the kernels needs a C compiler and Python's headers:" \
+			"run 'sudo apt-get install gcc python3-dev'."; exit 1; \
+	fi
 
 run: $(STAMP) kernels
 	$(BIN)/veer run

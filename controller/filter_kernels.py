@@ -27,9 +27,10 @@ The tick calls ``fill_fixed``: ``fill`` with the filter's fixed arrays (workspac
 numba's dispatch costs ~0.1 µs per argument; when the proposal does not pass it also writes
 ``H, f`` from ``data.J`` and the tool's position (no Python call for the objective).
 
-numba is imported, and the kernels compiled (or loaded from numba's on-disk cache), on the
-first :func:`kernels` call; :func:`warmup` is registered with ``robots.kernels`` so that it
-runs when a ``RobotModel`` is built, never inside a timed tick.
+The kernels are loaded from the ahead-of-time extension (``robots.aot``), or compiled by
+numba (:func:`jit_kernels`), on the first :func:`kernels` call; :func:`warmup` is registered
+with ``robots.kernels`` so that it runs when a ``RobotModel`` is built, never inside a timed
+tick.
 """
 
 from __future__ import annotations
@@ -39,6 +40,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
+from robots import aot as _aot
 from robots.kernels import register_warmup
 
 # Shared helpers, compiled in here too (_pair_normal calls tasks.kernels' compiled
@@ -880,6 +882,7 @@ _HELPERS = (
     "_fill_ws",
 )
 _compiled: SimpleNamespace | None = None
+_jitted: SimpleNamespace | None = None
 
 
 def _general(x: np.ndarray, writable: bool) -> np.ndarray:
@@ -962,15 +965,15 @@ def _warm_calls() -> list[tuple[str, tuple]]:
     return calls
 
 
-def kernels() -> SimpleNamespace:
+def jit_kernels() -> SimpleNamespace:
     """The compiled kernels (``fill``, ``fill_fixed``, ``passes``, ``objective``, ``accept``).
 
     The first call imports numba, compiles them (or loads them from numba's cache) for the
     layouts of :func:`_warm_calls`, runs each once and closes them to further compilation,
     so that a later call never compiles.
     """
-    global _compiled
-    if _compiled is None:
+    global _jitted
+    if _jitted is None:
         import numba  # deferred: importing the controller must not import numba
 
         import tasks.kernels
@@ -993,7 +996,16 @@ def kernels() -> SimpleNamespace:
         for name, fn in compiled.items():
             fn.disable_compile()
             space["_" + name] = fn
-        _compiled = SimpleNamespace(**compiled)
+        _jitted = SimpleNamespace(**compiled)
+    return _jitted
+
+
+def kernels() -> SimpleNamespace:
+    """The kernels: from the ahead-of-time extension (``robots.aot``) when it is built from
+    these sources, else :func:`jit_kernels`."""
+    global _compiled
+    if _compiled is None:
+        _compiled = _aot.load(__name__) or jit_kernels()
     return _compiled
 
 

@@ -6,7 +6,8 @@ world origin, world axes, after ``computeJointJacobians``). The kernels build a 
 point's (3, n) Jacobian from that and the axis endpoints' positions, without asking pinocchio
 for any frame Jacobian (docs/architecture.md §2: one kinematic update per tick).
 
-numba is imported on the first :func:`kernels` call, never at import. :func:`warmup_all`
+The first :func:`kernels` call loads them from the ahead-of-time extension (``robots.aot``),
+or imports numba and compiles them (:func:`jit_kernels`), never at import. :func:`warmup_all`
 (called by ``RobotModel.__init__``) compiles these kernels and runs every warm-up registered
 with :func:`register_warmup` (``tasks.kernels`` registers its own when it is imported), so the
 tick never compiles. ``robots`` imports nothing from ``tasks``: the registry points the other
@@ -19,6 +20,8 @@ from collections.abc import Callable
 from types import SimpleNamespace
 
 import numpy as np
+
+from robots import aot as _aot
 
 __all__ = ["kernels", "register_warmup", "warmup_all"]
 
@@ -96,6 +99,7 @@ def _point_jacobians(J, pos, frame_ids, support, ia, ib, kk, t, batched, out):
 
 
 _compiled: SimpleNamespace | None = None
+_jitted: SimpleNamespace | None = None
 
 
 def _general(x: np.ndarray, writable: bool) -> np.ndarray:
@@ -108,14 +112,14 @@ def _general(x: np.ndarray, writable: bool) -> np.ndarray:
     return view
 
 
-def kernels() -> SimpleNamespace:
+def jit_kernels() -> SimpleNamespace:
     """The compiled kernels (``point_jacobians``).
 
     The first call imports numba, compiles them (or loads them from numba's cache) for
     general array types, runs them once and closes them to further compilation.
     """
-    global _compiled
-    if _compiled is None:
+    global _jitted
+    if _jitted is None:
         import numba  # deferred: importing robots must not import numba
 
         space = globals()
@@ -137,7 +141,16 @@ def kernels() -> SimpleNamespace:
             fn(np.asfortranarray(np.zeros((6, 2))), _general(np.zeros((2, 3)), True), *rest)
         fn.disable_compile()
         space["_point_jacobians"] = fn
-        _compiled = SimpleNamespace(point_jacobians=fn)
+        _jitted = SimpleNamespace(point_jacobians=fn)
+    return _jitted
+
+
+def kernels() -> SimpleNamespace:
+    """The kernels: from the ahead-of-time extension (``robots.aot``) when it is built from
+    these sources, else :func:`jit_kernels`."""
+    global _compiled
+    if _compiled is None:
+        _compiled = _aot.load(__name__) or jit_kernels()
     return _compiled
 
 

@@ -6,8 +6,9 @@ is dominated by the per-call overhead of numpy's functions. Each kernel here doe
 arithmetic in one compiled loop, with exactly the formulas (and the order of operations) of
 the numpy implementations they replace, which the tests keep as references.
 
-numba is imported, and the kernels compiled (or loaded from numba's on-disk cache), on the
-first call of :func:`kernels` -- never at import, so importing ``tasks`` stays cheap (the
+The kernels are loaded from the ahead-of-time extension (``robots.aot``), or numba is
+imported and they are compiled (or loaded from numba's on-disk cache, :func:`jit_kernels`),
+on the first call of :func:`kernels` -- never at import, so importing ``tasks`` stays cheap (the
 ``veer`` command line imports it). :func:`warmup` runs every kernel once on tiny inputs of the
 dtypes and layouts the tick uses; ``RobotModel`` calls it when it is built (through
 ``robots.kernels.warmup_all``), so no compilation happens inside a timed tick.
@@ -23,6 +24,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
+from robots import aot as _aot
 from robots.kernels import register_warmup
 
 __all__ = ["kernels", "warmup"]
@@ -601,6 +603,7 @@ _HELPERS = (
     "_cloud_pair_radius",
 )
 _compiled: SimpleNamespace | None = None
+_jitted: SimpleNamespace | None = None
 
 
 def _general(x: np.ndarray, writable: bool) -> np.ndarray:
@@ -672,7 +675,7 @@ def _contiguous(args: tuple) -> tuple:
     return tuple(np.array(x) if isinstance(x, np.ndarray) else x for x in args)
 
 
-def kernels() -> SimpleNamespace:
+def jit_kernels() -> SimpleNamespace:
     """The compiled kernels, by name without the leading underscore.
 
     The first call imports numba, compiles every kernel (or loads it from numba's cache)
@@ -681,8 +684,8 @@ def kernels() -> SimpleNamespace:
     Python-level typing per argument), runs each once and closes it to further
     compilation, so that a later call never compiles.
     """
-    global _compiled
-    if _compiled is None:
+    global _jitted
+    if _jitted is None:
         import numba  # deferred: importing tasks must not import numba
 
         space = globals()
@@ -706,7 +709,16 @@ def kernels() -> SimpleNamespace:
         for name, fn in compiled.items():
             fn.disable_compile()
             space["_" + name] = fn
-        _compiled = SimpleNamespace(**compiled)
+        _jitted = SimpleNamespace(**compiled)
+    return _jitted
+
+
+def kernels() -> SimpleNamespace:
+    """The kernels: from the ahead-of-time extension (``robots.aot``) when it is built from
+    these sources, else :func:`jit_kernels`."""
+    global _compiled
+    if _compiled is None:
+        _compiled = _aot.load(__name__) or jit_kernels()
     return _compiled
 
 

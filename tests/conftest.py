@@ -2,6 +2,13 @@
 
 from __future__ import annotations
 
+import os
+
+# Every call of an ahead-of-time kernel checked against its manifest (robots.aot): a wrong
+# dtype fails the test instead of being reinterpreted. Set before any kernel is loaded; the
+# processes the tests start inherit it.
+os.environ.setdefault("VEER_KERNEL_CHECKS", "1")
+
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -58,3 +65,17 @@ def robot_factory() -> Callable[[str, str | None], RobotModel]:
         return cache[(name, tool)]
 
     return get
+
+
+@pytest.fixture
+def jit_kernels(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Every module's ``kernels()`` served by numba's JIT (its dispatchers) for one test,
+    instead of the ahead-of-time extension (robots.aot); objects built during the test use
+    them."""
+    import importlib
+
+    from robots.aot import KERNEL_MODULES
+
+    for name in KERNEL_MODULES:
+        module = importlib.import_module(name)
+        monkeypatch.setattr(module, "_compiled", module.jit_kernels())

@@ -961,7 +961,7 @@ def test_supervisor_one_call_path_is_the_general_path(robot_factory):
 # ----------------------------------------------------------------------------- compilation
 
 
-def test_kernels_are_compiled_before_the_tick_and_never_in_it(robot_factory):
+def test_kernels_are_compiled_before_the_tick_and_never_in_it(robot_factory, jit_kernels):
     kn = fk.kernels()
     before = {name: len(fn.signatures) for name, fn in vars(kn).items()}
     robot = robot_factory("iiwa14")

@@ -379,7 +379,7 @@ def test_region_point_jacobians_reject_bad_indices(iiwa) -> None:
         iiwa.region_point_jacobians(np.array([0, 1]), np.array([0.5, np.nan]))
 
 
-def test_kernels_never_compile_after_warmup() -> None:
+def test_kernels_never_compile_after_warmup(jit_kernels) -> None:
     from tasks import kernels
 
     kn = kernels.kernels()

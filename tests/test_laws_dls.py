@@ -188,7 +188,7 @@ def test_law_near_singular_configurations_equals_the_reference(robot_factory) ->
 
 
 @pytest.mark.parametrize("robot_name", ROBOTS)
-def test_the_law_never_compiles_inside_a_tick(robot_factory, robot_name) -> None:
+def test_the_law_never_compiles_inside_a_tick(robot_factory, robot_name, jit_kernels) -> None:
     robot = robot_factory(robot_name, None)
     kn = kernels()
     before = {name: len(getattr(kn, name).signatures) for name in vars(kn)}

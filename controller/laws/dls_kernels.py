@@ -14,11 +14,12 @@ implicit QL for 6 rows, cyclic Jacobi for 3), and the inverse a Cholesky solve o
 functions of ``controller.laws.dls``, ``tasks.ee_tracking`` and ``tasks.repulsion`` are the
 references the tests hold these kernels to.
 
-As in ``tasks.kernels``: numba is imported, and the kernels compiled (or loaded from numba's
-on-disk cache), on the first :func:`kernels` call, never at import; :func:`warmup` is
-registered with ``robots.kernels.register_warmup`` so that building a ``RobotModel`` compiles
-them, and no compilation happens inside a timed tick. Small products are plain loops (no BLAS
-inside the kernels); every buffer is allocated once per robot (:class:`DlsBuffers`).
+As in ``tasks.kernels``: the kernels are loaded from the ahead-of-time extension, or
+compiled by numba (:func:`jit_kernels`), on the first :func:`kernels` call, never at import;
+:func:`warmup` is registered with ``robots.kernels.register_warmup`` so that building a
+``RobotModel`` compiles them, and no compilation happens inside a timed tick. Small products
+are plain loops (no BLAS inside the kernels); every buffer is allocated once per robot
+(:class:`DlsBuffers`).
 
 Conventions: float64 arrays, C-contiguous unless said otherwise (``data.J`` and a pinocchio
 rotation are Fortran-ordered views, also compiled for); outputs are written into arrays the
@@ -32,6 +33,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
+from robots import aot as _aot
 from robots.kernels import register_warmup
 
 __all__ = [
@@ -761,6 +763,7 @@ _KERNELS = (
     "dls_command",
 )
 _compiled: SimpleNamespace | None = None
+_jitted: SimpleNamespace | None = None
 
 
 def _general(x: np.ndarray, writable: bool) -> np.ndarray:
@@ -823,15 +826,15 @@ def _warm_calls() -> list[tuple[str, tuple]]:
     return calls
 
 
-def kernels() -> SimpleNamespace:
+def jit_kernels() -> SimpleNamespace:
     """The compiled kernels, by name without the leading underscore (:data:`_KERNELS`).
 
     The first call imports numba, compiles every kernel (or loads it from numba's cache)
     for general array types and for the tick's exact types, runs each once and closes it
     to further compilation, so that a later call never compiles.
     """
-    global _compiled
-    if _compiled is None:
+    global _jitted
+    if _jitted is None:
         import numba  # deferred: importing the law must not import numba
 
         space = globals()
@@ -849,7 +852,16 @@ def kernels() -> SimpleNamespace:
             public[name](*args)
         for fn in public.values():
             fn.disable_compile()
-        _compiled = SimpleNamespace(**public)
+        _jitted = SimpleNamespace(**public)
+    return _jitted
+
+
+def kernels() -> SimpleNamespace:
+    """The kernels: from the ahead-of-time extension (``robots.aot``) when it is built from
+    these sources, else :func:`jit_kernels`."""
+    global _compiled
+    if _compiled is None:
+        _compiled = _aot.load(__name__) or jit_kernels()
     return _compiled
 
 

@@ -24,11 +24,12 @@ those of the numpy path (1e-9, closed loop).
 The damper rows and the joint bounds reuse :mod:`tasks.kernels` (``damper_select``,
 ``damper_rows``, ``joint_bounds``) on the workspace's buffers.
 
-numba is imported, and the kernels compiled (or loaded from numba's on-disk cache) with
-explicit signatures (inputs any layout and read-only, outputs any layout), on the first call
-of :func:`kernels`, which ``robots.kernels.warmup_all`` runs when a robot model is built: no
-compilation inside a timed tick. Small products are plain loops (no BLAS inside numba); the
-SVD of level 3's pinned rows (two or more redundant directions only) uses LAPACK through numba.
+The kernels are loaded from the ahead-of-time extension (``robots.aot``), or numba compiles
+them (or loads them from its on-disk cache, :func:`jit_kernels`) with explicit signatures
+(inputs any layout and read-only, outputs any layout), on the first call of :func:`kernels`,
+which ``robots.kernels.warmup_all`` runs when a robot model is built: no compilation inside
+a timed tick. Small products are plain loops (no BLAS inside numba); the SVD of level 3's
+pinned rows (two or more redundant directions only) uses LAPACK through numba.
 """
 
 from __future__ import annotations
@@ -38,6 +39,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
+from robots import aot as _aot
 from robots.kernels import register_warmup
 
 # A shared helper, compiled in here too (it calls tasks.kernels' compiled _unit_normal
@@ -1346,7 +1348,13 @@ _HELPERS = ("_log3", "_rot_error", "_cholesky", "_jacobi_min_eig", "_task_dampin
 _SHARED = ("_objective", "_assemble", "_add_repulsion", "_hqp_null", "_assemble_level2", "_level3")
 #: Fused kernels, compiled lazily for the types of their warm-up calls (QpWorkspace).
 _FUSED = ("prepare", "level2_fused", "level3_fused", "command")
+#: Fused kernels that take any layout of their inputs (the JIT compiles the fused kernels
+#: lazily, for each new combination of layouts): the ahead-of-time build gives each a strided
+#: variant of every argument but these, the workspaces their bodies reshape (robots.aot).
+AOT_GENERAL = {"prepare": (0, 1, 2), "level2_fused": (0, 1, 2), "level3_fused": (0, 1),
+               "command": (0, 1)}  # fmt: skip
 _compiled: SimpleNamespace | None = None
+_jitted: SimpleNamespace | None = None
 
 
 def _signatures(numba):
@@ -1387,15 +1395,15 @@ def _signatures(numba):
     }  # fmt: skip
 
 
-def kernels() -> SimpleNamespace:
+def jit_kernels() -> SimpleNamespace:
     """The compiled kernels, by name without the leading underscore.
 
     The first call imports numba and compiles every kernel for its one explicit signature
     (or loads it from numba's cache), then closes it to further compilation: any float64
     array of the right rank (any layout, read-only or not) is accepted at no extra cost.
     """
-    global _compiled
-    if _compiled is None:
+    global _jitted
+    if _jitted is None:
         import numba  # deferred: importing the laws must not import numba
 
         import tasks.kernels
@@ -1415,7 +1423,16 @@ def kernels() -> SimpleNamespace:
             fn = numba.njit(sig, **options)(space["_" + name])
             fn.disable_compile()
             compiled[name] = fn
-        _compiled = SimpleNamespace(**compiled)
+        _jitted = SimpleNamespace(**compiled)
+    return _jitted
+
+
+def kernels() -> SimpleNamespace:
+    """The kernels: from the ahead-of-time extension (``robots.aot``) when it is built from
+    these sources, else :func:`jit_kernels`."""
+    global _compiled
+    if _compiled is None:
+        _compiled = _aot.load(__name__) or jit_kernels()
     return _compiled
 
 

@@ -6,7 +6,8 @@ arc length) plus ``eval`` and ``unit_tangent`` cost ~30 µs a tick; this kernel 
 arithmetic in one compiled call (~2 µs). The numpy methods stay the reference
 (``tests/test_reference.py`` holds the kernel to them).
 
-numba is imported on the first :func:`kernels` call, never at import; ``robots.kernels``'
+The first :func:`kernels` call loads it from the ahead-of-time extension (``robots.aot``) or
+has numba compile it (:func:`jit_kernels`), never at import; ``robots.kernels``'
 warm-up compiles it when a robot model is built.
 """
 
@@ -17,6 +18,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
+from robots import aot as _aot
 from robots.kernels import register_warmup
 
 __all__ = ["kernels", "warmup"]
@@ -96,12 +98,13 @@ def _path_sample(knots, pcoef, cp, gl_x, gl_w, m, s_m, length, tiny, out):
 
 
 _compiled: SimpleNamespace | None = None
+_jitted: SimpleNamespace | None = None
 
 
-def kernels() -> SimpleNamespace:
+def jit_kernels() -> SimpleNamespace:
     """The compiled kernel (``path_sample``), compiled or loaded from numba's cache once."""
-    global _compiled
-    if _compiled is None:
+    global _jitted
+    if _jitted is None:
         import numba  # deferred: importing the planner must not import numba
 
         fn = numba.njit(cache=True, nogil=True, error_model="numpy")(_path_sample)
@@ -111,7 +114,16 @@ def kernels() -> SimpleNamespace:
         x, w = np.polynomial.legendre.leggauss(8)
         fn(knots, coef, coef.copy(), x, w, 2, 0.25, 1.0, 1e-12, np.zeros(7))
         fn.disable_compile()
-        _compiled = SimpleNamespace(path_sample=fn)
+        _jitted = SimpleNamespace(path_sample=fn)
+    return _jitted
+
+
+def kernels() -> SimpleNamespace:
+    """The kernels: from the ahead-of-time extension (``robots.aot``) when it is built from
+    these sources, else :func:`jit_kernels`."""
+    global _compiled
+    if _compiled is None:
+        _compiled = _aot.load(__name__) or jit_kernels()
     return _compiled
 
 
