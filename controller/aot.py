@@ -21,6 +21,7 @@ import argparse
 import importlib
 import json
 import os
+import shutil
 import tempfile
 import time
 import warnings
@@ -126,6 +127,27 @@ def _general_signature(signature: Any, fixed: tuple[int, ...], types: Any) -> An
     return signature.return_type(*args)
 
 
+def _cpu_level() -> str:
+    """The highest x86-64 microarchitecture level (``robots.aot.CPU_LEVELS``) this CPU has,
+    by LLVM's reading of it: the kernels are compiled for it, as the JIT compiles for the
+    host (pycc's default, a generic x86-64, has no AVX: the point-cloud loops would not
+    vectorise). A level, not the host's model name: a virtual machine may hide some of its
+    model's features."""
+    import platform
+
+    from llvmlite import binding
+
+    from robots import aot
+
+    if platform.machine() not in ("x86_64", "AMD64"):
+        return ""
+    have = {name for name, on in binding.get_host_cpu_features().items() if on}
+    for level, needs in aot.CPU_LEVELS:
+        if {llvm for llvm, _ in needs} <= have:
+            return level
+    return ""
+
+
 def _spec(t: Any, types: Any) -> Any:
     """A manifest entry of one argument type: ``[dtype, ndim]`` or a scalar's name."""
     if isinstance(t, types.Array):
@@ -151,6 +173,7 @@ def build(force: bool = False, verbose: bool = False) -> float | None:
 
     from controller.warmup import warm_everything
 
+    source_hash = aot.source_hash()  # of the sources the warm-up below compiles
     warm_everything()
     helpers = _layout_tests(numba)
     name = aot.EXTENSION.rsplit(".", 1)[1]
@@ -159,7 +182,8 @@ def build(force: bool = False, verbose: bool = False) -> float | None:
     stage = Path(tempfile.mkdtemp(prefix=".aot-", dir=aot.MANIFEST.parent))
     cc.output_dir = str(stage)
     cc.verbose = verbose
-    manifest: dict[str, Any] = {"hash": aot.source_hash(), "kernels": {}}
+    cc.target_cpu = _cpu_level()
+    manifest: dict[str, Any] = {"hash": source_hash, "cpu": cc.target_cpu, "kernels": {}}
     for module in aot.KERNEL_MODULES:
         source_module = importlib.import_module(module)
         jitted = vars(source_module.jit_kernels())
@@ -179,12 +203,14 @@ def build(force: bool = False, verbose: bool = False) -> float | None:
             exec(compile(source, f"<entry {module}.{kernel}>", "exec"), space)
             cc.export(aot.export_name(module, kernel), ret.pop()(*exported))(space["entry"])
             specs[kernel] = {"args": [_spec(t, types) for t in exported]}
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", numba.NumbaPendingDeprecationWarning)
-        cc.compile()
-    (built,) = stage.iterdir()
-    os.replace(built, aot.MANIFEST.parent / built.name)
-    stage.rmdir()
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", numba.NumbaPendingDeprecationWarning)
+            cc.compile()
+        (built,) = stage.iterdir()
+        os.replace(built, aot.MANIFEST.parent / built.name)
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
     tmp = aot.MANIFEST.with_suffix(".tmp")
     tmp.write_text(json.dumps(manifest, indent=1) + "\n")
     os.replace(tmp, aot.MANIFEST)

@@ -66,7 +66,34 @@ _SOURCES = (
     "controller/aot.py",
 )
 
+#: x86-64 microarchitecture levels, best first: each one's features as LLVM and Linux's
+#: /proc/cpuinfo name them (the build picks the level, a loading process checks it).
+_V2 = (("cx16", "cx16"), ("sahf", "lahf_lm"), ("popcnt", "popcnt"), ("sse3", "pni"),
+       ("sse4.1", "sse4_1"), ("sse4.2", "sse4_2"), ("ssse3", "ssse3"))  # fmt: skip
+_V3 = (*_V2, ("avx", "avx"), ("avx2", "avx2"), ("bmi", "bmi1"), ("bmi2", "bmi2"),
+       ("f16c", "f16c"), ("fma", "fma"), ("lzcnt", "abm"), ("movbe", "movbe"),
+       ("xsave", "xsave"))  # fmt: skip
+_V4 = (*_V3, ("avx512f", "avx512f"), ("avx512bw", "avx512bw"), ("avx512cd", "avx512cd"),
+       ("avx512dq", "avx512dq"), ("avx512vl", "avx512vl"))  # fmt: skip
+CPU_LEVELS = (("x86-64-v4", _V4), ("x86-64-v3", _V3), ("x86-64-v2", _V2))
+
 _state: dict[str, Any] = {}
+
+
+def _cpu_has(level: str) -> bool:
+    """Whether this CPU has every feature of ``level`` ("" = the generic target: yes)."""
+    if not level:
+        return True
+    needs = dict(CPU_LEVELS).get(level)
+    if needs is None:
+        return False
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return False
+    flags = next((line.split(":", 1)[1].split() for line in text.splitlines()
+                  if line.startswith("flags")), [])  # fmt: skip
+    return {linux for _, linux in needs} <= set(flags)
 
 
 def source_hash() -> str:
@@ -103,6 +130,12 @@ def _open() -> tuple[str, Any, dict | None]:
         return "not built (run `make kernels`)", None, None
     if manifest.get("hash") != source_hash():
         return "built from other sources (run `make kernels`)", None, None
+    if not _cpu_has(manifest.get("cpu", "")):
+        return (
+            f"built for {manifest.get('cpu')}, which this CPU is not (run `make kernels`)",
+            None,
+            None,
+        )
     try:
         ext = importlib.import_module(EXTENSION)
     except ImportError as exc:

@@ -60,9 +60,11 @@ def _run(tmp_path: Path, kernels: str) -> tuple[dict, dict[str, np.ndarray]]:
         return info, {key: data[key] for key in data.files}
 
 
-def test_the_extension_is_built_from_these_sources() -> None:
+def test_the_extension_is_built_from_these_sources_for_this_cpu() -> None:
     assert aot.status() == "aot", f"the ahead-of-time kernels are {aot.status()}"
     manifest = json.loads(aot.MANIFEST.read_text())
+    if manifest["cpu"]:  # compiled for a level of x86-64 this CPU has, not the generic one
+        assert manifest["cpu"].startswith("x86-64-v") and aot._cpu_has(manifest["cpu"])
     assert set(manifest["kernels"]) == set(aot.KERNEL_MODULES)
     assert manifest["hash"] == aot.source_hash()
 
@@ -144,6 +146,11 @@ def test_a_stale_build_hands_over_to_the_jit_with_a_warning(
     assert aot.status() == "built from other sources (run `make kernels`)"
     with pytest.warns(RuntimeWarning, match="numba compiles them instead"):
         assert aot.load("tasks.kernels") is None
+    manifest["hash"] = aot.source_hash()
+    manifest["cpu"] = "x86-64-v9"  # a level no CPU has: built on another machine, say
+    stale.write_text(json.dumps(manifest))
+    monkeypatch.setattr(aot, "_state", {})
+    assert aot.status() == "built for x86-64-v9, which this CPU is not (run `make kernels`)"
     monkeypatch.setattr(aot, "MANIFEST", tmp_path / "missing.json")
     monkeypatch.setattr(aot, "_state", {})
     assert aot.status() == "not built (run `make kernels`)"
