@@ -1010,7 +1010,7 @@ def kernels() -> SimpleNamespace:
 
 
 def warmup() -> None:
-    """Compile (or load from numba's cache) every kernel; idempotent, call it off the tick."""
+    """Load (ahead of time) or compile every kernel; idempotent, call it off the tick."""
     kernels()
 
 

@@ -1,9 +1,10 @@
-"""Compile every numba kernel of the tick into numba's on-disk cache, once per machine.
+"""Load or compile every kernel of the tick, once: ``python -m controller.warmup``.
 
-Each kernel is compiled when it is first needed (a robot model built, a law built) and
-cached next to its module; on a fresh machine that first time takes a minute or two in all.
-``python -m controller.warmup`` pays it up front, as ``make run`` and ``make test`` do, so
-that the first service start does not (a test or an operator waiting on it might give up).
+:func:`warm_everything` builds each shipped robot, every law but the mink peer and the tick,
+which loads every kernel. With the ahead-of-time extension (``robots.aot``, built by ``make
+kernels``) that takes about a second; without it numba compiles each kernel into its on-disk
+cache, a minute or two on a fresh machine. ``python -m controller.aot`` runs it under the JIT
+to learn each kernel's layouts before compiling them ahead of time.
 """
 
 from __future__ import annotations
@@ -30,11 +31,18 @@ def warm_everything() -> None:
         Controller(robot, ControllerConfig(), dt_s=0.002)
 
 
+def _aot_status() -> str:
+    from robots import aot
+
+    why = aot.status()
+    return "ahead of time" if why == "aot" else f"numba's JIT: the ahead-of-time kernels are {why}"
+
+
 def main() -> None:
     start = time.perf_counter()
     warm_everything()
     elapsed = time.perf_counter() - start
-    print(f"veer: kernels compiled or loaded from numba's cache in {elapsed:.1f} s")
+    print(f"veer: kernels ready in {elapsed:.1f} s ({_aot_status()})")
 
 
 if __name__ == "__main__":

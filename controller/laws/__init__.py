@@ -123,9 +123,10 @@ def make_law(
 def warm_laws(robot: RobotModel, params: ControlParams) -> None:
     """Build every closed-form and QP law once for ``robot`` and drop them, so that their
     compiled kernels (some compile for the robot's own array types when a law is first
-    built) are compiled, or loaded from numba's cache, now: a later law switch then never
-    waits for a compiler (on a fresh machine that can take a minute). The mink peer is left
-    out: it compiles no kernel, and its MuJoCo model is built when it is chosen.
+    built) are loaded, or compiled by numba's JIT, now: a later law switch then never waits
+    for a compiler (on a fresh machine without the ahead-of-time kernels that can take a
+    minute). The mink peer is left out: it compiles no kernel, and its MuJoCo model is built
+    when it is chosen.
     """
     for name, info in LAWS.items():
         if name != "mink":

@@ -668,10 +668,11 @@ class QpWorkspace:
         self._warm(robot)
 
     def _warm(self, robot: RobotModel) -> None:
-        """Compile (or load from numba's cache) the fused kernels for the tick's usual types,
-        here rather than in the first tick: the robot's own arrays, C-contiguous writable
-        vectors (a read-only posture and tool Jacobian), C-contiguous distances. Another
-        type compiles once more when it first comes (cached on disk)."""
+        """Run the fused kernels once on the tick's usual types, here rather than in the
+        first tick: the robot's own arrays, C-contiguous writable vectors (a read-only
+        posture and tool Jacobian), C-contiguous distances. Under numba's JIT this compiles
+        them (another type compiles once more when it first comes, cached on disk), and the
+        ahead-of-time build learns these layouts from it (robots.aot)."""
         n, kn = self.n, self._kn
         ro = np.zeros((6, n))
         ro.setflags(write=False)

@@ -128,7 +128,7 @@ def kernels() -> SimpleNamespace:
 
 
 def warmup() -> None:
-    """Compile (or load) the kernel; idempotent, call it off the tick."""
+    """Load (ahead of time) or compile the kernel; idempotent, call it off the tick."""
     kernels()
 
 
