@@ -52,28 +52,18 @@ def _layout_tests(numba: Any) -> dict[str, Any]:
 
     # numpy's rule: an empty array is contiguous whatever its strides; so is a unit axis.
     @numba.njit
-    def is_c(a):
+    def contiguous(a, fortran):
         if a.size == 0:
             return True
         expect = a.itemsize
-        for i in range(a.ndim - 1, -1, -1):
+        for j in range(a.ndim):
+            i = j if fortran else a.ndim - 1 - j
             if a.shape[i] != 1 and a.strides[i] != expect:
                 return False
             expect *= a.shape[i]
         return True
 
-    @numba.njit
-    def is_f(a):
-        if a.size == 0:
-            return True
-        expect = a.itemsize
-        for i in range(a.ndim):
-            if a.shape[i] != 1 and a.strides[i] != expect:
-                return False
-            expect *= a.shape[i]
-        return True
-
-    return {"_as_C": retype("C"), "_as_F": retype("F"), "_is_C": is_c, "_is_F": is_f}
+    return {"_as_C": retype("C"), "_as_F": retype("F"), "_contiguous": contiguous}
 
 
 def _entry_source(qualname: str, signatures: list, types: Any) -> tuple[str, list]:
@@ -94,7 +84,7 @@ def _entry_source(qualname: str, signatures: list, types: Any) -> tuple[str, lis
     variants.sort(key=len, reverse=True)
     lines = [f"def entry({', '.join(names)}):"]
     for fixed in variants:
-        test = " and ".join(f"_is_{lay}({names[i]})" for i, lay in fixed.items())
+        test = " and ".join(f"_contiguous({names[i]}, {lay == 'F'})" for i, lay in fixed.items())
         call = ", ".join(f"_as_{fixed[i]}({a})" if i in fixed else a for i, a in enumerate(names))
         lines += [f"    if {test}:", f"        return impl({call})"]
     if general:

@@ -881,7 +881,6 @@ _HELPERS = (
     "_fill_views",
     "_fill_ws",
 )
-_compiled: SimpleNamespace | None = None
 _jitted: SimpleNamespace | None = None
 
 
@@ -1001,12 +1000,8 @@ def jit_kernels() -> SimpleNamespace:
 
 
 def kernels() -> SimpleNamespace:
-    """The kernels: from the ahead-of-time extension (``robots.aot``) when it is built from
-    these sources, else :func:`jit_kernels`."""
-    global _compiled
-    if _compiled is None:
-        _compiled = _aot.load(__name__) or jit_kernels()
-    return _compiled
+    """The kernels, from the ahead-of-time extension or else :func:`jit_kernels`."""
+    return _aot.kernels_of(__name__, jit_kernels)
 
 
 def warmup() -> None:

@@ -41,6 +41,8 @@ __all__ = [
     "EXTENSION",
     "KERNEL_MODULES",
     "MANIFEST",
+    "export_name",
+    "kernels_of",
     "load",
     "source_hash",
     "status",
@@ -78,6 +80,8 @@ _V4 = (*_V3, ("avx512f", "avx512f"), ("avx512bw", "avx512bw"), ("avx512cd", "avx
 CPU_LEVELS = (("x86-64-v4", _V4), ("x86-64-v3", _V3), ("x86-64-v2", _V2))
 
 _state: dict[str, Any] = {}
+#: The kernels served to each module (kernels_of).
+_served: dict[str, SimpleNamespace] = {}
 
 
 def _cpu_has(level: str) -> bool:
@@ -141,6 +145,15 @@ def _open() -> tuple[str, Any, dict | None]:
     except ImportError as exc:
         return f"not importable ({exc})", None, None
     return "aot", ext, manifest
+
+
+def kernels_of(module: str, jit: Callable[[], SimpleNamespace]) -> SimpleNamespace:
+    """``module``'s kernels, the same namespace for the whole process: from the extension
+    (:func:`load`), else ``jit()`` (the module's own numba compilation)."""
+    served = _served.get(module)
+    if served is None:
+        served = _served[module] = load(module) or jit()
+    return served
 
 
 def load(module: str) -> SimpleNamespace | None:

@@ -98,7 +98,6 @@ def _point_jacobians(J, pos, frame_ids, support, ia, ib, kk, t, batched, out):
     return 0
 
 
-_compiled: SimpleNamespace | None = None
 _jitted: SimpleNamespace | None = None
 
 
@@ -146,12 +145,8 @@ def jit_kernels() -> SimpleNamespace:
 
 
 def kernels() -> SimpleNamespace:
-    """The kernels: from the ahead-of-time extension (``robots.aot``) when it is built from
-    these sources, else :func:`jit_kernels`."""
-    global _compiled
-    if _compiled is None:
-        _compiled = _aot.load(__name__) or jit_kernels()
-    return _compiled
+    """The kernels, from the ahead-of-time extension or else :func:`jit_kernels`."""
+    return _aot.kernels_of(__name__, jit_kernels)
 
 
 def warmup_all() -> None:

@@ -602,7 +602,6 @@ _HELPERS = (
     "_braking",
     "_cloud_pair_radius",
 )
-_compiled: SimpleNamespace | None = None
 _jitted: SimpleNamespace | None = None
 
 
@@ -714,12 +713,8 @@ def jit_kernels() -> SimpleNamespace:
 
 
 def kernels() -> SimpleNamespace:
-    """The kernels: from the ahead-of-time extension (``robots.aot``) when it is built from
-    these sources, else :func:`jit_kernels`."""
-    global _compiled
-    if _compiled is None:
-        _compiled = _aot.load(__name__) or jit_kernels()
-    return _compiled
+    """The kernels, from the ahead-of-time extension or else :func:`jit_kernels`."""
+    return _aot.kernels_of(__name__, jit_kernels)
 
 
 def warmup() -> None:

@@ -74,8 +74,8 @@ def jit_kernels(monkeypatch: pytest.MonkeyPatch) -> None:
     them."""
     import importlib
 
-    from robots.aot import KERNEL_MODULES
+    from robots import aot
 
-    for name in KERNEL_MODULES:
+    for name in aot.KERNEL_MODULES:
         module = importlib.import_module(name)
-        monkeypatch.setattr(module, "_compiled", module.jit_kernels())
+        monkeypatch.setitem(aot._served, name, module.jit_kernels())

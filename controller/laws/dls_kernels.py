@@ -762,7 +762,6 @@ _KERNELS = (
     "repulsion_pick",
     "dls_command",
 )
-_compiled: SimpleNamespace | None = None
 _jitted: SimpleNamespace | None = None
 
 
@@ -857,12 +856,8 @@ def jit_kernels() -> SimpleNamespace:
 
 
 def kernels() -> SimpleNamespace:
-    """The kernels: from the ahead-of-time extension (``robots.aot``) when it is built from
-    these sources, else :func:`jit_kernels`."""
-    global _compiled
-    if _compiled is None:
-        _compiled = _aot.load(__name__) or jit_kernels()
-    return _compiled
+    """The kernels, from the ahead-of-time extension or else :func:`jit_kernels`."""
+    return _aot.kernels_of(__name__, jit_kernels)
 
 
 def warmup() -> None:

@@ -1353,7 +1353,6 @@ _FUSED = ("prepare", "level2_fused", "level3_fused", "command")
 #: variant of every argument but these, the workspaces their bodies reshape (robots.aot).
 AOT_GENERAL = {"prepare": (0, 1, 2), "level2_fused": (0, 1, 2), "level3_fused": (0, 1),
                "command": (0, 1)}  # fmt: skip
-_compiled: SimpleNamespace | None = None
 _jitted: SimpleNamespace | None = None
 
 
@@ -1428,12 +1427,8 @@ def jit_kernels() -> SimpleNamespace:
 
 
 def kernels() -> SimpleNamespace:
-    """The kernels: from the ahead-of-time extension (``robots.aot``) when it is built from
-    these sources, else :func:`jit_kernels`."""
-    global _compiled
-    if _compiled is None:
-        _compiled = _aot.load(__name__) or jit_kernels()
-    return _compiled
+    """The kernels, from the ahead-of-time extension or else :func:`jit_kernels`."""
+    return _aot.kernels_of(__name__, jit_kernels)
 
 
 def warmup() -> None:
