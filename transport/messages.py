@@ -295,6 +295,9 @@ class Telemetry(Message, kw_only=True):
             ignored.
         ref_pose: The reference pose the last tick tracked, (7,) as ``tool_pose``, or None
             before the first tick.
+        plan_seq: ``plan_seq`` of the last plan the controller published, or None before
+            its first: a page or recorder whose plan is older (a late join, a lost message)
+            asks the ``plan`` queryable for it.
     """
 
     seq: Seq
@@ -320,6 +323,7 @@ class Telemetry(Message, kw_only=True):
     ]
     servo_angular_ignored: bool = False
     ref_pose: _vector(MAX_POSITION_M, 7) | None = None
+    plan_seq: Seq | None = None
 
 
 class Plan(Message, kw_only=True):
@@ -331,6 +335,8 @@ class Plan(Message, kw_only=True):
         duration_s: Time to follow ``curve``, s.
         length_m: Length of ``curve``, m.
         goal: Goal position, (3,) m.
+        plan_seq: The controller's plan counter (1 for its first plan, one more for each
+            new plan), or None from a sender that does not number its plans.
     """
 
     raw: Points3
@@ -338,6 +344,7 @@ class Plan(Message, kw_only=True):
     duration_s: Annotated[float, msgspec.Meta(ge=0.0, le=MAX_DURATION_S)]
     length_m: Annotated[float, msgspec.Meta(ge=0.0, le=MAX_MEASURE)]
     goal: Position
+    plan_seq: Seq | None = None
 
 
 class ErrorInfo(_Part, kw_only=True):

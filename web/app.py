@@ -724,9 +724,9 @@ class WebApp:
         if not self._config and now - self._last_config_refresh > 1.0:
             self._last_config_refresh = now
             self._enqueue(("config_get", None))
-        # A controller is there but no plan came: it may have been published before this
-        # page subscribed.
-        if self._plan is None and self._telemetry is not None:
+        # The controller has a plan this page lacks: published before the page subscribed,
+        # or lost on the way (a new plan is published once).
+        if self._plan_missing():
             if now - self._last_plan_query > 1.0:
                 self._last_plan_query = now
                 self._enqueue(("plan_get", None))
@@ -745,6 +745,26 @@ class WebApp:
             self._update_trail()
             self._update_panels()
         self._publish_state(scene_state, spheres)
+
+    def _plan_missing(self) -> bool:
+        """Whether the controller (by its telemetry) has a plan this page has not got: none
+        yet, or an older one than the telemetry's ``plan_seq``."""
+        tel = self._telemetry
+        if tel is None:
+            return False
+        if self._plan is None:
+            return True
+        return tel.plan_seq is not None and self._plan.plan_seq != tel.plan_seq
+
+    def _newer_plan(self, plan: Any) -> bool:
+        """Whether a queried ``plan`` should replace the page's (a plan published while the
+        query was out is at least as new)."""
+        held = self._plan
+        if held is None:
+            return True
+        return plan.plan_seq is not None and (
+            held.plan_seq is None or plan.plan_seq > held.plan_seq
+        )
 
     def _poll(self, now: float) -> None:
         k = self.keys
@@ -860,7 +880,7 @@ class WebApp:
             self._config = dict(event[1])
             self._apply_config()
         elif kind == "plan":
-            if self._plan is None:  # one published since the query is as new
+            if self._newer_plan(event[1]):  # not one published since the query was sent
                 self._plan = event[1]
                 self._update_plan_scene()
         elif kind == "error":

@@ -478,6 +478,7 @@ def test_a_page_started_after_the_plan_was_published_gets_it(stack: Stack) -> No
     replies = list(stack.hub.session.get("veer/ur5/plan", timeout=10.0))
     assert len(replies) == 1 and replies[0].ok is not None
     plan = decode_plan(replies[0].ok.payload.to_bytes())
+    assert plan.plan_seq is not None and plan.plan_seq >= 1  # numbered by the controller
     cfg = WebConfig(
         robot="ur5", name="ur5", connect=(stack.hub.endpoint,), port=free_port(), lite=True
     )
@@ -490,3 +491,71 @@ def test_a_page_started_after_the_plan_was_published_gets_it(stack: Stack) -> No
         assert got["length_m"] == plan.length_m and got["duration_s"] == plan.duration_s
     finally:
         late.stop()
+
+
+def _fake_telemetry(seq: int, plan_seq: int | None) -> bytes:
+    """A controller's telemetry on the UR5 (6 joints), announcing plan ``plan_seq``."""
+    from transport.messages import Telemetry
+
+    return encode(
+        Telemetry.new(
+            seq=seq, mode="full", law="dls", solver=None, enabled=True, scenario=None,
+            supervisor="ok", min_dist_m=0.2, closest_region=None, slack=0.0, tick_us=100.0,
+            solve_us=0.0, tool_error_m=0.0, tool_error_rad=0.0, q=[0.0] * 6, dq=[0.0] * 6,
+            tool_pose=[0.4, 0.1, 0.3, 1.0, 0.0, 0.0, 0.0], counters={}, plan_seq=plan_seq,
+        )
+    )  # fmt: skip
+
+
+def test_a_page_that_missed_a_replan_asks_for_it(stack: Stack) -> None:
+    """A plan is published once, when it changes: a page that did not get the new one (lost
+    on the way) sees from the telemetry's ``plan_seq`` that its plan is old, and asks the
+    ``plan`` queryable. A fake controller under its own name plays the controller."""
+    from tests.integration.netharness import free_port
+    from transport.messages import Plan
+    from transport.session import SessionConfig
+    from web.app import WebApp, WebConfig
+
+    def plan(seq: int, length_m: float) -> bytes:
+        line = [[0.4, 0.0, 0.3], [0.4, 0.1, 0.3], [0.4, 0.2, 0.3]]
+        return encode(
+            Plan.new(raw=line, curve=line, duration_s=2.0, length_m=length_m, goal=line[-1],
+                     plan_seq=seq)
+        )  # fmt: skip
+
+    session = stack.hub.session
+    asked: list[int] = []
+
+    def answer(query: Any) -> None:
+        asked.append(1)
+        query.reply("veer/lost/plan", plan(2, 0.25))
+
+    queryable = session.declare_queryable("veer/lost/plan", answer)
+    tel_pub = session.declare_publisher("veer/lost/telemetry")
+    plan_pub = session.declare_publisher("veer/lost/plan")
+    cfg = WebConfig(
+        robot="ur5", name="lost", connect=(stack.hub.endpoint,), port=free_port(), lite=True
+    )
+    page = WebApp(cfg, SessionConfig(connect=cfg.connect, mode="client"))
+    page.start()
+    seq = itertools.count()
+
+    def shows(length_m: float, plan_seq: int) -> bool:
+        tel_pub.put(_fake_telemetry(next(seq), plan_seq))
+        if plan_seq == 1:
+            plan_pub.put(plan(1, 0.2))
+        time.sleep(0.05)
+        return (page.snapshot().get("plan") or {}).get("length_m") == length_m
+
+    try:
+        # Plan 1 arrives as published and the telemetry says 1: nothing to ask for.
+        wait_until(lambda: shows(0.2, 1), 10.0, "plan 1 on the page")
+        assert asked == []
+        # Plan 2 is never published (lost): the telemetry names it, the page asks for it.
+        wait_until(lambda: shows(0.25, 2), 10.0, "plan 2, asked for")
+        assert len(asked) >= 1
+    finally:
+        page.stop()
+        queryable.undeclare()
+        tel_pub.undeclare()
+        plan_pub.undeclare()

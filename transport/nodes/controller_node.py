@@ -111,6 +111,7 @@ def _plan_payload(info: Any) -> bytes:
         duration_s=info.duration_s,
         length_m=info.length_m,
         goal=info.goal.tolist(),
+        plan_seq=info.version,
     )
     return encode(plan)
 
@@ -458,6 +459,7 @@ def run(args: argparse.Namespace) -> int:
             **fields["counters"],
             "rejected_messages": fields["counters"]["rejected_messages"] + queries.rejected,
         }
+        fields["plan_seq"] = plan_version or None  # the last plan published, if any
         tel_pub.put(encode(Telemetry.new(seq=tel_seq, **fields)))
         tel_seq += 1
 
