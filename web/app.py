@@ -757,14 +757,17 @@ class WebApp:
         return tel.plan_seq is not None and self._plan.plan_seq != tel.plan_seq
 
     def _newer_plan(self, plan: Any) -> bool:
-        """Whether a queried ``plan`` should replace the page's (a plan published while the
-        query was out is at least as new)."""
-        held = self._plan
+        """Whether a queried ``plan`` should replace the page's: it is the one the telemetry
+        names (a restarted controller counts from 1 again), or newer than the page's (one
+        published while the query was out is at least as new)."""
+        held, tel = self._plan, self._telemetry
         if held is None:
             return True
-        return plan.plan_seq is not None and (
-            held.plan_seq is None or plan.plan_seq > held.plan_seq
-        )
+        if plan.plan_seq is None:
+            return False
+        if tel is not None and tel.plan_seq == plan.plan_seq:
+            return True
+        return held.plan_seq is None or plan.plan_seq > held.plan_seq
 
     def _poll(self, now: float) -> None:
         k = self.keys

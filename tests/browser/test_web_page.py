@@ -525,10 +525,11 @@ def test_a_page_that_missed_a_replan_asks_for_it(stack: Stack) -> None:
 
     session = stack.hub.session
     asked: list[int] = []
+    current = [plan(2, 0.25)]  # what the queryable answers
 
     def answer(query: Any) -> None:
         asked.append(1)
-        query.reply("veer/lost/plan", plan(2, 0.25))
+        query.reply("veer/lost/plan", current[0])
 
     queryable = session.declare_queryable("veer/lost/plan", answer)
     tel_pub = session.declare_publisher("veer/lost/telemetry")
@@ -540,20 +541,30 @@ def test_a_page_that_missed_a_replan_asks_for_it(stack: Stack) -> None:
     page.start()
     seq = itertools.count()
 
-    def shows(length_m: float, plan_seq: int) -> bool:
-        tel_pub.put(_fake_telemetry(next(seq), plan_seq))
-        if plan_seq == 1:
+    def shows(length_m: float, plan_seq: int | None, publish: bool = False) -> bool:
+        if plan_seq is not None:
+            tel_pub.put(_fake_telemetry(next(seq), plan_seq))
+        if publish:
             plan_pub.put(plan(1, 0.2))
         time.sleep(0.05)
         return (page.snapshot().get("plan") or {}).get("length_m") == length_m
 
     try:
-        # Plan 1 arrives as published and the telemetry says 1: nothing to ask for.
-        wait_until(lambda: shows(0.2, 1), 10.0, "plan 1 on the page")
+        # Plan 1 arrives as published (no telemetry yet: the page asks nothing) ...
+        wait_until(lambda: shows(0.2, None, publish=True), 10.0, "plan 1 on the page")
+        # ... and telemetry naming plan 1 for longer than the page's query period: still
+        # nothing to ask for.
+        deadline = time.monotonic() + 1.5
+        while time.monotonic() < deadline:
+            assert shows(0.2, 1)
         assert asked == []
         # Plan 2 is never published (lost): the telemetry names it, the page asks for it.
         wait_until(lambda: shows(0.25, 2), 10.0, "plan 2, asked for")
         assert len(asked) >= 1
+        # The controller restarts and counts from 1 again: its plan 1 is older by number,
+        # but it is the one the telemetry names.
+        current[0] = plan(1, 0.3)
+        wait_until(lambda: shows(0.3, 1), 10.0, "the restarted controller's plan 1")
     finally:
         page.stop()
         queryable.undeclare()
