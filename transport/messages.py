@@ -296,8 +296,8 @@ class Telemetry(Message, kw_only=True):
         ref_pose: The reference pose the last tick tracked, (7,) as ``tool_pose``, or None
             before the first tick.
         plan_seq: ``plan_seq`` of the last plan the controller published, or None before
-            its first: a page or recorder whose plan is older (a late join, a lost message)
-            asks the ``plan`` queryable for it.
+            its first: a page whose plan is another (a late join, a lost message) asks the
+            ``plan`` queryable for it.
     """
 
     seq: Seq

@@ -7,8 +7,9 @@ Threads (docs/architecture.md):
   :attr:`WebApp._events`.
 * One Zenoh worker thread (:meth:`WebApp._work`) takes the requests in order and runs the
   queries (``config``, ``goal``, ``plan``, ``sim/control``, ``obstacles/<source>/control``);
-  their results go back on the events queue. ``plan`` is asked each second while a
-  controller ticks and no plan came: one published before the page subscribed never would.
+  their results go back on the events queue. ``plan`` is asked at most each second while
+  the page's plan is not the one the controller's telemetry names (``plan_seq``): one
+  published before the page subscribed, or lost on the way, never comes again.
 * One update thread (:meth:`WebApp._update`) owns the scene and every GUI element: at
   ``scene_hz`` (30 Hz) it takes the events, polls the subscribers (telemetry, joint state,
   plan, obstacles), redraws, publishes the page's own obstacle on ``obstacles/web`` and
@@ -748,7 +749,7 @@ class WebApp:
 
     def _plan_missing(self) -> bool:
         """Whether the controller (by its telemetry) has a plan this page has not got: none
-        yet, or an older one than the telemetry's ``plan_seq``."""
+        yet, or another than the one the telemetry's ``plan_seq`` names."""
         tel = self._telemetry
         if tel is None:
             return False
