@@ -683,17 +683,11 @@ def _reference_dq(law: Law, state: TickState, params: ControlParams) -> tuple[np
     return dq, pieces.damper.n_active
 
 
-@pytest.mark.parametrize("mode", ["full", "reduced"])
-@pytest.mark.parametrize(
-    ("law_name", "solver", "robot_name", "tool"),
-    _cases(QP_LAWS),
-)
-def test_warm_started_solver_agrees_with_a_qpsolvers_reference(
-    robot_factory, law_name, solver, robot_name, tool, mode
-):
-    """Along a closed loop towards an obstacle (damper rows active), every 10th tick."""
-    robot = load_robot(robot_name, tool=tool)  # fresh: no state left by other tests
-    params = ControlParams()
+def _errors_along_the_approach(
+    robot: RobotModel, law_name: str, solver: str, mode: str, params: ControlParams
+) -> tuple[np.ndarray, int, Controller]:
+    """|q̇ − reference| on every tick of a closed loop towards an obstacle; ticks with damper
+    rows active; the controller."""
     controller = _controller(robot, law_name, solver, params, mode)
     q = robot.q_home_rad.copy()
     start = _hold(robot, q)
@@ -705,14 +699,48 @@ def test_warm_started_solver_agrees_with_a_qpsolvers_reference(
         tick = _tick(controller, q, reference(t), obstacle, t)
         out = tick.law_output
         assert out.status is LawStatus.OK, f"tick {i}: {out.detail}"
-        if i % 10 == 0:
-            dq_ref, rows = _reference_dq(controller.law, tick.state, params)
-            errors.append(float(np.abs(out.dq - dq_ref).max()))
-            active += rows > 0
+        dq_ref, rows = _reference_dq(controller.law, tick.state, params)
+        errors.append(float(np.abs(out.dq - dq_ref).max()))
+        active += rows > 0
         q = q + tick.command.dq * DT
-    print(f"\n{_id(law_name, solver)} {robot_name} {mode}: max |dq - reference| {max(errors):.2e}")
-    assert active >= 3  # the damper rows took part
-    assert max(errors) <= 1e-5
+    return np.array(errors), active, controller
+
+
+@pytest.mark.parametrize("mode", ["full", "reduced"])
+@pytest.mark.parametrize(
+    ("law_name", "solver", "robot_name", "tool"),
+    _cases(QP_LAWS),
+)
+def test_warm_started_solver_agrees_with_a_qpsolvers_reference(
+    robot_factory, law_name, solver, robot_name, tool, mode
+):
+    """Along a closed loop towards an obstacle (damper rows active), on every tick."""
+    robot = load_robot(robot_name, tool=tool)  # fresh: no state left by other tests
+    params = ControlParams()
+    errors, active, _ = _errors_along_the_approach(robot, law_name, solver, mode, params)
+    print(f"\n{_id(law_name, solver)} {robot_name} {mode}: max |dq - reference| {errors.max():.2e}")
+    assert active >= 30  # the damper rows took part
+    assert errors.max() <= 1e-5
+
+
+@pytest.mark.skipif("osqp" not in QP_SOLVERS, reason="osqp is not installed")
+def test_osqp_solves_again_the_ticks_its_polishing_fails_on(monkeypatch):
+    """On the iiwa's approach OSQP's polishing fails on a few ticks, which then sit up to
+    ~6e-3 rad/s off the optimum; the backend solves them again tighter (osqp_backend)."""
+    import controller.solvers.osqp_backend as osqp_backend
+
+    robot = load_robot("iiwa14")
+    params = ControlParams()
+    errors, _, controller = _errors_along_the_approach(robot, "qp", "osqp", "full", params)
+    refines = controller.law._solvers[0].refines
+    assert 1 <= refines <= 30
+    assert errors.max() <= 1e-5
+    # The same loop with no time for the second solve: the first answers stand, and they
+    # are off (so the loop above did meet failed polishes and the refinement fixed them).
+    monkeypatch.setattr(osqp_backend, "REFINE_SHARE", 0.0)
+    errors, _, controller = _errors_along_the_approach(robot, "qp", "osqp", "full", params)
+    assert controller.law._solvers[0].refines >= 1
+    assert errors.max() > 1e-4
 
 
 # ----------------------------------------------------------------------------- hqp levels

@@ -332,8 +332,7 @@ def test_other_backends_get_the_same_problem_through_the_wrapper(robot_factory):
     robot = robot_factory("iiwa14", None)
     params = ControlParams()
     rng = np.random.default_rng(4)
-    assert QpLaw(robot, params, solver="osqp")._ws is None  # OSQP keeps the numpy build
-    for solver in ("proxqp",):
+    for solver in ("osqp", "proxqp"):
         law = QpLaw(robot, params, solver=solver)
         assert law._ws is not None and not law._direct
         state = _state(robot, rng, obstacles=_near_tool_obstacles(robot, rng, 3))

@@ -63,8 +63,9 @@ HQP_PIN_TOL = 1e-6
 _HQP_LEVEL1_PULL = 1e-2
 #: Norm below which a level-3 row (m/rad or 1) is read as zero.
 _ZERO_ROW = 1e-10
-#: Backends fed from the compiled path (:class:`QpWorkspace`); the others from the numpy build.
-_COMPILED_BACKENDS = frozenset({"daqp", "proxqp"})
+#: Backends fed from the compiled path (:class:`QpWorkspace`): every installed one; a backend
+#: not listed here would get the numpy build.
+_COMPILED_BACKENDS = frozenset({"daqp", "osqp", "proxqp"})
 _FL_REDUCED = qp_kernels.FL_REDUCED
 _FL_DENSE = qp_kernels.FL_OBSTACLES | qp_kernels.FL_STORED | qp_kernels.FL_RADIUS_DENSE
 _FL_STORED = qp_kernels.FL_OBSTACLES | qp_kernels.FL_STORED
@@ -1025,10 +1026,11 @@ class _QpLawBase(Law):
         self._posture_weight = float(np.sqrt(params.qp.posture))
         # Fail early on an unknown name, listing the installed solvers.
         self._solvers: list[QPSolver] = [make_solver(self._solver_name, **self._solver_settings)]
-        # OSQP keeps the numpy build: its ADMM answer on this problem family is up to ~5e-3
-        # rad/s off the optimum on some ticks (polishing fails; measured on the contract
-        # suite's loop, with either build), so which ticks are off depends on the last digits
-        # of the data; the numpy build keeps its trajectory exactly as it was.
+        # Every backend is fed from the compiled path. OSQP was kept on the numpy build until
+        # its answers were refined (controller/solvers/osqp_backend.py: a solve whose
+        # polishing fails is solved again tighter): before, some ticks were up to ~6e-3
+        # rad/s off the optimum, on either build, and which ticks depended on the data's
+        # last digits.
         compiled = compiled and self._solver_name in _COMPILED_BACKENDS
         self._ws = QpWorkspace(robot, params, self._damper_params) if compiled else None
         # DAQP is called directly on the buffers (no wrapper, no per-tick validation).

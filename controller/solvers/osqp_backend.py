@@ -36,6 +36,19 @@ setup not started since (so that one that took long, like the first in a cold pr
 times the others, cannot hold the next ones off for good), but never below the least CPU time
 a setup took (the first left out). In the 1 kHz service's budget (500 µs) the qp law's build
 leaves ~300 µs, so a native setup, tens of µs for a tick-sized problem, mostly fits.
+
+Refinement. OSQP's "solved" is ADMM's stop at ``eps_abs``/``eps_rel``; polishing then guesses
+the active set and solves it exactly. When the polish fails (``status_polish < 0``) the
+answer is ADMM's, and on the QP law's ill-conditioned ticks (a 1e3 slack weight beside a
+rank-deficient JᵀJ) its dual residual was 1e-4 to 3e-3 and x up to 6e-3 rad/s off the
+optimum, on 2-5 ticks in 150 of the contract suite's loops. Such a solve is continued from
+its iterate at :data:`REFINE_EPS` (the settings put back after), with
+:data:`REFINE_SHARE` of the time left as its limit, since the polishing after it is not
+bounded; the refined answer replaces the first when OSQP reports it solved, else the first
+stands (OSQP's answer at the configured tolerance). Measured on those loops (iiwa 14 and
+UR5, qp and hqp, Full and Reduced): every tick within 9e-7 rad/s of DAQP's optimum, where
+raising the tolerance to 1e-8 for every solve cost the qp law's 1 kHz tick hundreds of
+budget fallbacks (benchmarks/tick_latency.py).
 """
 
 from __future__ import annotations
@@ -58,6 +71,10 @@ ALGEBRA = "builtin"
 SETUP_FIT = 0.5
 #: Factor on the expected setup time for each setup not started for lack of time.
 SETUP_ESTIMATE_DECAY = 0.8
+#: ``eps_abs = eps_rel`` of the second solve after a failed polish (module docstring).
+REFINE_EPS = 1e-9
+#: Share of the time left that the second solve may take (its polishing runs after it).
+REFINE_SHARE = 0.5
 
 _OSQP_STATUS: dict[int, SolveStatus] = {
     osqp.SolverStatus.OSQP_SOLVED: SolveStatus.SOLVED,
@@ -126,9 +143,11 @@ class OSQPSolver(QPSolver):
     reference):
 
     - ``eps_abs = eps_rel = 1e-6`` with ``polishing = True``: polishing returns the exact
-      active-set solution (errors ~1e-13; it succeeded on every tick measured). Without it,
-      1e-6 left x up to 2e-5 off, and 1e-7 ran into the iteration limit on ill-conditioned
-      ticks. Pitfall: OSQP 1.1 then prints "Polishing not needed - no active set detected at
+      active-set solution (errors ~1e-13 on the synthetic problems). Without it, 1e-6 left x
+      up to 2e-5 off, and 1e-7 ran into the iteration limit on ill-conditioned ticks. On the
+      QP law's own ticks polishing fails now and then (runs of 2-5 ticks in 150 on the
+      contract suite's loops, up to 6e-3 rad/s off): such a solve is refined (module
+      docstring). Pitfall: OSQP 1.1 then prints "Polishing not needed - no active set detected at
       optimal point" from C, straight to file descriptor 1 and regardless of ``verbose``, on
       every solve whose solution has no active constraint. The QP law's damper slack sits on
       its bound s ≥ 0 whenever no damper is violated, so that is rare there; pass
@@ -164,6 +183,7 @@ class OSQPSolver(QPSolver):
         self._setup_cpu_s = 0.0  # what a setup is expected to take, CPU s (0: unknown)
         self._setup_floor_s = 0.0  # least CPU time of a setup but the first, s (0: unknown)
         self._setups = 0
+        self._refines = 0  # solves polished in vain and solved again (module docstring)
         self._discard_workspace()
 
     @classmethod
@@ -176,6 +196,11 @@ class OSQPSolver(QPSolver):
     def expected_setup_s(self) -> float:
         """CPU time a setup is expected to take, s (0 until one ran; module docstring)."""
         return self._setup_cpu_s
+
+    @property
+    def refines(self) -> int:
+        """Solves whose polishing failed and that were solved again (module docstring)."""
+        return self._refines
 
     def _discard_workspace(self) -> None:
         self._osqp: Any = None  # the extension's OSQPSolver
@@ -253,6 +278,22 @@ class OSQPSolver(QPSolver):
         if P_x is not None or A_x is not None:
             _check(solver.update_data_mat(P_x, None, A_x, None), "update")
 
+    def _refine(self, time_left_s: float) -> Any:
+        """Solve again from the last iterate at :data:`REFINE_EPS`, within ``time_left_s``;
+        the settings are put back after. Returns OSQP's info of the second solve."""
+        native = self._native
+        eps_abs, eps_rel, time_limit = native.eps_abs, native.eps_rel, native.time_limit
+        native.eps_abs = native.eps_rel = REFINE_EPS
+        native.time_limit = max(time_left_s, 1e-9)
+        try:
+            _check(self._osqp.update_settings(native), "settings update")
+            self._osqp.solve()
+        finally:
+            native.eps_abs, native.eps_rel, native.time_limit = eps_abs, eps_rel, time_limit
+            _check(self._osqp.update_settings(native), "settings update")
+        self._refines += 1
+        return self._osqp.info
+
     def _solve_dense(self, qp: DenseQP, time_limit_s: float | None) -> BackendResult:
         reuse = self._osqp is not None and self._shape == qp.shape
         time_limit = self._no_time_limit if time_limit_s is None else time_limit_s
@@ -287,6 +328,7 @@ class OSQPSolver(QPSolver):
         elif reuse:
             n, m = qp.shape.n, self._l.shape[0]
             self._osqp.warm_start(np.zeros(n), np.zeros(m))
+        start = time.perf_counter()
         self._osqp.solve()
         info = self._osqp.info
         status = _OSQP_STATUS.get(int(info.status_val), SolveStatus.FAILED)
@@ -295,4 +337,13 @@ class OSQPSolver(QPSolver):
         solution = self._osqp.solution
         self._x_prev = np.array(solution.x)
         self._y_prev = np.array(solution.y)
-        return BackendResult(self._x_prev, status, int(info.iter), warm)
+        iterations = int(info.iter)
+        if self._native.polishing and info.status_polish < 0:
+            left = time_limit - (time.perf_counter() - start)
+            refined = self._refine(REFINE_SHARE * left)
+            iterations += int(refined.iter)
+            if int(refined.status_val) == osqp.SolverStatus.OSQP_SOLVED:
+                solution = self._osqp.solution
+                self._x_prev = np.array(solution.x)
+                self._y_prev = np.array(solution.y)
+        return BackendResult(self._x_prev, status, iterations, warm)
