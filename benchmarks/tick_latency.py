@@ -659,8 +659,13 @@ def _for_time(fallback: str) -> bool:
 
 
 def _div(minks: list[CaseResult], den: CaseResult, key: str) -> float | None:
-    """The faster (smallest ``key``) of the mink rows ``minks``, over ``den``'s ``key``."""
-    values = [getattr(m, key) for m in minks if getattr(m, key) is not None]
+    """The faster (smallest ``key``) of the mink rows ``minks``, over ``den``'s ``key``.
+
+    A mink row whose commands came from the DLS fallback on more than half of its ticks
+    measures the fallback, not mink: it is left out (None when no row is left)."""
+    values = [
+        getattr(m, key) for m in minks if getattr(m, key) is not None and 2 * m.fallbacks <= m.ticks
+    ]
     if not values or getattr(den, key) is None:
         return None
     return min(values) / getattr(den, key)
@@ -757,8 +762,9 @@ budget), fbt: those of them for time (a solve stopped by its time limit, or the 
 budget); stop: ticks the supervisor turned into a stop; dmin: least surface distance over the
 run, mm. Ratios mink / ours, same solver (daqp for
 dls), each against the faster of the rows mink and mink-links in that statistic: mk50 wall p50,
-mk99 wall p99, mkc99 CPU p99; mkd99: mink with daqp (its default) / ours, wall p99. mink: on
-veer's safety regions; mink-links: one capsule per URDF link (as mink's examples)."""
+mk99 wall p99, mkc99 CPU p99; mkd99: mink with daqp (its default) / ours, wall p99; a mink
+row that fell back to DLS on more than half its ticks is left out ("-" when none is left).
+mink: on veer's safety regions; mink-links: one capsule per URDF link (as mink's examples)."""
 
 
 # --------------------------------------------------------------------------- main

@@ -18,7 +18,7 @@ import pytest
 import qpsolvers
 
 from controller.laws import Law, LawStatus, TickState, make_law
-from controller.laws.mink_law import MINK_SOLVERS
+from controller.laws.mink_law import ADMISSION_LEARN, MINK_SOLVERS
 from controller.laws.qp import (
     QP_DAMPER_MARGIN_M,
     build_hqp_level1,
@@ -625,16 +625,20 @@ def test_a_failed_solve_never_reaches_the_command(
 
 
 @pytest.mark.parametrize(
-    ("law_name", "solver", "why"),
+    ("law_name", "solver", "first", "then"),
     [
         # DAQP is handed what is left of the budget as its time limit: nothing, so the solve
         # never starts and the law fails.
-        ("qp", "daqp", "qp failed: qp/daqp: time_limit_reached"),
-        # ProxQP takes no time limit through qpsolvers: mink's solve runs and returns late.
-        ("mink", "proxqp", "past the budget"),
+        ("qp", "daqp", *["qp failed: qp/daqp: time_limit_reached"] * 2),
+        # ProxQP takes no time limit through qpsolvers: mink's solve runs and returns late
+        # (its first ADMISSION_LEARN ticks, which measure it); then mink is not started,
+        # its ticks taking longer than the time left.
+        ("mink", "proxqp", "past the budget", "mink failed: mink: time_limit_reached, not started"),
     ],
 )
-def test_a_law_past_the_tick_budget_is_replaced_by_dls(robot_factory, law_name, solver, why):
+def test_a_law_past_the_tick_budget_is_replaced_by_dls(
+    robot_factory, law_name, solver, first, then
+):
     """With a budget no solve can meet, every tick's command comes from the DLS law."""
     if law_name == "mink" and solver not in MINK_BACKENDS:
         pytest.skip(f"{solver} is not installed")
@@ -644,13 +648,14 @@ def test_a_law_past_the_tick_budget_is_replaced_by_dls(robot_factory, law_name, 
     controller = Controller(robot, config, dt_s=DT, budget_s=1e-9)
     dls = _controller(robot, "dls", None, ControlParams())
     ref = _line(_hold(robot, q), 0.3 * SIDE)
-    for i in range(5):
+    ticks = ADMISSION_LEARN + 3
+    for i in range(ticks):
         tick = _tick(controller, q, ref(i * DT), ObstacleSet.empty(), i * DT)
         twin = _tick(dls, q, ref(i * DT), ObstacleSet.empty(), i * DT)
-        assert why in tick.fallback
+        assert (first if i < ADMISSION_LEARN else then) in tick.fallback
         np.testing.assert_array_equal(tick.command.dq, twin.command.dq)
         q = q + tick.command.dq * DT
-    assert controller.fallbacks == 5
+    assert controller.fallbacks == ticks
     # No budget: the law's own command.
     plain = _controller(robot, law_name, solver, ControlParams())
     assert _tick(plain, q, ref(0.0), ObstacleSet.empty()).fallback == ""

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import dataclasses
 import shutil
+import time
 from pathlib import Path
 
 import mink
@@ -14,7 +16,7 @@ import qpsolvers
 from controller.errors import ConfigError
 from controller.laws import LawStatus, make_law
 from controller.laws.base import TickState
-from controller.laws.mink_law import BOX_RESIDUAL_RAD, MinkLaw
+from controller.laws.mink_law import ADMISSION_LEARN, ADMISSION_WINDOW, BOX_RESIDUAL_RAD, MinkLaw
 from controller.params import ControlParams
 from robots import RobotModel, load_robot
 from robots.mujoco_model import build_mujoco_model
@@ -429,3 +431,78 @@ def test_a_solver_residual_past_minks_own_box_is_clipped_and_a_gross_one_fails(
         assert out.status is LawStatus.SOLVER_FAILED
         assert "past its own limits" in out.detail
         assert np.isnan(out.dq).all()
+
+
+# ----------------------------------------------------------------------------- deadline
+
+
+def _timed(robot: RobotModel, q: np.ndarray, deadline_ns: int | None) -> TickState:
+    """A tick's state holding the tool where it is (no obstacles), with ``deadline_ns``."""
+    return dataclasses.replace(_state(robot, q, _hold(robot, q)), deadline_ns=deadline_ns)
+
+
+def test_mink_is_not_started_when_its_ticks_take_longer_than_the_time_left(robot_factory):
+    """mink's build cannot be stopped: with less time left than its ticks take, a tick does
+    not start (a failure the tick replaces by DLS); one every ``retry_s`` starts anyway, and
+    one that fits the time it had lets the next ones start again."""
+    robot = robot_factory("iiwa14", None)
+    q = robot.q_home_rad.copy()
+    q[1] += 0.3
+    params = ControlParams()
+    law = MinkLaw(robot, params, solver="daqp", retry_s=3600.0)
+    # The first ADMISSION_LEARN ticks run whatever the time left: they measure mink.
+    for _ in range(ADMISSION_LEARN - 1):
+        assert law.compute(_timed(robot, q, None)).status is LawStatus.OK
+    out = law.compute(_timed(robot, q, time.perf_counter_ns()))
+    assert out.detail == "mink: time_limit_reached, no time left for the solve (daqp)"
+    assert law.expected_tick_s > 0.0 and law.ticks_not_started == 0
+    # 1 µs left (less than any tick of mink takes): not started, twice.
+    for k in (1, 2):
+        out = law.compute(_timed(robot, q, time.perf_counter_ns() + 1000))
+        assert out.status is LawStatus.SOLVER_FAILED
+        assert out.detail.startswith("mink: time_limit_reached, not started: its ticks take ~")
+        assert np.isnan(out.dq).all()
+        assert law.ticks_not_started == k
+    # A second of time left: it starts, and gives the command it gives without a budget.
+    free = MinkLaw(robot, params, solver="daqp").compute(_timed(robot, q, None))
+    out = law.compute(_timed(robot, q, time.perf_counter_ns() + 10**9))
+    assert out.status is LawStatus.OK
+    np.testing.assert_array_equal(out.dq, free.dq)
+    assert law.ticks_not_started == 2
+    # With a retry interval that has passed, a tick starts even with no time left: the
+    # probe (here it finds no time for the solve).
+    probing = MinkLaw(robot, params, solver="daqp", retry_s=1e-9)
+    for _ in range(ADMISSION_LEARN):
+        probing.compute(_timed(robot, q, None))
+    out = probing.compute(_timed(robot, q, time.perf_counter_ns()))
+    assert out.detail == "mink: time_limit_reached, no time left for the solve (daqp)"
+    assert probing.ticks_not_started == 0
+
+
+def test_mink_probe_that_fits_starts_a_new_window(robot_factory):
+    """A law measured slow is held off; a probe that fits the time it had replaces the slow
+    measurements, and the next ticks start."""
+    robot = robot_factory("iiwa14", None)
+    q = robot.q_home_rad.copy()
+    params = ControlParams()
+    for retry_s, probes in ((3600.0, False), (1e-9, True)):
+        law = MinkLaw(robot, params, solver="daqp", retry_s=retry_s)
+        for _ in range(ADMISSION_LEARN):
+            law.compute(_timed(robot, q, None))
+        for _ in range(ADMISSION_WINDOW):  # as if its ticks took 100 s each
+            law._admission.ran(100.0, None)
+        assert law.expected_tick_s == 100.0
+        out = law.compute(_timed(robot, q, time.perf_counter_ns() + 10**10))  # 10 s left
+        if not probes:
+            assert "not started" in out.detail and law.ticks_not_started == 1
+            continue
+        assert out.status is LawStatus.OK and law.ticks_not_started == 0
+        assert law.expected_tick_s < 1.0  # the probe's own time
+        for _ in range(ADMISSION_WINDOW):  # the new window: these start whatever is left
+            out = law.compute(_timed(robot, q, time.perf_counter_ns()))
+            assert "not started" not in out.detail
+
+
+def test_mink_rejects_a_retry_interval_that_is_not_a_time():
+    with pytest.raises(ConfigError, match="retry_s"):
+        MinkLaw(load_robot("iiwa14"), ControlParams(), retry_s=0.0)

@@ -53,7 +53,21 @@ spheres cost ProxQP ~240 µs of its ~270 per tick (DAQP ~25 of 50); the answer i
 Deadline. With a tick budget (``TickState.deadline_ns``), what is left of it when the solve
 starts is the solver's ``time_limit`` (DAQP, OSQP; proxsuite 0.8's one-shot ``solve`` has
 none); none left: no solve, ``SOLVER_FAILED`` with ``time_limit_reached``, and so is a
-solve that ends without a solution past its limit.
+solve that ends without a solution past its limit. Most of mink's tick cannot be stopped:
+the collision limit's Python loop over the pairs within the detection distance (1-3 ms
+with 1,000 points near the arm), qpsolvers' OSQP wrapper (a new ``osqp.OSQP`` and a setup
+through its Python on every call, ~600 µs here). So a tick is not started at all when
+mink's ticks take more than :data:`ADMISSION_FIT` times the time left (``SOLVER_FAILED``,
+``time_limit_reached``, "not started"), their time being the median thread CPU time of the
+last :data:`ADMISSION_WINDOW` that ran: one that starts may still end past the budget (its
+answer is then refused, the tick's fallback), by half the time it had at most when the
+expectation holds; what the rule keeps out are the ticks that would take several times it.
+The first :data:`ADMISSION_LEARN` ticks of a law always run, to learn it (the first ticks
+are several times slower than the next). A law held off starts one tick every
+:data:`ADMISSION_RETRY_S` anyway (a probe: at 1 kHz one tick in 2000, so that a law that
+cannot fit costs the control loop no more than that); a probe that fits in the time it had
+starts a new window (its next :data:`ADMISSION_WINDOW` ticks run), so the law runs again
+soon after its ticks fit. Without a budget (offline runs) every tick runs.
 
 Reduced mode (tool orientation held). The tool orientation is a hard equality, passed
 through ``solve_ik(constraints=...)``: a :class:`ToolOrientationTask` (the three angular
@@ -83,6 +97,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
 
 import mink
 import mujoco
@@ -123,6 +138,15 @@ BOX_RESIDUAL_RAD = 2e-4
 
 LM_DAMPING = 1.0
 """``FrameTask.lm_damping``: the value mink's arm examples use."""
+
+#: Ticks whose CPU time makes the expectation of the next (module docstring, "Deadline").
+ADMISSION_WINDOW = 8
+#: A tick starts when expected to take at most this many times the time left.
+ADMISSION_FIT = 1.5
+#: Ticks that run whatever the time left when a law starts (the first are the slowest).
+ADMISSION_LEARN = 32
+#: Interval between two ticks started although they were not expected to fit, s.
+ADMISSION_RETRY_S = 2.0
 
 _MIN_RBOUND_M = 1e-6
 # mink's broadphase never prunes a geom with bounding radius 0 (a point obstacle): keep it > 0.
@@ -184,6 +208,46 @@ def _index_pair(
 
 def _consecutive(index: np.ndarray) -> bool:
     return bool((np.diff(index) == 1).all())
+
+
+class _Admission:
+    """Whether a tick may start in the time left: the module docstring's "Deadline" rule."""
+
+    def __init__(self, window: int, learn: int, retry_s: float) -> None:
+        self._cpu_s: deque[float] = deque(maxlen=window)
+        self._learn = learn
+        self._ran = 0
+        self._retry_ns = int(retry_s * 1e9)
+        self._last_start_ns = 0
+        self._expected_s = 0.0
+        self.skipped = 0
+
+    @property
+    def expected_s(self) -> float:
+        """CPU time a tick is expected to take, s (0 before the first)."""
+        return self._expected_s
+
+    def admits(self, left_s: float | None, now_ns: int) -> bool:
+        if left_s is None or self._ran < self._learn or ADMISSION_FIT * left_s >= self._expected_s:
+            return True  # no budget, still learning, or expected to end near enough
+        if now_ns - self._last_start_ns >= self._retry_ns:
+            return True  # a probe
+        self.skipped += 1
+        return False
+
+    def started(self, now_ns: int) -> None:
+        self._last_start_ns = now_ns
+
+    def ran(self, cpu_s: float, left_s: float | None) -> None:
+        """Record a tick that ran, given the time it had (None: no budget)."""
+        self._ran += 1
+        if left_s is not None and ADMISSION_FIT * left_s < self._expected_s and cpu_s <= left_s:
+            self._cpu_s.clear()  # a probe that fit: the older ticks no longer tell
+            self._ran = self._learn - self._cpu_s.maxlen
+        self._cpu_s.append(cpu_s)
+        ordered = sorted(self._cpu_s)
+        half = len(ordered) // 2
+        self._expected_s = 0.5 * (ordered[half] + ordered[~half])  # the median
 
 
 class ToolOrientationTask(mink.Task):
@@ -258,6 +322,8 @@ class MinkLaw(Law):
         geometry: The robot geoms mink keeps away from the obstacles, one of
             :data:`robots.mujoco_model.GEOMETRIES`: ``"regions"`` (veer's safety regions) or
             ``"links"`` (a capsule per URDF link cylinder, as mink's examples).
+        retry_s: With a tick budget, the interval between two ticks started although they
+            were not expected to fit, s (> 0; module docstring, "Deadline").
 
     Raises:
         ConfigError: Unknown or uninstalled solver (the message lists the valid ones),
@@ -275,10 +341,14 @@ class MinkLaw(Law):
         solver: str | None = None,
         n_obstacles: int = 0,
         geometry: str = "regions",
+        retry_s: float = ADMISSION_RETRY_S,
     ) -> None:
         super().__init__(robot, params)
         if geometry not in GEOMETRIES:
             raise ConfigError("geometry", geometry, ", ".join(GEOMETRIES))
+        if not retry_s > 0.0:
+            raise ConfigError("retry_s", retry_s, "a time > 0 s")
+        self._admission = _Admission(ADMISSION_WINDOW, ADMISSION_LEARN, retry_s)
         self._geometry = geometry
         solver = DEFAULT_MINK_SOLVER if solver is None else solver
         valid = tuple(s for s in MINK_SOLVERS if s in qpsolvers.available_solvers)
@@ -424,8 +494,42 @@ class MinkLaw(Law):
         """Number of (region geom, obstacle geom) pairs mink checks each tick."""
         return 0 if self._collision is None else len(self._collision.geom_id_pairs)
 
+    @property
+    def expected_tick_s(self) -> float:
+        """CPU time a tick of mink is expected to take, s (module docstring, "Deadline")."""
+        return self._admission.expected_s
+
+    @property
+    def ticks_not_started(self) -> int:
+        """Ticks not started for lack of time (module docstring, "Deadline")."""
+        return self._admission.skipped
+
     def compute(self, state: TickState) -> LawOutput:
-        """One tick of mink's IK; NaN velocity and a status when it finds no solution."""
+        """One tick of mink's IK; NaN velocity and a status when it finds no solution, or
+        when the time left is too short to start it (module docstring, "Deadline")."""
+        admission = self._admission
+        left = time_left_s(state)
+        now_ns = time.perf_counter_ns()
+        if not admission.admits(left, now_ns):
+            expected = admission.expected_s
+            return LawOutput(
+                dq=np.full(self.robot.nq, np.nan),
+                solve_time_s=0.0,
+                status=LawStatus.SOLVER_FAILED,
+                detail=(
+                    f"mink: time_limit_reached, not started: its ticks take ~"
+                    f"{expected * 1e6:.0f} µs of CPU, {max(left, 0.0) * 1e6:.0f} µs left "
+                    f"({self._solver})"
+                ),
+                info={"expected_tick_s": expected},
+            )
+        admission.started(now_ns)
+        cpu_start = time.thread_time()
+        out = self._compute(state)
+        admission.ran(time.thread_time() - cpu_start, left)
+        return out
+
+    def _compute(self, state: TickState) -> LawOutput:
         p = self.params
         dt = state.dt_s
         self._set_obstacles(state)
