@@ -554,10 +554,16 @@ def run_case(
     stamps = np.zeros(5)
     gc.collect()
     start = time.perf_counter()
+    # Each warm-up tick's output lives until the next tick has run, as in the timed loop:
+    # a tick then allocates its point cloud's (K, M) arrays while the previous tick's are
+    # alive, so the warm-up touches both sets of pages (else the second timed tick faulted
+    # 2.4 MB in, ~1.2 ms at 10,000 points).
+    out = None
     for _ in range(warmup):
-        loop.tick(stamps)
+        out = loop.tick(stamps)
         if time.perf_counter() - start > WARMUP_SHARE * budget_s:
             break
+    del out
     with _collector_out(gc_on):
         result = _timed(loop, stamps, law_name, solver, scene, ticks, budget_s, start, gc_on)
     return replace(result, budget_us=tick_budget_us)
