@@ -141,7 +141,11 @@ LM_DAMPING = 1.0
 
 #: Ticks whose CPU time makes the expectation of the next (module docstring, "Deadline").
 ADMISSION_WINDOW = 8
-#: A tick starts when expected to take at most this many times the time left.
+#: A tick starts when expected to take at most this many times the time left: with the
+#: service's budget of half the period, one that overruns that much still ends at three
+#: quarters of it, leaving the DLS fallback and the supervisor their time. 1.0 held ticks
+#: that mostly fit off for good on the benchmark's 64-sphere scenes (their cost varies
+#: along the path, and a held-off law learns nothing until its next probe).
 ADMISSION_FIT = 1.5
 #: Ticks that run whatever the time left when a law starts (the first are the slowest).
 ADMISSION_LEARN = 32
