@@ -746,6 +746,12 @@ def test_osqp_solves_again_the_ticks_its_polishing_fails_on(monkeypatch):
     errors, _, controller = _errors_along_the_approach(robot, "qp", "osqp", "full", params)
     assert controller.law._solvers[0].refines >= 1
     assert errors.max() > 1e-4
+    # A second solve OSQP refuses to set up (a tolerance it rejects): the first answers
+    # stand, every tick still solved (the workspace is set up afresh after each).
+    monkeypatch.setattr(osqp_backend, "REFINE_EPS", -1.0)
+    errors, _, controller = _errors_along_the_approach(robot, "qp", "osqp", "full", params)
+    assert controller.law._solvers[0].refines == 0
+    assert errors.max() > 1e-4
 
 
 # ----------------------------------------------------------------------------- hqp levels

@@ -135,6 +135,16 @@ def _check(code: int, what: str) -> None:
         raise _NativeError(code, what)
 
 
+def _update_settings(solver: Any, native: Any) -> None:
+    """``solver.update_settings(native)``; the extension raises ``ValueError`` (the OSQP
+    error code its message) on settings OSQP refuses, or returns the code."""
+    try:
+        code = solver.update_settings(native)
+    except ValueError as error:
+        raise _NativeError(str(error), "settings update") from error
+    _check(code, "settings update")
+
+
 class OSQPSolver(QPSolver):
     """Persistent OSQP (ADMM) backend.
 
@@ -280,17 +290,21 @@ class OSQPSolver(QPSolver):
 
     def _refine(self, time_left_s: float) -> Any:
         """Solve again from the last iterate at :data:`REFINE_EPS`, within ``time_left_s``;
-        the settings are put back after. Returns OSQP's info of the second solve."""
+        the settings are put back after. Returns OSQP's info of the second solve.
+
+        Raises:
+            _NativeError: A settings update failed (the workspace is then in doubt).
+        """
         native = self._native
         eps_abs, eps_rel, time_limit = native.eps_abs, native.eps_rel, native.time_limit
         native.eps_abs = native.eps_rel = REFINE_EPS
         native.time_limit = max(time_left_s, 1e-9)
         try:
-            _check(self._osqp.update_settings(native), "settings update")
+            _update_settings(self._osqp, native)
             self._osqp.solve()
         finally:
             native.eps_abs, native.eps_rel, native.time_limit = eps_abs, eps_rel, time_limit
-            _check(self._osqp.update_settings(native), "settings update")
+        _update_settings(self._osqp, native)
         self._refines += 1
         return self._osqp.info
 
@@ -301,7 +315,7 @@ class OSQPSolver(QPSolver):
             if reuse:
                 if time_limit != self._time_limit:
                     self._native.time_limit = time_limit
-                    _check(self._osqp.update_settings(self._native), "settings update")
+                    _update_settings(self._osqp, self._native)
                     self._time_limit = time_limit
                 self._update(qp)
             elif time_limit_s is not None and time_limit_s < SETUP_FIT * self._setup_cpu_s:
@@ -340,7 +354,12 @@ class OSQPSolver(QPSolver):
         iterations = int(info.iter)
         if self._native.polishing and info.status_polish < 0:
             left = time_limit - (time.perf_counter() - start)
-            refined = self._refine(REFINE_SHARE * left)
+            x = self._x_prev
+            try:
+                refined = self._refine(REFINE_SHARE * left)
+            except _NativeError:  # the first answer stands; the next solve sets up afresh
+                self._discard_workspace()
+                return BackendResult(x, status, iterations, warm)
             iterations += int(refined.iter)
             if int(refined.status_val) == osqp.SolverStatus.OSQP_SOLVED:
                 solution = self._osqp.solution
