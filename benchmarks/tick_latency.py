@@ -57,7 +57,8 @@ budgets); the table shows the ticks actually timed.
 
 The garbage collector is kept out of the timed ticks, as a real-time loop keeps it:
 ``gc.collect()`` then ``gc.freeze()`` after the warm-up (the objects built so far are never
-scanned again), ``gc.disable()`` during the timed ticks, and ``gc.collect(0)`` (the youngest
+scanned again), :data:`SETTLE_TICKS` untimed ticks (the collection leaves the caches cold),
+``gc.disable()`` during the timed ticks, and ``gc.collect(0)`` (the youngest
 generation) every :data:`GC_EVERY` ticks between two ticks, outside the timed block; the
 collector is re-enabled (and unfrozen) after the case. ``--gc-on`` leaves it on throughout
 (``gc.collect()`` before every case only), so its pauses land in the timed ticks.
@@ -145,6 +146,8 @@ MINK_ROWS = {"mink": "regions", "mink-links": "links"}
 BENCH_LAWS = (*LAW_NAMES, "mink-links")
 """Names ``--laws`` accepts: the registry's laws and the second mink row."""
 GC_EVERY = 100
+#: Untimed ticks between the full collection that starts the timed block and its first tick.
+SETTLE_TICKS = 5
 """Timed ticks between two ``gc.collect(0)`` (outside the timed block) while the GC is off."""
 DEFAULT_SOLVERS = ("osqp", "proxqp", "daqp")
 DEFAULT_OBSTACLES = (1, 4, 16, 64)
@@ -563,8 +566,13 @@ def run_case(
         out = loop.tick(stamps)
         if time.perf_counter() - start > WARMUP_SHARE * budget_s:
             break
-    del out
     with _collector_out(gc_on):
+        # The full collection before the timed ticks walks the whole heap and leaves the
+        # caches cold (the first tick after it measured 2-6 times the next ones' kinematics):
+        # a start-up cost the service pays once, not a tick's.
+        for _ in range(SETTLE_TICKS):
+            out = loop.tick(stamps)
+        del out
         result = _timed(loop, stamps, law_name, solver, scene, ticks, budget_s, start, gc_on)
     return replace(result, budget_us=tick_budget_us)
 
