@@ -146,9 +146,9 @@ MINK_ROWS = {"mink": "regions", "mink-links": "links"}
 BENCH_LAWS = (*LAW_NAMES, "mink-links")
 """Names ``--laws`` accepts: the registry's laws and the second mink row."""
 GC_EVERY = 100
-#: Untimed ticks between the full collection that starts the timed block and its first tick.
-SETTLE_TICKS = 5
 """Timed ticks between two ``gc.collect(0)`` (outside the timed block) while the GC is off."""
+SETTLE_TICKS = 5
+"""Untimed ticks between the full collection that starts the timed block and its first tick."""
 DEFAULT_SOLVERS = ("osqp", "proxqp", "daqp")
 DEFAULT_OBSTACLES = (1, 4, 16, 64)
 DEFAULT_POINTS = (1000, 10000)

@@ -348,9 +348,7 @@ class OSQPSolver(QPSolver):
         status = _OSQP_STATUS.get(int(info.status_val), SolveStatus.FAILED)
         if status is not SolveStatus.SOLVED:
             return BackendResult(None, status, int(info.iter), warm, f"OSQP status '{info.status}'")
-        solution = self._osqp.solution
-        self._x_prev = np.array(solution.x)
-        self._y_prev = np.array(solution.y)
+        self._keep_solution()
         iterations = int(info.iter)
         if self._native.polishing and info.status_polish < 0:
             left = time_limit - (time.perf_counter() - start)
@@ -361,8 +359,12 @@ class OSQPSolver(QPSolver):
                 self._discard_workspace()
                 return BackendResult(x, status, iterations, warm)
             iterations += int(refined.iter)
-            if int(refined.status_val) == osqp.SolverStatus.OSQP_SOLVED:
-                solution = self._osqp.solution
-                self._x_prev = np.array(solution.x)
-                self._y_prev = np.array(solution.y)
+            if _OSQP_STATUS.get(int(refined.status_val)) is SolveStatus.SOLVED:
+                self._keep_solution()
         return BackendResult(self._x_prev, status, iterations, warm)
+
+    def _keep_solution(self) -> None:
+        """Copy OSQP's solution out (the answer, and the next solve's warm start)."""
+        solution = self._osqp.solution
+        self._x_prev = np.array(solution.x)
+        self._y_prev = np.array(solution.y)
