@@ -449,6 +449,11 @@ def test_a_solve_past_its_time_limit_raises_and_the_workspace_stays_usable(
     """A backend with a native limit stops there; ProxQP (none) finishes and is refused.
     Either way no vector comes back, and the next solve of the same shape is exact."""
     hard = slow_problem(np.random.default_rng(41))
+    # Same shape and matrices, every constraint slack: the optimum is -q (P = I). Solved
+    # first without a limit, so that the workspace (OSQP's ~10 ms setup) exists and the
+    # limited solve only updates vectors and iterates.
+    easy = qpsolvers.Problem(hard.P, hard.q, hard.G, np.full(hard.h.shape, 1e3))
+    np.testing.assert_allclose(solver.solve(easy).x, -hard.q, atol=X_TOL)
     with pytest.raises(SolverError) as caught:
         solver.solve(hard, time_limit_s=SLOW_LIMIT_S)
     error = caught.value
@@ -458,9 +463,26 @@ def test_a_solve_past_its_time_limit_raises_and_the_workspace_stays_usable(
         assert NATIVE_STOP[solver.name] in error.detail  # stopped by the backend itself
     else:
         assert "past its limit" in error.detail  # solved, but too late to be used
-    # Same shape, every constraint slack: the optimum is -q (P = I).
-    easy = qpsolvers.Problem(hard.P, hard.q, hard.G, np.full(hard.h.shape, 1e3))
     np.testing.assert_allclose(solver.solve(easy).x, -hard.q, atol=X_TOL)
+
+
+def test_osqp_starts_no_iteration_when_its_setup_ate_the_limit() -> None:
+    """OSQP's limit is set after the setup, to what is left: a setup longer than the whole
+    limit (~10 ms against 3 ms here) is followed by no iteration, where OSQP's own clock
+    (which counts only its native part of a setup) would have iterated for the whole limit
+    after it."""
+    if "osqp" not in SOLVERS:
+        pytest.skip("osqp is not installed")
+    solver = make_solver("osqp")
+    hard = slow_problem(np.random.default_rng(41))
+    with pytest.raises(SolverError) as caught:
+        solver.solve(hard, time_limit_s=SLOW_LIMIT_S)
+    assert caught.value.status == SolveStatus.TIME_LIMIT_REACHED
+    assert caught.value.detail == "no time left for the iterations after the setup"
+    assert solver.expected_setup_s > SLOW_LIMIT_S  # the setup alone was past the limit
+    # The workspace set up for it stays: the same problem, without a limit, solves on it.
+    reference = make_solver("daqp").solve(hard).x
+    np.testing.assert_allclose(solver.solve(hard).x, reference, atol=1e-5)
 
 
 def test_no_time_left_raises_before_solving(solver: QPSolver) -> None:

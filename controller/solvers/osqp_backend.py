@@ -22,20 +22,26 @@ one by one) took 147 µs of CPU against 30 µs for the same native setup, and it
 ``update``/``solve`` (constants looked up through ``importlib``, a namespace of every info
 field) 64 µs against 50 µs, measured on 8 variables and 28 rows here.
 
-Time limit: OSQP's ``time_limit`` (seconds, checked after every ADMM iteration against the
-setup time on a first solve, else the update time, plus the iterations so far; OSQP 1.x source,
-``osqp_solve``) is set to what is left of the solve's limit before the setup or update, and
-back to the configured value (OSQP's "off", 1e10 s, by default) for a solve without one.
-Polishing, which runs after the iterations, is not bounded by it, nor is a setup: a setup
-needed with less than :data:`SETUP_FIT` (half) of what it is expected to take left is not
-started (status ``time_limit_reached``; the workspace of the previous shape is kept). One
-started overruns the limit by about half a setup at most; requiring a whole one would leave a
-law whose problem changed shape on the old shape for good where setups are slow. The
-expectation is the CPU time of the last setup, times :data:`SETUP_ESTIMATE_DECAY` for each
-setup not started since (so that one that took long, like the first in a cold process at 2-3
-times the others, cannot hold the next ones off for good), but never below the least CPU time
-a setup took (the first left out). In the 1 kHz service's budget (500 µs) the qp law's build
-leaves ~300 µs, so a native setup, tens of µs for a tick-sized problem, mostly fits.
+Time limit: OSQP's ``time_limit`` (seconds) is checked after every ADMM iteration against
+OSQP's own clock: the native setup's time on a first solve, else the native updates' since the
+last solve, plus the iterations so far (OSQP 1.x source, ``osqp_solve``). What this backend
+does in Python before the native solve (its own share of a setup, ~60 µs, the matrix
+comparisons and copies) is on no OSQP clock, so the limit is set just before the native
+``solve``: what is left of the call's limit then, plus what OSQP has already counted (its
+``setup_time`` or ``update_time``); back to the configured value (OSQP's "off", 1e10 s, by
+default) for a solve without one. Set once before the setup or update instead, a solve after a
+setup ran its whole limit after it, up to ~350 µs past the tick's budget on a 10,000-point tick
+(benchmarks/tick_latency.py). Polishing, which runs after the iterations, is not bounded by
+it, nor is a setup: a setup needed with less than :data:`SETUP_FIT` (half) of what it is
+expected to take left is not started (status ``time_limit_reached``; the workspace of the
+previous shape is kept). One started overruns the limit by about half a setup at most;
+requiring a whole one would leave a law whose problem changed shape on the old shape for good
+where setups are slow. The expectation is the CPU time of the last setup, times
+:data:`SETUP_ESTIMATE_DECAY` for each setup not started since (so that one that took long,
+like the first in a cold process at 2-3 times the others, cannot hold the next ones off for
+good), but never below the least CPU time a setup took (the first left out). In the 1 kHz
+service's budget (500 µs) the qp law's build leaves ~300 µs, so a setup, ~75 µs of CPU for a
+tick-sized problem (OSQP's own part ~15), mostly fits.
 
 Refinement. OSQP's "solved" is ADMM's stop at ``eps_abs``/``eps_rel``; polishing then guesses
 the active set and solves it exactly. When the polish fails (``status_polish < 0``) the
@@ -216,10 +222,11 @@ class OSQPSolver(QPSolver):
         self._osqp: Any = None  # the extension's OSQPSolver
         self._shape: QPShape | None = None
         self._time_limit = self._no_time_limit  # the workspace's time_limit setting
+        self._first_run = True  # OSQP's clock counts the setup (else the updates) in its limit
         self._x_prev: np.ndarray | None = None
         self._y_prev: np.ndarray | None = None
 
-    def _setup(self, qp: DenseQP, time_limit: float) -> None:
+    def _setup(self, qp: DenseQP) -> None:
         n, n_in, n_eq, has_box = shape = qp.shape
         m_dense = n_in + n_eq
         m = m_dense + (n if has_box else 0)
@@ -244,13 +251,13 @@ class OSQPSolver(QPSolver):
         self._u = np.empty(m)
         self._l[:n_in] = -_INFTY
         self._fill_bounds(qp)
-        self._native.time_limit = time_limit
         q = np.ascontiguousarray(qp.q, dtype=float)
         try:  # the extension copies every array into its own workspace
             solver = _EXT.OSQPSolver(P_csc, q, C_csc, self._l, self._u, m, n, self._native)
         except ValueError as error:  # the extension's refusal, the OSQP error code its message
             raise _NativeError(str(error), "setup") from error
-        self._time_limit = time_limit
+        self._time_limit = float(self._native.time_limit)
+        self._first_run = True
         self._osqp = solver
         self._shape = shape
         self._P_last = qp.P.copy()
@@ -309,14 +316,10 @@ class OSQPSolver(QPSolver):
         return self._osqp.info
 
     def _solve_dense(self, qp: DenseQP, time_limit_s: float | None) -> BackendResult:
+        deadline = None if time_limit_s is None else time.perf_counter() + time_limit_s
         reuse = self._osqp is not None and self._shape == qp.shape
-        time_limit = self._no_time_limit if time_limit_s is None else time_limit_s
         try:
             if reuse:
-                if time_limit != self._time_limit:
-                    self._native.time_limit = time_limit
-                    _update_settings(self._osqp, self._native)
-                    self._time_limit = time_limit
                 self._update(qp)
             elif time_limit_s is not None and time_limit_s < SETUP_FIT * self._setup_cpu_s:
                 # A setup cannot be interrupted: one far from fitting is not started.
@@ -326,32 +329,37 @@ class OSQPSolver(QPSolver):
                 return BackendResult(None, SolveStatus.TIME_LIMIT_REACHED, None, False, detail)
             else:
                 start = time.thread_time()
-                self._setup(qp, time_limit)
+                self._setup(qp)
                 self._setup_cpu_s = took = time.thread_time() - start
                 self._setups += 1
                 if self._setups == 2:  # the first, in a cold process, costs 2-3 times more
                     self._setup_floor_s = took
                 elif self._setups > 2:
                     self._setup_floor_s = min(self._setup_floor_s, took)
+            warm = reuse and self.warm_start and self._x_prev is not None
+            if warm:
+                self._osqp.warm_start(self._x_prev, self._y_prev)
+            elif reuse:
+                n, m = qp.shape.n, self._l.shape[0]
+                self._osqp.warm_start(np.zeros(n), np.zeros(m))
+            if not self._limit_native(deadline):
+                step = "update" if reuse else "setup"
+                detail = f"no time left for the iterations after the {step}"
+                return BackendResult(None, SolveStatus.TIME_LIMIT_REACHED, None, warm, detail)
         except _NativeError as error:
             self._discard_workspace()
             return BackendResult(None, SolveStatus.FAILED, None, False, str(error))
-        warm = reuse and self.warm_start and self._x_prev is not None
-        if warm:
-            self._osqp.warm_start(self._x_prev, self._y_prev)
-        elif reuse:
-            n, m = qp.shape.n, self._l.shape[0]
-            self._osqp.warm_start(np.zeros(n), np.zeros(m))
-        start = time.perf_counter()
         self._osqp.solve()
+        self._first_run = False
         info = self._osqp.info
         status = _OSQP_STATUS.get(int(info.status_val), SolveStatus.FAILED)
         if status is not SolveStatus.SOLVED:
             return BackendResult(None, status, int(info.iter), warm, f"OSQP status '{info.status}'")
         self._keep_solution()
         iterations = int(info.iter)
-        if self._native.polishing and info.status_polish < 0:
-            left = time_limit - (time.perf_counter() - start)
+        left = self._no_time_limit if deadline is None else deadline - time.perf_counter()
+        if self._native.polishing and info.status_polish < 0 and left > 0.0:
+            # (with nothing left the answer is late whatever it is: QPSolver.solve refuses it)
             x = self._x_prev
             try:
                 refined = self._refine(REFINE_SHARE * left)
@@ -362,6 +370,28 @@ class OSQPSolver(QPSolver):
             if _OSQP_STATUS.get(int(refined.status_val)) is SolveStatus.SOLVED:
                 self._keep_solution()
         return BackendResult(self._x_prev, status, iterations, warm)
+
+    def _limit_native(self, deadline: float | None) -> bool:
+        """Set OSQP's ``time_limit`` for the native solve about to start: what is left until
+        ``deadline`` (perf_counter s; None: no limit) plus what OSQP's clock already holds
+        (module docstring). False when nothing is left.
+
+        Raises:
+            _NativeError: The settings update failed.
+        """
+        if deadline is None:
+            limit = self._no_time_limit
+        else:
+            left = deadline - time.perf_counter()
+            if not left > 0.0:
+                return False
+            info = self._osqp.info
+            limit = left + (info.setup_time if self._first_run else info.update_time)
+        if limit != self._time_limit:
+            self._native.time_limit = limit
+            _update_settings(self._osqp, self._native)
+            self._time_limit = limit
+        return True
 
     def _keep_solution(self) -> None:
         """Copy OSQP's solution out (the answer, and the next solve's warm start)."""
