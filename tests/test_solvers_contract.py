@@ -439,15 +439,21 @@ def test_non_finite_input_raises_before_solving(
 #: fastest: ~18 ms, 381 active-set iterations; OSQP's setup alone ~10 ms; ProxQP ~110 ms),
 #: and far above what validating it takes (~0.3 ms).
 SLOW_LIMIT_S = 3e-3
-#: How each backend with a native limit says it stopped there (its own status).
-NATIVE_STOP = {"daqp": "EXIT_TIMELIMIT", "osqp": "run time limit reached"}
+#: How each backend with a native limit says it stopped there (its own status; ProxQP's
+#: is emulated by an outer-iteration cap).
+NATIVE_STOP = {
+    "daqp": "EXIT_TIMELIMIT",
+    "osqp": "run time limit reached",
+    "proxqp": "outer iterations",
+}
 
 
 def test_a_solve_past_its_time_limit_raises_and_the_workspace_stays_usable(
     solver: QPSolver,
 ) -> None:
-    """A backend with a native limit stops there; ProxQP (none) finishes and is refused.
-    Either way no vector comes back, and the next solve of the same shape is exact."""
+    """A backend with a native limit stops there (ProxQP at the outer-iteration cap that
+    emulates one); a backend without one would finish and be refused. Either way no vector
+    comes back, and the next solve of the same shape is exact."""
     hard = slow_problem(np.random.default_rng(41))
     # Same shape and matrices, every constraint slack: the optimum is -q (P = I). Solved
     # first without a limit, so that the workspace (OSQP's ~10 ms setup) exists and the
@@ -483,6 +489,19 @@ def test_osqp_starts_no_iteration_when_its_setup_ate_the_limit() -> None:
     # The workspace set up for it stays: the same problem, without a limit, solves on it.
     reference = make_solver("daqp").solve(hard).x
     np.testing.assert_allclose(solver.solve(hard).x, reference, atol=1e-5)
+
+
+@pytest.mark.skipif("proxqp" not in SOLVERS, reason="proxsuite is not installed")
+def test_proxqp_at_its_configured_cap_fails_whatever_the_time_left() -> None:
+    """ProxQP's time limit is an outer-iteration cap below the configured ``max_iter``; a
+    solve that reaches the configured one failed (and says so), limit or not."""
+    hard = slow_problem(np.random.default_rng(41))
+    for limit_s in (None, 10.0):
+        solver = make_solver("proxqp", max_iter=2)
+        with pytest.raises(SolverError) as caught:
+            solver.solve(hard, time_limit_s=limit_s)
+        assert caught.value.status == SolveStatus.MAX_ITER_REACHED
+        assert solver.expected_outer_s > 0.0  # measured on the solve that ran
 
 
 def test_no_time_left_raises_before_solving(solver: QPSolver) -> None:
@@ -545,12 +564,11 @@ def test_osqp_refusing_a_setting_fails_the_solve_naming_its_error() -> None:
 
 @pytest.mark.parametrize("name", SOLVERS)
 def test_a_limit_that_is_not_reached_changes_nothing(name: str) -> None:
-    """The same sequence with and without a generous limit: bit-identical solutions where the
-    native solver gets the limit (ProxQP ignores it, and two of its instances round alike
-    only to ~1e-16)."""
+    """The same sequence with and without a generous limit: bit-identical solutions (ProxQP's
+    to 1e-12: two of its instances round alike only to ~1e-16)."""
     problems = tick_like_sequence(np.random.default_rng(47), steps=20)
     free, limited = make_solver(name), make_solver(name)
-    atol = 0.0 if free.native_time_limit else 1e-12
+    atol = 1e-12 if name == "proxqp" else 0.0
     for problem in problems:
         np.testing.assert_allclose(
             limited.solve(problem, time_limit_s=10.0).x, free.solve(problem).x, atol=atol, rtol=0

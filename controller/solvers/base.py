@@ -15,12 +15,12 @@ solve, non-finite data, or a non-finite result raises
 :class:`~controller.solvers.errors.SolverError`.
 
 Time limits. ``solve(problem, time_limit_s=...)`` bounds one solve's wall time (the control
-tick hands each solve what is left of its budget, docs/architecture.md §2). A backend with a
-native limit (:attr:`QPSolver.native_time_limit`: OSQP's ``time_limit``, DAQP's
-``time_limit``) gets what remains of it when the native call starts and stops there; ProxQP
-has none (proxsuite 0.8) and is bounded by its iteration caps. Whatever the backend, a solve
-stopped by its limit, or one that finished after it, raises ``SolverError`` with status
-``time_limit_reached``: it never returns a vector.
+tick hands each solve what is left of its budget, docs/architecture.md §2). A backend that
+stops itself at a limit (:attr:`QPSolver.native_time_limit`: OSQP's and DAQP's native
+``time_limit``; ProxQP, which has none in proxsuite 0.8, an outer-iteration cap drawn from
+it) gets what remains of it when the native call starts and stops there. Whatever the
+backend, a solve stopped by its limit, or one that finished after it, raises
+``SolverError`` with status ``time_limit_reached``: it never returns a vector.
 Malformed problems (wrong shapes) raise ``ValueError`` naming the field. An asymmetric ``P`` is
 read as its symmetric part ½(P + Pᵀ), which is what ½ xᵀPx means, by every backend alike.
 """
@@ -268,8 +268,8 @@ class QPSolver(ABC):
             )
         elapsed = time.perf_counter() - start
         if time_limit_s is not None and elapsed > time_limit_s:
-            # Solved, but late (ProxQP has no native limit; OSQP's polishing runs past its
-            # own): a late answer is not used either. The workspace stays warm.
+            # Solved, but late (ProxQP's cap is drawn from an estimate; OSQP's polishing runs
+            # past its own limit): a late answer is not used either. The workspace stays warm.
             detail = (
                 f"solved in {elapsed * 1e6:.0f} µs, past its limit of {time_limit_s * 1e6:.0f} µs"
             )

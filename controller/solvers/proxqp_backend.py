@@ -11,12 +11,32 @@ parameters are put back to their defaults before every warm start, and a "solved
 wrong-sign inequality multiplier is re-solved cold (see the methods' docstrings).
 
 Time limit: proxsuite 0.8 has none (no such setting; the maintainers' issue 226 asks for
-one). A solve is bounded by ``max_iter`` and ``max_iter_in`` (below); one that finishes past
-the limit it was given is refused by :meth:`QPSolver.solve`.
+one). It is emulated by the outer-iteration cap: a solve given a limit gets ``max_iter`` =
+what is left of it when the native solve starts over the time an outer iteration is expected
+to take (the median, over the last :data:`OUTER_WINDOW` solves, of the native solve's wall
+time / its outer iterations), at least 1 and at most the configured ``max_iter``. A solve
+stopped by such a cap is a time-limit stop (status ``time_limit_reached``; the workspace
+stays warm), one that reaches the configured cap a failure as before. An outer iteration
+runs at most ``max_iter_in + 1`` inner ones, so the cap bounds the solve; one that
+finishes past its limit all the same is refused by :meth:`QPSolver.solve`.
+
+Measured in benchmarks/tick_latency.py's closed loop (qp on the iiwa, 10,000 points, 500 µs
+budget), 4 runs of 2000 ticks each way, alternated: the tick's CPU p99.9 1087-2255 µs
+without the cap (max up to 2.3 ms; one earlier run had a 179 ms tick, 1000 outer iterations
+of ~100 inner ones), 832-978 µs with it (max 1032). The fallbacks varied from run to run
+either way (63-2000 without, 73-1392 with): once a late answer is replaced by DLS's command,
+the next tick's problem (its smoothness term pulls towards the command sent) is further from
+the warm start and needs ~10 outer iterations instead of 2, and is late again. Tried and
+left: a cap of twice what fits (one tick of 10.7 ms in 4 runs); after a stop, starting the
+next solve from the last solved result instead of the iterate it stopped at (more iterations:
+14 outer a solve on average against 10, every 10th solve stopped at 1), or from ProxQP's
+equality-constrained guess (ticks of 4.2 ms at p99).
 """
 
 from __future__ import annotations
 
+import time
+from collections import deque
 from typing import Any, ClassVar
 
 import numpy as np
@@ -33,6 +53,9 @@ _PROXQP_STATUS: dict[Any, SolveStatus] = {
     proxqp.QPSolverOutput.PROXQP_SOLVED_CLOSEST_PRIMAL_FEASIBLE: SolveStatus.PRIMAL_INFEASIBLE,
     proxqp.QPSolverOutput.PROXQP_DUAL_INFEASIBLE: SolveStatus.DUAL_INFEASIBLE,
 }
+
+#: Solves whose time per outer iteration makes the estimate (module docstring).
+OUTER_WINDOW = 8
 
 #: Multipliers of ``G x ≤ h`` rows below -_Z_SIGN_RTOL * (1 + max|z|) are a wrong sign.
 _Z_SIGN_RTOL = 1e-8
@@ -75,6 +98,8 @@ class ProxQPSolver(QPSolver):
     """
 
     name: ClassVar[str] = "proxqp"
+    #: Emulated by the outer-iteration cap (module docstring).
+    native_time_limit: ClassVar[bool] = True
     DEFAULT_SETTINGS: ClassVar[dict[str, Any]] = {
         "eps_abs": 1e-9,
         "eps_rel": 0.0,
@@ -87,7 +112,20 @@ class ProxQPSolver(QPSolver):
 
     def __init__(self, *, warm_start: bool = True, **settings: Any) -> None:
         super().__init__(warm_start=warm_start, **settings)
+        #: The configured outer-iteration cap; a solve with a time limit may get less.
+        self._max_iter = int(self._settings["max_iter"])
+        #: Wall time per outer iteration of the last solves, s (module docstring).
+        self._outer_s: deque[float] = deque(maxlen=OUTER_WINDOW)
         self._discard_workspace()
+
+    @property
+    def expected_outer_s(self) -> float:
+        """Wall time an outer iteration is expected to take, s (0 before any solve)."""
+        if not self._outer_s:
+            return 0.0
+        ordered = sorted(self._outer_s)
+        half = len(ordered) // 2
+        return 0.5 * (ordered[half] + ordered[~half])
 
     @classmethod
     def valid_settings(cls) -> frozenset[str]:
@@ -97,6 +135,29 @@ class ProxQPSolver(QPSolver):
         self._qp: Any = None  # proxqp.dense.QP (nanobind class, no useful static type)
         self._shape: QPShape | None = None
         self._solved_once = False
+
+    def _iteration_cap(self, deadline: float | None) -> int:
+        """The outer-iteration cap of a solve that must end by ``deadline`` (perf_counter s;
+        None: the configured cap); 0 when nothing is left."""
+        if deadline is None:
+            return self._max_iter
+        left = deadline - time.perf_counter()
+        if not left > 0.0:
+            return 0
+        per = self.expected_outer_s
+        if per <= 0.0:
+            return self._max_iter
+        return max(1, min(self._max_iter, int(left / per)))
+
+    def _run(self, cap: int) -> None:
+        """One native solve with ``max_iter = cap``; its time per outer iteration is kept."""
+        settings = self._qp.settings
+        if settings.max_iter != cap:
+            settings.max_iter = cap
+        start = time.perf_counter()
+        self._qp.solve()
+        took = time.perf_counter() - start
+        self._outer_s.append(took / max(int(self._qp.results.info.iter_ext), 1))
 
     def _setup(self, qp: DenseQP) -> None:
         n, n_in, n_eq, has_box = shape = qp.shape
@@ -175,24 +236,36 @@ class ProxQPSolver(QPSolver):
         return None
 
     def _solve_dense(self, qp: DenseQP, time_limit_s: float | None) -> BackendResult:
-        del time_limit_s  # no native limit: QPSolver.solve refuses a late result
+        deadline = None if time_limit_s is None else time.perf_counter() + time_limit_s
         reuse = self._qp is not None and self._shape == qp.shape
         if reuse:
             self._update(qp)
         else:
             self._setup(qp)
         warm = reuse and self.warm_start and self._solved_once
-        self._qp.solve()
+        cap = self._iteration_cap(deadline)
+        if cap == 0:
+            detail = "no time left for an iteration after the update"
+            return BackendResult(None, SolveStatus.TIME_LIMIT_REACHED, None, warm, detail)
+        self._run(cap)
         z_min = self._wrong_sign_multiplier(qp.shape.n_in)
         if z_min is not None and warm:
             self._setup(qp)  # the warm start led ProxQP astray: solve this tick cold
             warm = False
-            self._qp.solve()
+            cap = self._iteration_cap(deadline)
+            if cap == 0:
+                detail = "no time left to solve again cold after a wrong-sign multiplier"
+                return BackendResult(None, SolveStatus.TIME_LIMIT_REACHED, None, warm, detail)
+            self._run(cap)
             z_min = self._wrong_sign_multiplier(qp.shape.n_in)
         results = self._qp.results
         info = results.info
         status = _PROXQP_STATUS.get(info.status, SolveStatus.FAILED)
         iterations = int(info.iter)
+        if status is SolveStatus.MAX_ITER_REACHED and cap < self._max_iter:
+            per_us = self.expected_outer_s * 1e6
+            detail = f"stopped at {cap} outer iterations (~{per_us:.0f} µs each), the limit's cap"
+            return BackendResult(None, SolveStatus.TIME_LIMIT_REACHED, iterations, warm, detail)
         if status is not SolveStatus.SOLVED:
             return BackendResult(None, status, iterations, warm, f"ProxQP status {info.status}")
         if z_min is not None:
