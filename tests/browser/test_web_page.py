@@ -196,6 +196,9 @@ def test_dls_then_qp_switch_live_without_stop_or_acceleration_violation(
     try:
         tel.clear()
         cmd.clear()
+        # An HQP command collected first: on a loaded machine the subscription's first
+        # sample could otherwise arrive after the switch below.
+        wait_until(lambda: any(c.law == "hqp" for c in cmd.update()), 10.0, "an hqp command")
         choose(page, "Law", "DLS")
         wait_until(lambda: any(t.law == "dls" for t in tel.update()), 10.0, "dls telemetry")
         time.sleep(1.0)
