@@ -481,7 +481,7 @@ def test_mink_is_not_started_when_its_ticks_take_longer_than_the_time_left(robot
 
 def test_mink_probe_that_fits_starts_a_new_window(robot_factory):
     """A law measured slow is held off; a probe that fits the time it had replaces the slow
-    measurements, and the next ticks start."""
+    measurements, and the next ticks start while they are expected to fit."""
     robot = robot_factory("iiwa14", None)
     q = robot.q_home_rad.copy()
     params = ControlParams()
@@ -497,10 +497,10 @@ def test_mink_probe_that_fits_starts_a_new_window(robot_factory):
             assert "not started" in out.detail and law.ticks_not_started == 1
             continue
         assert out.status is LawStatus.OK and law.ticks_not_started == 0
-        assert law.expected_tick_s < 1.0  # the probe's own time
-        for _ in range(ADMISSION_WINDOW):  # the new window: these start whatever is left
-            out = law.compute(_timed(robot, q, time.perf_counter_ns()))
-            assert "not started" not in out.detail
+        assert law.expected_tick_s < 1.0  # the probe's own time: the new window
+        out = law.compute(_timed(robot, q, time.perf_counter_ns() + 10**10))
+        assert out.status is LawStatus.OK and law.ticks_not_started == 0  # fits: it starts
+        assert law.expected_tick_s < 1.0  # the 100 s ticks stay forgotten
 
 
 def test_mink_rejects_a_retry_interval_that_is_not_a_time():

@@ -62,12 +62,10 @@ mink's ticks take more than :data:`ADMISSION_FIT` times the time left (``SOLVER_
 last :data:`ADMISSION_WINDOW` that ran: one that starts may still end past the budget (its
 answer is then refused, the tick's fallback), by half the time it had at most when the
 expectation holds; what the rule keeps out are the ticks that would take several times it.
-The first :data:`ADMISSION_LEARN` ticks of a law always run, to learn it (the first ticks
-are several times slower than the next). A law held off starts one tick every
-:data:`ADMISSION_RETRY_S` anyway (a probe: at 1 kHz one tick in 2000, so that a law that
-cannot fit costs the control loop no more than that); a probe that fits in the time it had
-starts a new window (its next :data:`ADMISSION_WINDOW` ticks run), so the law runs again
-soon after its ticks fit. Without a budget (offline runs) every tick runs.
+The rule is :class:`controller.laws.admission.Admission`'s: the first
+:data:`ADMISSION_LEARN` ticks always run, to learn (the first ticks are several times slower
+than the next), a law held off probes one tick every :data:`ADMISSION_RETRY_S`, and without a
+budget (offline runs) every tick runs.
 
 Reduced mode (tool orientation held). The tool orientation is a hard equality, passed
 through ``solve_ik(constraints=...)``: a :class:`ToolOrientationTask` (the three angular
@@ -97,7 +95,6 @@ from __future__ import annotations
 
 import math
 import time
-from collections import deque
 
 import mink
 import mujoco
@@ -105,6 +102,7 @@ import numpy as np
 import qpsolvers
 
 from controller.errors import ConfigError
+from controller.laws.admission import Admission
 from controller.laws.base import Law, LawOutput, LawStatus, TickState, time_left_s
 from controller.params import ControlParams
 from robots import RobotModel
@@ -214,46 +212,6 @@ def _consecutive(index: np.ndarray) -> bool:
     return bool((np.diff(index) == 1).all())
 
 
-class _Admission:
-    """Whether a tick may start in the time left: the module docstring's "Deadline" rule."""
-
-    def __init__(self, window: int, learn: int, retry_s: float) -> None:
-        self._cpu_s: deque[float] = deque(maxlen=window)
-        self._learn = learn
-        self._ran = 0
-        self._retry_ns = int(retry_s * 1e9)
-        self._last_start_ns = 0
-        self._expected_s = 0.0
-        self.skipped = 0
-
-    @property
-    def expected_s(self) -> float:
-        """CPU time a tick is expected to take, s (0 before the first)."""
-        return self._expected_s
-
-    def admits(self, left_s: float | None, now_ns: int) -> bool:
-        if left_s is None or self._ran < self._learn or ADMISSION_FIT * left_s >= self._expected_s:
-            return True  # no budget, still learning, or expected to end near enough
-        if now_ns - self._last_start_ns >= self._retry_ns:
-            return True  # a probe
-        self.skipped += 1
-        return False
-
-    def started(self, now_ns: int) -> None:
-        self._last_start_ns = now_ns
-
-    def ran(self, cpu_s: float, left_s: float | None) -> None:
-        """Record a tick that ran, given the time it had (None: no budget)."""
-        self._ran += 1
-        if left_s is not None and ADMISSION_FIT * left_s < self._expected_s and cpu_s <= left_s:
-            self._cpu_s.clear()  # a probe that fit: the older ticks no longer tell
-            self._ran = self._learn - self._cpu_s.maxlen
-        self._cpu_s.append(cpu_s)
-        ordered = sorted(self._cpu_s)
-        half = len(ordered) // 2
-        self._expected_s = 0.5 * (ordered[half] + ordered[~half])  # the median
-
-
 class ToolOrientationTask(mink.Task):
     """The angular rows of a ``FrameTask``: error and Jacobian of the frame's orientation.
 
@@ -350,9 +308,7 @@ class MinkLaw(Law):
         super().__init__(robot, params)
         if geometry not in GEOMETRIES:
             raise ConfigError("geometry", geometry, ", ".join(GEOMETRIES))
-        if not retry_s > 0.0:
-            raise ConfigError("retry_s", retry_s, "a time > 0 s")
-        self._admission = _Admission(ADMISSION_WINDOW, ADMISSION_LEARN, retry_s)
+        self._admission = Admission(ADMISSION_WINDOW, ADMISSION_LEARN, ADMISSION_FIT, retry_s)
         self._geometry = geometry
         solver = DEFAULT_MINK_SOLVER if solver is None else solver
         valid = tuple(s for s in MINK_SOLVERS if s in qpsolvers.available_solvers)
