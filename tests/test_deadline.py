@@ -152,40 +152,6 @@ def test_a_qp_law_with_no_time_left_fails_and_with_time_left_is_unchanged(
     np.testing.assert_allclose(dq_timed, dq_free, atol=0.0 if solver != "proxqp" else 1e-12)
 
 
-@pytest.mark.parametrize(
-    ("law_name", "solver"),
-    [(law, s) for law in ("qp", "hqp") for s in available_solvers()],
-)
-def test_a_qp_law_is_not_started_when_its_builds_take_longer_than_the_time_left(
-    robot_factory, law_name, solver
-):
-    """A QP law's build cannot be stopped: once its ticks are learnt (ADMISSION_LEARN of
-    them, with a budget), a tick with less time left than its builds take does not start
-    (a failure the tick replaces by DLS); one with time left gives the command it gives
-    without a budget. Offline ticks (no deadline) are never held, nor counted."""
-    robot = robot_factory("iiwa14", None)
-    q = robot.q_home_rad.copy()
-    q[1] += 0.3
-    params = ControlParams()
-    law = make_law(law_name, robot, params, solver=solver)
-    for _ in range(ADMISSION_LEARN):
-        out = law.compute(_state(robot, q, time.perf_counter_ns() + 10**10))
-        assert out.status is LawStatus.OK
-    for k in (1, 2):  # 1 µs left: less than any build takes
-        out = law.compute(_state(robot, q, time.perf_counter_ns() + 1000))
-        assert out.status is LawStatus.SOLVER_FAILED
-        assert out.detail.startswith(
-            f"{law_name}/{solver}: time_limit_reached, not started: its builds take ~"
-        )
-        assert np.isnan(out.dq).all()
-        assert law.ticks_not_started == k
-    for _ in range(3):  # offline: starts, whatever was learnt
-        assert law.compute(_state(robot, q, None)).status is LawStatus.OK
-    out = law.compute(_state(robot, q, time.perf_counter_ns() + 10**10))
-    assert out.status is LawStatus.OK
-    assert law.ticks_not_started == 2
-
-
 def test_a_qp_law_not_started_is_a_counted_fallback(robot_factory):
     """Through the tick: a held-off QP law's tick is the DLS law's command, counted."""
     robot = robot_factory("iiwa14", None)

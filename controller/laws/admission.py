@@ -4,7 +4,9 @@ A law whose tick cannot be stopped once started (the mink peer's Python loops), 
 build before the solve cannot (the QP laws' problem assembly from a dense point cloud), is
 not started when its recent ticks took longer than ``fit`` times the time left: the tick is
 then a counted fallback without its cost (docs/architecture.md §2). The expectation is the
-median thread CPU time of the last ``window`` ticks that ran. The first ``learn`` ticks always
+median of the times the law reports for the last ``window`` ticks that ran (the mink peer:
+its tick's thread CPU time; the QP laws: their build's wall time, which is cheaper to take,
+~0.05 µs against ~0.8 µs for the thread clock here). The first ``learn`` ticks always
 run, to learn it (the first ticks are several times slower than the next). A law held off
 starts one tick every ``retry_s`` anyway (a probe: at 1 kHz one tick in 2000, so that a law
 that cannot fit costs the control loop no more than that); a probe that fits in the time it
@@ -25,7 +27,7 @@ class Admission:
     """The start rule of one law (module docstring).
 
     Args:
-        window: Ticks whose CPU time makes the expectation (>= 1).
+        window: Ticks whose times make the expectation (>= 1).
         learn: Ticks that run whatever the time left when the law starts (>= 0).
         fit: A tick starts when expected to take at most this many times the time left (> 0).
         retry_s: Interval between two ticks started although not expected to fit, s (> 0).
@@ -55,7 +57,7 @@ class Admission:
 
     @property
     def expected_s(self) -> float:
-        """CPU time a tick is expected to take, s (0 before the first)."""
+        """Time a tick is expected to take, s (0 before the first)."""
         return self._expected_s
 
     def admits(self, left_s: float | None, now_ns: int) -> bool:
@@ -72,15 +74,16 @@ class Admission:
         """Record that a tick starts at ``now_ns`` (perf_counter ns)."""
         self._last_start_ns = now_ns
 
-    def ran(self, cpu_s: float, left_s: float | None) -> None:
-        """Record a tick that ran, taking ``cpu_s`` of CPU, given the time it had (None: no
+    def ran(self, took_s: float, left_s: float | None) -> None:
+        """Record a tick that ran, taking ``took_s``, given the time it had (None: no
         budget)."""
         self._ran += 1
-        if left_s is not None and self._fit * left_s < self._expected_s and cpu_s <= left_s:
-            self._cpu_s.clear()  # a probe that fit: the older ticks no longer tell
-        self._cpu_s.append(cpu_s)
-        ordered = sorted(self._cpu_s)
-        half = len(ordered) // 2
+        window = self._cpu_s
+        if left_s is not None and took_s <= left_s and self._fit * left_s < self._expected_s:
+            window.clear()  # a probe that fit: the older ticks no longer tell
+        window.append(took_s)
+        ordered = sorted(window)
+        half = len(ordered) >> 1
         self._expected_s = 0.5 * (ordered[half] + ordered[~half])  # the median
 
 

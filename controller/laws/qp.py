@@ -1002,7 +1002,7 @@ def _law_output(dq: np.ndarray, slack: float, solve_time_s: float, info: dict) -
 
 #: Ticks whose build time makes the QP laws' expectation (controller/laws/admission.py).
 ADMISSION_WINDOW = 8
-#: A QP law's tick starts when its build (the tick's CPU time but its solves' time) is
+#: A QP law's tick starts when its build (the tick's wall time but its solves' time) is
 #: expected to take at most this many times the time left. The solves stop at their limit;
 #: the build before them cannot (~100-200 µs from 10,000 points), and one that ends past
 #: the budget leaves no time for a solve: the tick would fail, later.
@@ -1090,14 +1090,14 @@ class _QpLawBase(Law):
                 status=LawStatus.SOLVER_FAILED,
                 detail=(
                     f"{self.name}/{self._solver_name}: time_limit_reached, not started: its "
-                    f"builds take ~{expected * 1e6:.0f} µs of CPU, "
+                    f"builds take ~{expected * 1e6:.0f} µs, "
                     f"{max(left, 0.0) * 1e6:.0f} µs left"
                 ),
             )
         admission.started(now_ns)
-        cpu_start = time.thread_time()
         out = self._compute(state)
-        admission.ran(max(time.thread_time() - cpu_start - out.solve_time_s, 0.0), left)
+        took = (time.perf_counter_ns() - now_ns) * 1e-9 - out.solve_time_s  # the build's
+        admission.ran(took if took > 0.0 else 0.0, left)
         return out
 
     def _compute(self, state: TickState) -> LawOutput:
