@@ -16,7 +16,7 @@ import qpsolvers
 
 from controller.laws import LawStatus, TickState, make_law
 from controller.laws.mink_law import MINK_SOLVERS, TIME_LIMITED_SOLVERS, MinkLaw
-from controller.laws.qp import ADMISSION_LEARN, QpLaw
+from controller.laws.qp import QpLaw
 from controller.params import ControlParams
 from controller.solvers import available_solvers
 from controller.supervisor import FALLBACK
@@ -150,26 +150,6 @@ def test_a_qp_law_with_no_time_left_fails_and_with_time_left_is_unchanged(
     dq_free = free.compute(_state(robot, q, None)).dq
     dq_timed = timed.compute(_state(robot, q, time.perf_counter_ns() + 10**10)).dq
     np.testing.assert_allclose(dq_timed, dq_free, atol=0.0 if solver != "proxqp" else 1e-12)
-
-
-def test_a_qp_law_not_started_is_a_counted_fallback(robot_factory):
-    """Through the tick: a held-off QP law's tick is the DLS law's command, counted."""
-    robot = robot_factory("iiwa14", None)
-    params = ControlParams()
-    config = ControllerConfig(law="qp", params=params)
-    controller = Controller(robot, config, dt_s=DT, budget_s=1e-6)  # 1 µs: no build fits
-    twin = Controller(robot, ControllerConfig(law="dls", params=params), dt_s=DT)
-    q = robot.q_home_rad.copy()
-    obstacles = _obstacle(robot, q)
-    for i in range(ADMISSION_LEARN + 2):
-        t = i * DT
-        inp = TickInput(t, q.copy(), _moving(robot, q, t), obstacles)
-        tick = controller.tick(inp)
-        np.testing.assert_array_equal(tick.command.dq, twin.tick(inp).command.dq)
-        q = q + tick.command.dq * DT
-    assert controller.fallbacks == ADMISSION_LEARN + 2
-    assert tick.fallback.startswith("qp failed: qp/daqp: time_limit_reached, not started")
-    assert controller.law.ticks_not_started == 2
 
 
 @pytest.mark.parametrize("solver", MINK_BACKENDS)

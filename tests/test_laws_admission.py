@@ -1,26 +1,13 @@
 """The start rule of laws whose tick cannot be stopped once started
-(controller/laws/admission.py): the rule fed times directly, and the QP laws holding off a
-tick with less time left than their builds take. No assertion depends on this machine's
-speed."""
+(controller/laws/admission.py), fed times directly: no assertion depends on this machine's
+speed (the mink peer's use of it: tests/test_laws_mink.py)."""
 
 from __future__ import annotations
 
-import dataclasses
-import time
-
-import numpy as np
 import pytest
 
 from controller.errors import ConfigError
-from controller.laws import LawStatus, TickState, make_law
 from controller.laws.admission import Admission
-from controller.laws.qp import ADMISSION_LEARN
-from controller.params import ControlParams
-from controller.solvers import available_solvers
-from controller.tick import Controller, ControllerConfig, TickInput
-from robots import RobotModel
-from tasks.obstacles import ObstacleSet
-from tasks.reference_sample import ReferenceSample
 
 S = 1_000_000_000  # ns per s
 
@@ -101,51 +88,3 @@ def test_bad_arguments_are_refused_naming_the_field(kwargs, field):
     args = {"window": 8, "learn": 8, "fit": 1.0, "retry_s": 2.0, **kwargs}
     with pytest.raises(ConfigError, match=field):
         Admission(**args)
-
-
-# ----------------------------------------------------------------------------- QP laws
-
-
-def _state(robot: RobotModel, q: np.ndarray, deadline_ns: int | None) -> TickState:
-    """One tick's state at q (no obstacles, the tool moving +y at 0.2 m/s from where it is),
-    made by the tick itself, with ``deadline_ns``."""
-    robot.update(q)
-    T = robot.T_world_tool().copy()
-    reference = ReferenceSample(T[:3, 3], T[:3, :3], np.array([0.0, 0.2, 0.0]), np.zeros(3))
-    controller = Controller(robot, ControllerConfig(law="dls"), dt_s=0.002)
-    out = controller.tick(TickInput(0.0, q, reference, ObstacleSet.empty()))
-    return dataclasses.replace(out.state, deadline_ns=deadline_ns)
-
-
-@pytest.mark.parametrize(
-    ("law_name", "solver"),
-    [(law, s) for law in ("qp", "hqp") for s in available_solvers()],
-)
-def test_a_qp_law_is_not_started_when_its_builds_take_longer_than_the_time_left(
-    robot_factory, law_name, solver
-):
-    """A QP law's build cannot be stopped: once its ticks are learnt (ADMISSION_LEARN of
-    them, with a budget), a tick with less time left than its builds take does not start
-    (a failure the tick replaces by DLS); one with time left gives the command it gives
-    without a budget. Offline ticks (no deadline) are never held, nor counted."""
-    robot = robot_factory("iiwa14", None)
-    q = robot.q_home_rad.copy()
-    q[1] += 0.3
-    params = ControlParams()
-    law = make_law(law_name, robot, params, solver=solver)
-    for _ in range(ADMISSION_LEARN):
-        out = law.compute(_state(robot, q, time.perf_counter_ns() + 10**10))
-        assert out.status is LawStatus.OK
-    for k in (1, 2):  # 1 µs left: less than any build takes
-        out = law.compute(_state(robot, q, time.perf_counter_ns() + 1000))
-        assert out.status is LawStatus.SOLVER_FAILED
-        assert out.detail.startswith(
-            f"{law_name}/{solver}: time_limit_reached, not started: its builds take ~"
-        )
-        assert np.isnan(out.dq).all()
-        assert law.ticks_not_started == k
-    for _ in range(3):  # offline: starts, whatever was learnt
-        assert law.compute(_state(robot, q, None)).status is LawStatus.OK
-    out = law.compute(_state(robot, q, time.perf_counter_ns() + 10**10))
-    assert out.status is LawStatus.OK
-    assert law.ticks_not_started == 2

@@ -1,19 +1,17 @@
 """Whether a law's tick may start in the time left of the tick's budget.
 
-A law whose tick cannot be stopped once started (the mink peer's Python loops), or whose
-build before the solve cannot (the QP laws' problem assembly from a dense point cloud), is
-not started when its recent ticks took longer than ``fit`` times the time left: the tick is
-then a counted fallback without its cost (docs/architecture.md §2). The expectation is the
-median of the times the law reports for the last ``window`` ticks that ran (the mink peer:
-its tick's thread CPU time; the QP laws: their build's wall time, which is cheaper to take,
-~0.05 µs against ~0.8 µs for the thread clock here). The first ``learn`` ticks always
-run, to learn it (the first ticks are several times slower than the next). A law held off
-starts one tick every ``retry_s`` anyway (a probe: at 1 kHz one tick in 2000, so that a law
-that cannot fit costs the control loop no more than that); a probe that fits in the time it
-had starts a new window with its own time alone, so the law runs again as long as its ticks
-keep fitting. (A new window whose first ``window`` ticks all ran, as the mink peer's rule
-first had it, let bursts of 8 ticks of 0.9-1.3 ms of CPU through on the benchmark's mink
-rows at 1,000 points, past a 1 ms p99.9.) Without a budget (offline runs) every tick runs.
+A law whose tick cannot be stopped once started (the mink peer's Python loops) is not
+started when its recent ticks took longer than ``fit`` times the time left: the tick is then
+a counted fallback without its cost (docs/architecture.md §2). The expectation is the median
+of the times the law reports for the last ``window`` ticks that ran (the mink peer: its
+tick's thread CPU time). The first ``learn`` ticks always run, to learn it (the first ticks
+are several times slower than the next). A law held off starts one tick every ``retry_s``
+anyway (a probe: at 1 kHz one tick in 2000, so that a law that cannot fit costs the control
+loop no more than that); a probe that fits in the time it had starts a new window with its
+own time alone, so the law runs again as long as its ticks keep fitting. (A new window whose
+first ``window`` ticks all ran whatever the time left, as the mink peer's rule first had it,
+let runs of 8 ticks of 0.9-1.3 ms of CPU through, measured on mink-links with ProxQP at 1,000
+points.) Without a budget (offline runs) every tick runs.
 """
 
 from __future__ import annotations

@@ -32,7 +32,6 @@ import numpy as np
 import qpsolvers
 
 from controller.laws import qp_kernels
-from controller.laws.admission import Admission
 from controller.laws.base import Law, LawOutput, LawStatus, TickState, time_left_s
 from controller.laws.dls import smallest_singular_value, variable_damping
 from controller.params import ControlParams
@@ -1000,19 +999,6 @@ def _law_output(dq: np.ndarray, slack: float, solve_time_s: float, info: dict) -
     return out
 
 
-#: Ticks whose build time makes the QP laws' expectation (controller/laws/admission.py).
-ADMISSION_WINDOW = 8
-#: A QP law's tick starts when its build (the tick's wall time but its solves' time) is
-#: expected to take at most this many times the time left. The solves stop at their limit;
-#: the build before them cannot (~100-200 µs from 10,000 points), and one that ends past
-#: the budget leaves no time for a solve: the tick would fail, later.
-ADMISSION_FIT = 1.0
-#: Ticks that run whatever the time left when a QP law starts.
-ADMISSION_LEARN = 8
-#: Interval between two ticks of a held-off QP law started anyway, s.
-ADMISSION_RETRY_S = 2.0
-
-
 class _QpLawBase(Law):
     #: Build the null-space repulsion task (hqp's last level uses it).
     _null_repulsion = False
@@ -1032,9 +1018,6 @@ class _QpLawBase(Law):
         ``solver_settings``: native settings of the backend (:func:`make_solver`; None: its
         defaults)."""
         super().__init__(robot, params)
-        self._admission = Admission(
-            ADMISSION_WINDOW, ADMISSION_LEARN, ADMISSION_FIT, ADMISSION_RETRY_S
-        )
         self._solver_name = solver or DEFAULT_SOLVER
         self._solver_settings = dict(solver_settings or {})
         self._limits: JointLimits | None = None
@@ -1068,40 +1051,6 @@ class _QpLawBase(Law):
     @property
     def solver_name(self) -> str | None:
         return self._solver_name
-
-    @property
-    def ticks_not_started(self) -> int:
-        """Ticks not started for lack of time (:data:`ADMISSION_FIT`)."""
-        return self._admission.skipped
-
-    def compute(self, state: TickState) -> LawOutput:
-        """The law's tick; with a budget, not started (``SOLVER_FAILED``,
-        ``time_limit_reached``, NaN) when its recent builds took longer than the time left
-        (:data:`ADMISSION_FIT`, :mod:`controller.laws.admission`)."""
-        if state.deadline_ns is None:
-            return self._compute(state)
-        admission = self._admission
-        now_ns = time.perf_counter_ns()
-        left = (state.deadline_ns - now_ns) * 1e-9
-        if not admission.admits(left, now_ns):
-            expected = admission.expected_s
-            return LawOutput(
-                np.full(self.robot.nq, np.nan),
-                status=LawStatus.SOLVER_FAILED,
-                detail=(
-                    f"{self.name}/{self._solver_name}: time_limit_reached, not started: its "
-                    f"builds take ~{expected * 1e6:.0f} µs, "
-                    f"{max(left, 0.0) * 1e6:.0f} µs left"
-                ),
-            )
-        admission.started(now_ns)
-        out = self._compute(state)
-        took = (time.perf_counter_ns() - now_ns) * 1e-9 - out.solve_time_s  # the build's
-        admission.ran(took if took > 0.0 else 0.0, left)
-        return out
-
-    def _compute(self, state: TickState) -> LawOutput:
-        raise NotImplementedError
 
     def reset(self) -> None:
         for s in self._solvers:
@@ -1150,7 +1099,7 @@ class QpLaw(_QpLawBase):
 
     name = "qp"
 
-    def _compute(self, state: TickState) -> LawOutput:
+    def compute(self, state: TickState) -> LawOutput:
         if self._ws is not None:
             return self._compute_compiled(state)
         pieces = self.pieces(state)
@@ -1226,7 +1175,7 @@ class HqpLaw(_QpLawBase):
     name = "hqp"
     _null_repulsion = True
 
-    def _compute(self, state: TickState) -> LawOutput:
+    def compute(self, state: TickState) -> LawOutput:
         if self._ws is not None:
             return self._compute_compiled(state)
         pieces = self.pieces(state)
