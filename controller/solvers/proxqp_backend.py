@@ -245,7 +245,7 @@ class ProxQPSolver(QPSolver):
         warm = reuse and self.warm_start and self._solved_once
         cap = self._iteration_cap(deadline)
         if cap == 0:
-            detail = "no time left for an iteration after the update"
+            detail = f"no time left for an iteration after the {'update' if reuse else 'setup'}"
             return BackendResult(None, SolveStatus.TIME_LIMIT_REACHED, None, warm, detail)
         self._run(cap)
         z_min = self._wrong_sign_multiplier(qp.shape.n_in)
