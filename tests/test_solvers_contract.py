@@ -515,6 +515,14 @@ def test_no_time_left_raises_before_solving(solver: QPSolver) -> None:
     again = solver.solve(problem)  # the native solver was never reached: still warm
     assert again.warm_started
     np.testing.assert_allclose(again.x, first.x, atol=X_TOL)
+    # Nor is the problem validated (a tick past its budget pays nothing for it): a
+    # malformed one with no time left is a time-limit failure, with time a ValueError.
+    bad = qpsolvers.Problem(problem.P, problem.q[:-1], problem.G, problem.h)
+    with pytest.raises(SolverError) as caught:
+        solver.solve(bad, time_limit_s=0.0)
+    assert caught.value.detail == "no time left to start"
+    with pytest.raises(ValueError, match="q"):
+        solver.solve(bad, time_limit_s=10.0)
 
 
 @pytest.mark.skipif("osqp" not in SOLVERS, reason="osqp is not installed")

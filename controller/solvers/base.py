@@ -222,8 +222,8 @@ class QPSolver(ABC):
                 optional ``G`` (n_in, n) / ``h`` (n_in,), ``A`` (n_eq, n) / ``b`` (n_eq,),
                 ``lb`` / ``ub`` (n,).
             time_limit_s: Wall time this call may take, s; None (the default) for no limit.
-                Not > 0: nothing is solved. Backends with a native limit get what is left
-                of it when their native call starts.
+                Not > 0: nothing is solved, nor the problem validated. Backends with a
+                native limit get what is left of it when their native call starts.
 
         Returns:
             The solution; ``x`` is finite.
@@ -240,6 +240,12 @@ class QPSolver(ABC):
             InputError: The problem is malformed (shapes).
         """
         start = time.perf_counter()
+        if time_limit_s is not None and not time_limit_s > 0.0:
+            # Before the validation too: ~16 µs here, ~100 µs after a 10,000-point tick's
+            # distances have left the caches cold, on a tick already past its budget.
+            raise SolverError(
+                self.name, SolveStatus.TIME_LIMIT_REACHED, problem, "no time left to start"
+            )
         qp = DenseQP.from_problem(problem, self.name)
         left = _time_left(time_limit_s, start)
         if left is not None and not left > 0.0:
