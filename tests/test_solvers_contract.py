@@ -10,6 +10,7 @@ multipliers' signs are enforced), and agreement with a different backend called 
 from __future__ import annotations
 
 import importlib.util
+import re
 
 import numpy as np
 import pytest
@@ -502,6 +503,33 @@ def test_proxqp_at_its_configured_cap_fails_whatever_the_time_left() -> None:
             solver.solve(hard, time_limit_s=limit_s)
         assert caught.value.status == SolveStatus.MAX_ITER_REACHED
         assert solver.expected_outer_s > 0.0  # measured on the solve that ran
+
+
+@pytest.mark.skipif("proxqp" not in SOLVERS, reason="proxsuite is not installed")
+def test_proxqp_under_a_time_limit_caps_its_inner_iterations_too() -> None:
+    """An outer iteration runs up to ``max_iter_in + 1`` inner ones: a limited solve gets an
+    inner cap below the configured one, from what is left and the recent time per iteration
+    (without it this solve ran 20 iterations in 3 outer ones, up to 101 each, 28 times its
+    limit). Without a limit the configured caps are back."""
+    hard = slow_problem(np.random.default_rng(41))
+    easy = qpsolvers.Problem(hard.P, hard.q, hard.G, np.full(hard.h.shape, 1e3))
+    solver = make_solver("proxqp")
+    solver.solve(easy)  # the recent rates the caps are drawn from
+    assert solver.expected_iteration_s > 0.0
+    with pytest.raises(SolverError) as caught:
+        solver.solve(hard, time_limit_s=SLOW_LIMIT_S)
+    assert caught.value.status == SolveStatus.TIME_LIMIT_REACHED
+    stop = re.search(
+        r"stopped at (\d+) outer iterations .*; (\d+) in all, at most (\d+) each",
+        caught.value.detail,
+    )
+    assert stop is not None, caught.value.detail
+    outer, total, each = (int(g) for g in stop.groups())
+    configured = type(solver).DEFAULT_SETTINGS["max_iter_in"] + 1
+    assert each < configured
+    assert outer <= total <= outer * each
+    reference = make_solver("daqp").solve(hard).x
+    np.testing.assert_allclose(solver.solve(hard).x, reference, atol=1e-5)
 
 
 def test_no_time_left_raises_before_solving(solver: QPSolver) -> None:

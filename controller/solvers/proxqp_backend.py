@@ -17,8 +17,14 @@ to take (the median, over the last :data:`OUTER_WINDOW` solves, of the native so
 time / its outer iterations), at least 1 and at most the configured ``max_iter``. A solve
 stopped by such a cap is a time-limit stop (status ``time_limit_reached``; the workspace
 stays warm), one that reaches the configured cap a failure as before. An outer iteration
-runs at most ``max_iter_in + 1`` inner ones, so the cap bounds the solve; one that
-finishes past its limit all the same is refused by :meth:`QPSolver.solve`.
+runs at most ``max_iter_in + 1`` inner ones, so a limited solve also gets ``max_iter_in`` =
+what is left over the outer cap × the time an iteration, inner ones counted, is expected to
+take (the same median, of wall time / ``info.iter``), less one, at least 1 and at most the
+configured ``max_iter_in``: its iterations, inner ones counted, then fit what is left at the
+recent rates (twice it when each outer iteration can have only its 2 inner ones). The outer
+cap alone let a solve whose outer iterations ran many inner ones each run far past it (25
+inner in 6 outer: 199 µs for a cap drawn for 72). A solve that finishes past its limit all
+the same is refused by :meth:`QPSolver.solve`. Without a limit the configured caps hold.
 
 Measured in benchmarks/tick_latency.py's closed loop (qp on the iiwa, 10,000 points, 500 µs
 budget), 4 runs of 2000 ticks each way, alternated: the tick's CPU p99.9 1087-2255 µs
@@ -114,18 +120,24 @@ class ProxQPSolver(QPSolver):
         super().__init__(warm_start=warm_start, **settings)
         #: The configured outer-iteration cap; a solve with a time limit may get less.
         self._max_iter = int(self._settings["max_iter"])
+        #: The configured inner-iteration cap; a solve with a time limit may get less.
+        self._max_iter_in = int(self._settings["max_iter_in"])
         #: Wall time per outer iteration of the last solves, s (module docstring).
         self._outer_s: deque[float] = deque(maxlen=OUTER_WINDOW)
+        #: Wall time per iteration, inner ones counted, of the last solves, s.
+        self._iteration_s: deque[float] = deque(maxlen=OUTER_WINDOW)
         self._discard_workspace()
 
     @property
     def expected_outer_s(self) -> float:
         """Wall time an outer iteration is expected to take, s (0 before any solve)."""
-        if not self._outer_s:
-            return 0.0
-        ordered = sorted(self._outer_s)
-        half = len(ordered) // 2
-        return 0.5 * (ordered[half] + ordered[~half])
+        return _median(self._outer_s)
+
+    @property
+    def expected_iteration_s(self) -> float:
+        """Wall time an iteration, inner ones counted, is expected to take, s (0 before any
+        solve)."""
+        return _median(self._iteration_s)
 
     @classmethod
     def valid_settings(cls) -> frozenset[str]:
@@ -149,15 +161,31 @@ class ProxQPSolver(QPSolver):
             return self._max_iter
         return max(1, min(self._max_iter, int(left / per)))
 
-    def _run(self, cap: int) -> None:
-        """One native solve with ``max_iter = cap``; its time per outer iteration is kept."""
+    def _inner_cap(self, deadline: float | None, cap: int) -> int:
+        """The inner-iteration cap (``max_iter_in``) of a solve capped at ``cap`` outer
+        iterations that must end by ``deadline`` (module docstring); the configured one
+        without a deadline, or when the outer cap is the configured one."""
+        per = self.expected_iteration_s
+        if deadline is None or cap >= self._max_iter or not per > 0.0:
+            return self._max_iter_in
+        fits = int((deadline - time.perf_counter()) / (per * cap))
+        return max(1, min(self._max_iter_in, fits - 1))
+
+    def _run(self, cap: int, deadline: float | None) -> None:
+        """One native solve with ``max_iter = cap`` and the inner cap that goes with it
+        (:meth:`_inner_cap`); its times per outer iteration and per iteration are kept."""
         settings = self._qp.settings
         if settings.max_iter != cap:
             settings.max_iter = cap
+        cap_in = self._inner_cap(deadline, cap)
+        if settings.max_iter_in != cap_in:
+            settings.max_iter_in = cap_in
         start = time.perf_counter()
         self._qp.solve()
         took = time.perf_counter() - start
-        self._outer_s.append(took / max(int(self._qp.results.info.iter_ext), 1))
+        info = self._qp.results.info
+        self._outer_s.append(took / max(int(info.iter_ext), 1))
+        self._iteration_s.append(took / max(int(info.iter), 1))
 
     def _setup(self, qp: DenseQP) -> None:
         n, n_in, n_eq, has_box = shape = qp.shape
@@ -247,7 +275,7 @@ class ProxQPSolver(QPSolver):
         if cap == 0:
             detail = f"no time left for an iteration after the {'update' if reuse else 'setup'}"
             return BackendResult(None, SolveStatus.TIME_LIMIT_REACHED, None, warm, detail)
-        self._run(cap)
+        self._run(cap, deadline)
         z_min = self._wrong_sign_multiplier(qp.shape.n_in)
         if z_min is not None and warm:
             self._setup(qp)  # the warm start led ProxQP astray: solve this tick cold
@@ -256,7 +284,7 @@ class ProxQPSolver(QPSolver):
             if cap == 0:
                 detail = "no time left to solve again cold after a wrong-sign multiplier"
                 return BackendResult(None, SolveStatus.TIME_LIMIT_REACHED, None, warm, detail)
-            self._run(cap)
+            self._run(cap, deadline)
             z_min = self._wrong_sign_multiplier(qp.shape.n_in)
         results = self._qp.results
         info = results.info
@@ -264,7 +292,11 @@ class ProxQPSolver(QPSolver):
         iterations = int(info.iter)
         if status is SolveStatus.MAX_ITER_REACHED and cap < self._max_iter:
             per_us = self.expected_outer_s * 1e6
-            detail = f"stopped at {cap} outer iterations (~{per_us:.0f} µs each), the limit's cap"
+            cap_in = self._qp.settings.max_iter_in
+            detail = (
+                f"stopped at {cap} outer iterations (~{per_us:.0f} µs each; {iterations} in "
+                f"all, at most {cap_in + 1} each), the limit's cap"
+            )
             return BackendResult(None, SolveStatus.TIME_LIMIT_REACHED, iterations, warm, detail)
         if status is not SolveStatus.SOLVED:
             return BackendResult(None, status, iterations, warm, f"ProxQP status {info.status}")
@@ -273,3 +305,12 @@ class ProxQPSolver(QPSolver):
             return BackendResult(None, SolveStatus.INACCURATE, iterations, warm, detail)
         self._solved_once = True
         return BackendResult(results.x, status, iterations, warm)
+
+
+def _median(values: deque[float]) -> float:
+    """The median of ``values``, 0 when there are none."""
+    if not values:
+        return 0.0
+    ordered = sorted(values)
+    half = len(ordered) // 2
+    return 0.5 * (ordered[half] + ordered[~half])
