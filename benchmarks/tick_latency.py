@@ -533,8 +533,8 @@ def run_case(
     tick_budget_us: float | None = DEFAULT_BUDGET_US,
 ) -> CaseResult:
     """Warm up, then time up to ``ticks`` ticks, fewer when they would exceed ``budget_s``
-    (the case's wall time; ``tick_budget_us`` is each tick's budget up to the law's return,
-    None: none).
+    (the case's wall time; ``tick_budget_us`` is each tick's budget until its command's
+    proposal is ready, None: none).
 
     The warm-up stops early after a fifth of the budget; the timed ticks stop once the
     budget is spent and ``MIN_TICKS`` were timed, or at three budgets whatever the count.
@@ -822,8 +822,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         type=float,
         default=DEFAULT_BUDGET_US,
         help=(
-            "each tick's budget up to the law's return, µs, from the tick's start; what is "
-            "left of it is the solvers' time limit (default "
+            "each tick's budget until its command's proposal is ready, µs, from the tick's "
+            "start; what is left of it, less the DLS fallback's recent time, is the solvers' "
+            "time limit (default "
             f"{DEFAULT_BUDGET_US:g}: the service's half period at 1 kHz; 0: none)"
         ),
     )

@@ -420,8 +420,9 @@ class ControlService:
         )
         # Every law's kernels compiled before the first tick, not on a later law switch.
         warm_laws(self.robot, sc.params)
-        # Each tick has half the control period up to the law's return; past it the DLS
-        # law's command is used for that tick (a counted fallback), never a late one.
+        # Each tick has half the control period until its proposal is ready: a law not back
+        # by then less the DLS fallback's recent time is replaced by the DLS law's command
+        # for that tick (a counted fallback), never a late one.
         self.controller = Controller(
             self.robot,
             config,

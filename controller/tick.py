@@ -22,6 +22,7 @@ from __future__ import annotations
 import dataclasses
 import threading
 import time
+from collections import deque
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -162,6 +163,10 @@ class TickInput:
     hold: bool = False
 
 
+#: DLS fallbacks whose median time is the budget's reserve for one (Controller, budget_s).
+FALLBACK_WINDOW = 8
+
+
 @dataclass(frozen=True)
 class TickTimings:
     """Where one tick's wall time went, µs.
@@ -227,11 +232,15 @@ class Controller:
             robot's home pose.
         reference: Desired tool motion as a function of tick time; may be swapped later.
         obstacle_timeout_s: Obstacle data older than this stops the arm.
-        budget_s: Time a tick may take up to the law's return, s, counted from the tick's
-            start (kinematics and distances included: a dense point cloud leaves the law
-            less); past it, the tick's command comes from the DLS law instead (counted in
-            :attr:`fallbacks`). The law's solver calls get what is left of it as their time
-            limit (``TickState.deadline_ns``), and a solve stopped there is a failed law.
+        budget_s: Time a tick may take until its command's proposal is ready (the law's,
+            or the DLS fallback's in its place), s, counted from the tick's start
+            (kinematics and distances included: a dense point cloud leaves the law less).
+            The law must return by the budget less a reserve for the fallback (the median
+            time of the last :data:`FALLBACK_WINDOW` fallbacks; 0 before the first): past
+            that deadline, the tick's command comes from the DLS law instead (counted in
+            :attr:`fallbacks`). The law's solver calls get what is left before the deadline
+            as their time limit (``TickState.deadline_ns``), and a solve stopped there is a
+            failed law.
             None (the default, for offline runs whose results must not depend on the
             machine's load) never replaces a slow law and gives the solvers no limit; a
             failed law is replaced always.
@@ -268,6 +277,9 @@ class Controller:
         self._law = prepared.law
         self._supervisor = prepared.supervisor
         self._fallback = prepared.fallback
+        #: Times the last DLS fallbacks took, ns, and their median: the budget's reserve.
+        self._fallback_ns: deque[int] = deque(maxlen=FALLBACK_WINDOW)
+        self._reserve_ns = 0
         self._reference = reference
         self._distance_inputs = robot.region_distance_inputs()
         self._influence: tuple = (0.0, 0.0, 0.0, None)  # gains of the cloud summary, params
@@ -297,6 +309,12 @@ class Controller:
     def dq_prev(self) -> np.ndarray:
         """The last command sent, (n,) rad/s (a copy)."""
         return self._dq_prev.copy()
+
+    @property
+    def fallback_reserve_s(self) -> float:
+        """What the budget keeps for a DLS fallback, s: the median time of the last ones (0
+        before the first, and without a budget none is kept)."""
+        return self._reserve_ns * 1e-9
 
     def prepare(self, config: ControllerConfig) -> PreparedConfig:
         """Build the law and supervisor for ``config`` (may take milliseconds: mink compiles
@@ -413,6 +431,12 @@ class Controller:
             min_dist = float(distances.dist_m[closest, j])
         t3 = time.perf_counter_ns()
         dq_prev = self._dq_prev
+        # The law's deadline leaves the fallback its recent time inside the budget, so that
+        # a late law and the fallback after it still end by the budget (docs/architecture.md
+        # §2): without it a late tick ran the whole budget and then the fallback.
+        deadline_ns = None
+        if self.budget_ns is not None:
+            deadline_ns = t0 + self.budget_ns - self._reserve_ns
         state = _new(TickState)
         _set(
             state,
@@ -428,7 +452,7 @@ class Controller:
                 "distances": distances,
                 "mode": config.mode,
                 "q_posture": self.q_posture,
-                "deadline_ns": None if self.budget_ns is None else t0 + self.budget_ns,
+                "deadline_ns": deadline_ns,
             },
         )
         out = self._law.compute(state)
@@ -437,13 +461,21 @@ class Controller:
         if self._fallback is not None:
             if out.status is not LawStatus.OK:
                 fallback = f"{config.law} failed: {out.detail or out.status.value}"
-            elif self.budget_ns is not None and t4 - t0 > self.budget_ns:
-                ended = (t4 - t0) * 1e-3
-                fallback = f"{config.law} returned {ended:.0f} µs into the tick, past the budget"
+            elif deadline_ns is not None and t4 > deadline_ns:
+                ended, reserve = (t4 - t0) * 1e-3, self._reserve_ns * 1e-3
+                fallback = (
+                    f"{config.law} returned {ended:.0f} µs into the tick, past the budget "
+                    f"less the fallback's {reserve:.0f} µs"
+                )
             if fallback:
                 self.fallbacks += 1
                 out = self._fallback.compute(state)
-                t4 = time.perf_counter_ns()
+                t_fallback = time.perf_counter_ns()
+                if deadline_ns is not None:
+                    self._fallback_ns.append(t_fallback - t4)
+                    ordered = sorted(self._fallback_ns)
+                    self._reserve_ns = ordered[len(ordered) // 2]
+                t4 = t_fallback
         cmd = self._supervisor.check_law(
             out,
             dq_prev=dq_prev,

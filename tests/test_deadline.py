@@ -127,6 +127,47 @@ def test_a_solve_stopped_by_its_time_limit_is_replaced_by_a_counted_dls_fallback
     assert controller.fallbacks == 3
 
 
+def test_the_budget_keeps_the_fallbacks_recent_time_for_it(robot_factory):
+    """The law's deadline is the budget less the median time of the last DLS fallbacks (none
+    before the first): a late law and the fallback after it end by the budget. Offline, a
+    failed law falls back all the same and no reserve is kept."""
+    if "osqp" not in available_solvers():
+        pytest.skip("osqp is not installed")
+    robot = robot_factory("iiwa14", None)
+    params = ControlParams()
+    config = ControllerConfig(law="qp", solver="osqp", params=params)
+    law = QpLaw(robot, params, solver="osqp", solver_settings=NEVER_CONVERGES)
+    budget_ns = 5_000_000
+    live = Controller(robot, config, dt_s=DT, budget_s=budget_ns * 1e-9)
+    live.submit(dataclasses.replace(live.prepare(config), law=law))
+    offline = Controller(robot, config, dt_s=DT)
+    offline.submit(
+        dataclasses.replace(
+            offline.prepare(config),
+            law=QpLaw(robot, params, solver="osqp", solver_settings={"max_iter": 1}),
+        )
+    )
+    q = robot.q_home_rad.copy()
+    obstacles = _obstacle(robot, q)
+    inp = TickInput(0.0, q, _moving(robot, q, 0.0), obstacles)
+    assert live.fallback_reserve_s == 0.0
+    reserves = [0.0]
+    for _ in range(4):
+        before = time.perf_counter_ns()
+        tick = live.tick(inp)
+        after = time.perf_counter_ns()
+        assert tick.fallback == "qp failed: qp/osqp: time_limit_reached"
+        start = tick.state.deadline_ns - budget_ns + round(reserves[-1] * 1e9)
+        assert before < start < after  # the deadline: tick start + budget - reserve
+        reserves.append(live.fallback_reserve_s)
+        assert 0.0 < reserves[-1] < budget_ns * 1e-9
+    assert live.fallbacks == 4
+    tick = offline.tick(inp)
+    assert tick.fallback == "qp failed: qp/osqp: max_iter_reached"
+    assert tick.state.deadline_ns is None
+    assert offline.fallback_reserve_s == 0.0
+
+
 @pytest.mark.parametrize(
     ("law_name", "solver"),
     [(law, s) for law in ("qp", "hqp") for s in available_solvers()],
