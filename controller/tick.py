@@ -20,6 +20,7 @@ the last command of the old one by the supervisor.
 from __future__ import annotations
 
 import dataclasses
+import statistics
 import threading
 import time
 from collections import deque
@@ -473,8 +474,7 @@ class Controller:
                 t_fallback = time.perf_counter_ns()
                 if deadline_ns is not None:
                     self._fallback_ns.append(t_fallback - t4)
-                    ordered = sorted(self._fallback_ns)
-                    self._reserve_ns = ordered[len(ordered) // 2]
+                    self._reserve_ns = statistics.median_high(self._fallback_ns)
                 t4 = t_fallback
         cmd = self._supervisor.check_law(
             out,

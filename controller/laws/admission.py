@@ -16,6 +16,7 @@ points.) Without a budget (offline runs) every tick runs.
 
 from __future__ import annotations
 
+import statistics
 from collections import deque
 
 from controller.errors import ConfigError
@@ -80,9 +81,7 @@ class Admission:
         if left_s is not None and took_s <= left_s and self._fit * left_s < self._expected_s:
             window.clear()  # a probe that fit: the older ticks no longer tell
         window.append(took_s)
-        ordered = sorted(window)
-        half = len(ordered) >> 1
-        self._expected_s = 0.5 * (ordered[half] + ordered[~half])  # the median
+        self._expected_s = statistics.median(window)
 
 
 __all__ = ["Admission"]

@@ -41,6 +41,7 @@ equality-constrained guess (ticks of 4.2 ms at p99).
 
 from __future__ import annotations
 
+import statistics
 import time
 from collections import deque
 from typing import Any, ClassVar
@@ -131,13 +132,13 @@ class ProxQPSolver(QPSolver):
     @property
     def expected_outer_s(self) -> float:
         """Wall time an outer iteration is expected to take, s (0 before any solve)."""
-        return _median(self._outer_s)
+        return statistics.median(self._outer_s) if self._outer_s else 0.0
 
     @property
     def expected_iteration_s(self) -> float:
         """Wall time an iteration, inner ones counted, is expected to take, s (0 before any
         solve)."""
-        return _median(self._iteration_s)
+        return statistics.median(self._iteration_s) if self._iteration_s else 0.0
 
     @classmethod
     def valid_settings(cls) -> frozenset[str]:
@@ -305,12 +306,3 @@ class ProxQPSolver(QPSolver):
             return BackendResult(None, SolveStatus.INACCURATE, iterations, warm, detail)
         self._solved_once = True
         return BackendResult(results.x, status, iterations, warm)
-
-
-def _median(values: deque[float]) -> float:
-    """The median of ``values``, 0 when there are none."""
-    if not values:
-        return 0.0
-    ordered = sorted(values)
-    half = len(ordered) // 2
-    return 0.5 * (ordered[half] + ordered[~half])
