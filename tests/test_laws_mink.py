@@ -503,6 +503,24 @@ def test_mink_probe_that_fits_starts_a_new_window(robot_factory):
         assert law.expected_tick_s < 1.0  # the 100 s ticks stay forgotten
 
 
+def test_mink_is_not_started_at_1_4_times_the_time_left(robot_factory):
+    """A tick expected to take 1.4 times the time left is held off (such ticks all ended
+    late: mink at 1,000 points on a quiet machine); one expected at 1.2 times it starts."""
+    robot = robot_factory("iiwa14", None)
+    q = robot.q_home_rad.copy()
+    law = MinkLaw(robot, ControlParams(), solver="daqp", retry_s=3600.0)
+    for _ in range(ADMISSION_LEARN):
+        law.compute(_timed(robot, q, None))
+    for _ in range(ADMISSION_WINDOW):
+        law._admission.ran(1.4, None)  # as if its ticks took 1.4 s each
+    out = law.compute(_timed(robot, q, time.perf_counter_ns() + 10**9))  # < 1 s left
+    assert "not started" in out.detail and law.ticks_not_started == 1
+    for _ in range(ADMISSION_WINDOW):
+        law._admission.ran(1.2, None)
+    out = law.compute(_timed(robot, q, time.perf_counter_ns() + 10**9))
+    assert out.status is LawStatus.OK and law.ticks_not_started == 1
+
+
 def test_mink_rejects_a_retry_interval_that_is_not_a_time():
     with pytest.raises(ConfigError, match="retry_s"):
         MinkLaw(load_robot("iiwa14"), ControlParams(), retry_s=0.0)

@@ -60,8 +60,8 @@ through its Python on every call, ~600 µs here). So a tick is not started at al
 mink's ticks take more than :data:`ADMISSION_FIT` times the time left (``SOLVER_FAILED``,
 ``time_limit_reached``, "not started"), their time being the median thread CPU time of the
 last :data:`ADMISSION_WINDOW` that ran: one that starts may still end past the budget (its
-answer is then refused, the tick's fallback), by half the time it had at most when the
-expectation holds; what the rule keeps out are the ticks that would take several times it.
+answer is then refused, the tick's fallback), by a quarter of the time it had at most when
+the expectation holds; what the rule keeps out are the ticks that would take several times it.
 The rule is :class:`controller.laws.admission.Admission`'s: the first
 :data:`ADMISSION_LEARN` ticks always run, to learn (the first ticks are several times slower
 than the next), a law held off probes one tick every :data:`ADMISSION_RETRY_S`, and without a
@@ -140,11 +140,14 @@ LM_DAMPING = 1.0
 #: Ticks whose CPU time makes the expectation of the next (module docstring, "Deadline").
 ADMISSION_WINDOW = 8
 #: A tick starts when expected to take at most this many times the time left: with the
-#: service's budget of half the period, one that overruns that much still ends at three
-#: quarters of it, leaving the DLS fallback and the supervisor their time. 1.0 held ticks
+#: service's budget of half the period, one that overruns that much still ends by five
+#: eighths of it, leaving the DLS fallback and the supervisor their time. 1.0 held ticks
 #: that mostly fit off for good on the benchmark's 64-sphere scenes (their cost varies
-#: along the path, and a held-off law learns nothing until its next probe).
-ADMISSION_FIT = 1.5
+#: along the path, and a held-off law learns nothing until its next probe). 1.5 let
+#: mink at 1,000 points start, and end late, on many ticks of a quiet machine, where its
+#: ticks take 1.3-1.5 times the time left: 0.8-1.1 ms of CPU with their fallback
+#: (benchmarks/README.md).
+ADMISSION_FIT = 1.25
 #: Ticks that run whatever the time left when a law starts (the first are the slowest).
 ADMISSION_LEARN = 32
 #: Interval between two ticks started although they were not expected to fit, s.
