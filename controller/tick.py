@@ -164,7 +164,8 @@ class TickInput:
     hold: bool = False
 
 
-#: DLS fallbacks whose median time is the budget's reserve for one (Controller, budget_s).
+#: DLS fallbacks whose upper median time is the budget's reserve for one (Controller,
+#: budget_s).
 FALLBACK_WINDOW = 8
 
 
@@ -236,12 +237,12 @@ class Controller:
         budget_s: Time a tick may take until its command's proposal is ready (the law's,
             or the DLS fallback's in its place), s, counted from the tick's start
             (kinematics and distances included: a dense point cloud leaves the law less).
-            The law must return by the budget less a reserve for the fallback (the median
-            time of the last :data:`FALLBACK_WINDOW` fallbacks; 0 before the first): past
-            that deadline, the tick's command comes from the DLS law instead (counted in
-            :attr:`fallbacks`). The law's solver calls get what is left before the deadline
-            as their time limit (``TickState.deadline_ns``), and a solve stopped there is a
-            failed law.
+            The law must return by the budget less a reserve for the fallback (the upper
+            median time of the last :data:`FALLBACK_WINDOW` fallbacks; 0 before the
+            first): past that deadline, the tick's command comes from the DLS law instead
+            (counted in :attr:`fallbacks`). The law's solver calls get what is left before
+            the deadline as their time limit (``TickState.deadline_ns``), and a solve
+            stopped there is a failed law.
             None (the default, for offline runs whose results must not depend on the
             machine's load) never replaces a slow law and gives the solvers no limit; a
             failed law is replaced always.
@@ -278,7 +279,8 @@ class Controller:
         self._law = prepared.law
         self._supervisor = prepared.supervisor
         self._fallback = prepared.fallback
-        #: Times the last DLS fallbacks took, ns, and their median: the budget's reserve.
+        #: Times the last DLS fallbacks took, ns, and their upper median (the larger of the two
+        #: middle ones, kept in integer ns): the budget's reserve.
         self._fallback_ns: deque[int] = deque(maxlen=FALLBACK_WINDOW)
         self._reserve_ns = 0
         self._reference = reference
@@ -313,8 +315,8 @@ class Controller:
 
     @property
     def fallback_reserve_s(self) -> float:
-        """What the budget keeps for a DLS fallback, s: the median time of the last ones (0
-        before the first, and without a budget none is kept)."""
+        """What the budget keeps for a DLS fallback, s: the upper median time of the last ones
+        (0 before the first, and without a budget none is kept)."""
         return self._reserve_ns * 1e-9
 
     def prepare(self, config: ControllerConfig) -> PreparedConfig:
