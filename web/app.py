@@ -587,7 +587,11 @@ class WebApp:
             pts = np.asarray(arrows, dtype=np.float32)
             if self._arrows is None:
                 self._arrows = scene.add_line_segments(
-                    "/obstacles/velocity", points=pts, colors=(255, 0, 0), line_width=3.0
+                    "/obstacles/velocity",
+                    points=pts,
+                    colors=(255, 0, 0),
+                    thickness=3.0,
+                    thickness_units="screen",
                 )
             else:
                 self._arrows.points = pts
@@ -670,7 +674,11 @@ class WebApp:
                 segments = np.stack([p[:-1], p[1:]], axis=1)
                 self._plan_nodes.append(
                     scene.add_line_segments(
-                        f"/plan/{name}", points=segments, colors=colour, line_width=2.5
+                        f"/plan/{name}",
+                        points=segments,
+                        colors=colour,
+                        thickness=2.5,
+                        thickness_units="screen",
                     )
                 )
         self._ghost.position = tuple(plan.goal)
@@ -688,7 +696,7 @@ class WebApp:
         if self._trail_node is not None:
             self._trail_node.remove()
         self._trail_node = self._server.scene.add_line_segments(  # type: ignore[union-attr]
-            "/trail", points=segments, colors=colours, line_width=2.0
+            "/trail", points=segments, colors=colours, thickness=2.0, thickness_units="screen"
         )
 
     # ------------------------------------------------------------------ update thread
